@@ -1,0 +1,1 @@
+"""Reproductions of the dissertation's studies (``tawe experiment NAME``) and benchmarks."""

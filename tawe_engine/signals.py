@@ -1,0 +1,89 @@
+"""Signal synthesis and metrics shared by simulations and studies.
+
+* :func:`quasi_periodic` — sums of harmonics with random coefficients (the published
+  ``genFreqTraj``, parameter sheet §C.4), seeded;
+* :func:`band_power` — power of a signal in a frequency band (tremor band 3-12 Hz by default),
+  from the one-sided periodogram of the mean-removed, Hann-windowed signal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tawe_engine.errors import ConfigError
+
+__all__ = ["QuasiPeriodic", "quasi_periodic", "band_power", "TREMOR_BAND_HZ"]
+
+Array = NDArray[np.float64]
+TREMOR_BAND_HZ = (3.0, 12.0)
+
+
+class QuasiPeriodic:
+    """y_j(t) = Σ_k a_jk sin(2π f_jk t) + b_jk cos(2π f_jk t), shapes (rows, K)."""
+
+    def __init__(self, freq_hz: Array, a: Array, b: Array):
+        self.freq_hz = np.asarray(freq_hz, dtype=float)
+        self.a = np.asarray(a, dtype=float)
+        self.b = np.asarray(b, dtype=float)
+        if not (self.freq_hz.shape == self.a.shape == self.b.shape) or self.freq_hz.ndim != 2:
+            raise ConfigError("freq_hz, a and b must share one (rows, K) shape", field="quasi_periodic")
+
+    def __call__(self, t: Array | float) -> Array:
+        """y at times t: (rows,) for scalar t, (rows, n) for an array."""
+        tt = np.asarray(t, dtype=float)
+        ph = 2.0 * np.pi * self.freq_hz[..., None] * tt.reshape(1, 1, -1)
+        y = np.sum(self.a[..., None] * np.sin(ph) + self.b[..., None] * np.cos(ph), axis=1)
+        return y[:, 0] if tt.ndim == 0 else y
+
+    @property
+    def peak_bound(self) -> Array:
+        """Σ_k √(a²+b²) per row: no sample of y can exceed it in magnitude."""
+        return np.sum(np.hypot(self.a, self.b), axis=1)
+
+
+def quasi_periodic(
+    rng: np.random.Generator, freq_hz: list[list[float]] | Array, amplitude: Array | list[float], *, normalize_peak: bool = True
+) -> QuasiPeriodic:
+    """Random harmonic sum with a_k, b_k ~ U(−A/2, A/2) per frequency (genFreqTraj).
+
+    With ``normalize_peak`` the coefficients are scaled so that the peak bound of each row is
+    exactly ``amplitude``: the signal never leaves ±amplitude (used for range-of-motion safety).
+    Rows may have different numbers of frequencies (shorter rows are padded with zero terms).
+    """
+    rows = [np.atleast_1d(np.asarray(f, dtype=float)) for f in freq_hz]
+    amp = np.broadcast_to(np.asarray(amplitude, dtype=float), (len(rows),))
+    K = max(len(r) for r in rows)
+    f = np.zeros((len(rows), K))
+    a = np.zeros((len(rows), K))
+    b = np.zeros((len(rows), K))
+    for j, r in enumerate(rows):
+        n = len(r)
+        f[j, :n] = r
+        a[j, :n] = rng.uniform(-amp[j] / 2.0, amp[j] / 2.0, n)
+        b[j, :n] = rng.uniform(-amp[j] / 2.0, amp[j] / 2.0, n)
+        if normalize_peak:
+            bound = np.sum(np.hypot(a[j, :n], b[j, :n]))
+            if bound > 0.0:
+                a[j, :n] *= amp[j] / bound
+                b[j, :n] *= amp[j] / bound
+    return QuasiPeriodic(f, a, b)
+
+
+def band_power(x: Array, fs: float, band: tuple[float, float] = TREMOR_BAND_HZ) -> float:
+    """Power (mean square, units²) of x in ``band`` (Hz), from a Hann-windowed periodogram.
+
+    The window's power loss is compensated, so a sinusoid of amplitude A inside the band
+    gives ≈ A²/2. x: (n,) sampled at fs (Hz).
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1 or x.size < 8:
+        raise ConfigError("need a 1-D signal of at least 8 samples", field="band_power")
+    n = x.size
+    w = np.hanning(n)
+    X = np.fft.rfft((x - x.mean()) * w)
+    psd = (np.abs(X) ** 2) / (np.sum(w**2) * fs)  # one-sided density, units²/Hz
+    psd[1:-1] *= 2.0
+    freqs = np.fft.rfftfreq(n, 1.0 / fs)
+    sel = (freqs >= band[0]) & (freqs <= band[1])
+    return float(np.sum(psd[sel]) * (fs / n))

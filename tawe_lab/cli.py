@@ -1,0 +1,158 @@
+"""The ``tawe`` command (DESIGN.md §9).
+
+Every command that produces results prints one JSON object on stdout (and writes it to
+``--json OUT`` when given); progress and messages go to stderr. Exit codes: 0 success,
+2 bad input or unavailable command, 3 the simulation failed.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Limit BLAS/OpenMP threads before numpy loads (DESIGN.md §8): the engine is single-threaded.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_INPUT, EXIT_SIM = 0, 2, 3
+PLANNED = {
+    "serve": "the lab service (issue 8)",
+    "devices": "hardware discovery and self-tests (issue 7)",
+}
+
+
+def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
+    from experiments import crosscheck, workspace
+
+    return {"workspace": workspace.run, "crosscheck": crosscheck.run}
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: NaN/inf become null, numpy scalars become floats."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if hasattr(obj, "item") and not isinstance(obj, str):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _emit(doc: dict[str, Any], json_out: str | None) -> None:
+    text = json.dumps(_clean(doc), indent=2, sort_keys=False, allow_nan=False)
+    if json_out:
+        p = Path(json_out)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text + "\n", encoding="utf-8")
+    sys.stdout.write(text + "\n")
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from tawe_lab.progress import progress_bar
+    from tawe_lab.scenario import load_scenario
+    from tawe_lab.sim import build_simulation, run_simulation
+
+    sc = load_scenario(args.scenario, duration_s=args.duration)
+    sim = build_simulation(sc)
+    with progress_bar(f"sim {Path(args.scenario).name}", sc.run.duration_s) as update:
+        res = run_simulation(sim, progress=update)
+    if args.samples:
+        res.save_samples(args.samples)
+        res.summary["samples_file"] = str(args.samples)
+    _emit(res.summary, args.json)
+    return EXIT_OK
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from tawe_lab.progress import progress_bar
+
+    registry = _experiments()
+    if args.name not in registry:
+        known = ", ".join(sorted(registry))
+        print(f"tawe experiment: unknown experiment {args.name!r}; available: {known}", file=sys.stderr)
+        return EXIT_INPUT
+    out_dir = Path(args.out_dir or f"results/{args.name}")
+    with progress_bar(f"experiment {args.name}", 1.0) as update:
+        doc = registry[args.name](out_dir, quick=args.quick, progress=update)
+    _emit(doc, args.json)
+    return EXIT_OK
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from tawe_lab.bench import BENCHES
+    from tawe_lab.progress import progress_bar
+
+    if args.name not in BENCHES:
+        print(f"tawe bench: unknown benchmark {args.name!r}; available: {', '.join(sorted(BENCHES))}", file=sys.stderr)
+        return EXIT_INPUT
+    with progress_bar(f"bench {args.name}", 1.0) as update:
+        doc = BENCHES[args.name](quick=args.quick, progress=update)
+    _emit(doc, args.json)
+    return EXIT_OK
+
+
+def _cmd_planned(args: argparse.Namespace) -> int:
+    print(f"tawe {args.command}: not available yet — {PLANNED[args.command]} is not built in this version", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tawe", description="TAWE Lab: tremor-suppression experiments on the TAWE wrist exoskeleton")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("sim", help="headless run of a scenario")
+    s.add_argument("scenario", help="scenario TOML file (see docs/scenario.md)")
+    s.add_argument("--duration", type=float, default=None, help="override [run].duration_s (s)")
+    s.add_argument("--json", metavar="OUT", help="also write the JSON summary to OUT")
+    s.add_argument("--samples", metavar="OUT.npz", help="write the per-cycle arrays")
+    s.set_defaults(func=_cmd_sim)
+    e = sub.add_parser("experiment", help="a dissertation reproduction")
+    e.add_argument("name")
+    e.add_argument("--quick", action="store_true", help="reduced version (same JSON keys), well under a minute")
+    e.add_argument("--json", metavar="OUT")
+    e.add_argument("--out-dir", metavar="DIR", help="where PNGs go (default results/NAME)")
+    e.set_defaults(func=_cmd_experiment)
+    b = sub.add_parser("bench", help="a benchmark (prints JSON)")
+    b.add_argument("name")
+    b.add_argument("--quick", action="store_true")
+    b.add_argument("--json", metavar="OUT")
+    b.set_defaults(func=_cmd_bench)
+    for name, what in PLANNED.items():
+        q = sub.add_parser(name, help=f"{what} — not available yet")
+        q.add_argument("rest", nargs=argparse.REMAINDER)
+        q.set_defaults(func=_cmd_planned)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from tawe_engine.errors import ConfigError, SimulationError, TaweError
+
+    try:
+        return int(args.func(args))
+    except ConfigError as err:
+        print(f"tawe {args.command}: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    except SimulationError as err:
+        print(f"tawe {args.command}: simulation failed: {err}", file=sys.stderr)
+        return EXIT_SIM
+    except TaweError as err:
+        print(f"tawe {args.command}: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("tawe: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,196 @@
+"""The TOML scenario format, validated at the edge by pydantic (docs/scenario.md,
+docs/scenario.schema.json).
+
+Unknown or mistyped keys are errors (``extra = "forbid"``); every value is SI. A scenario is
+turned into engine objects (plant parameters, wrist model, excitation) by
+:func:`tawe_lab.sim.build_simulation`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from tawe_engine.errors import ConfigError
+
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "scenario_json_schema", "format_validation_error"]
+
+PosFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RunSection(_Strict):
+    """[run]: duration and rates; plant_rate_hz must be a multiple of control_rate_hz."""
+
+    duration_s: Annotated[float, Field(gt=0.0, le=7200.0, allow_inf_nan=False)] = 20.0
+    seed: Annotated[int, Field(ge=0)] = 0
+    plant_rate_hz: Annotated[float, Field(ge=100.0, le=20000.0)] = 1000.0
+    control_rate_hz: Annotated[float, Field(ge=10.0, le=2000.0)] = 250.0
+
+    @model_validator(mode="after")
+    def _rates(self) -> RunSection:
+        ratio = self.plant_rate_hz / self.control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+            raise ValueError("plant_rate_hz must be an integer multiple of control_rate_hz")
+        return self
+
+
+class UserPIDSection(_Strict):
+    """Hypothetical user PID gains (eq. 4.15) per DOF [wfe, rud]."""
+
+    kp: tuple[NonNegFloat, NonNegFloat] = (5.0, 5.0)
+    ki: tuple[NonNegFloat, NonNegFloat] = (10.0, 10.0)
+    kd: tuple[NonNegFloat, NonNegFloat] = (0.2, 0.2)
+
+
+class SubjectSection(_Strict):
+    """[subject]: the wrist model and optional SI overrides of the published subject."""
+
+    wrist_model: Literal["frtw", "fwtr", "wrwr", "ellipsoidal"] = "frtw"
+    hand_mass_kg: Annotated[float, Field(gt=0.0, le=3.0)] | None = None
+    hand_inertia_kgm2: tuple[Finite, Finite, Finite, Finite, Finite, Finite] | None = None
+    ellipsoid_radii_m: tuple[PosFloat, PosFloat, PosFloat] | None = None
+    d_a1_m: tuple[Finite, Finite, Finite] | None = Field(default=None, description="IMU1 -> W1 (l11)")
+    d_a2_m: tuple[Finite, Finite, Finite] | None = Field(default=None, description="W2 -> IMU2 (l12)")
+    wrist_damping_nms: NonNegFloat | None = None
+    initial_rho_rad: tuple[Finite, Finite] = (0.0, 0.0)
+    user_pid: UserPIDSection = UserPIDSection()
+
+    @field_validator("initial_rho_rad")
+    @classmethod
+    def _rom(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if abs(v[0]) > math.radians(85) or not (math.radians(-45) <= v[1] <= math.radians(30)):
+            raise ValueError("initial wrist pose must lie within WFE ±85°, RUD −45°…30°")
+        return v
+
+
+class ExoskeletonSection(_Strict):
+    """[exoskeleton]: design overrides (Euler-joint offsets of Fig. 2.8)."""
+
+    d_y_m: Annotated[float, Field(ge=-0.1, le=0.1)] | None = None
+    d_x_m: Annotated[float, Field(ge=-0.1, le=0.1)] | None = None
+
+
+class VoluntarySection(_Strict):
+    """[voluntary]: the user's intended motion, a quasi-periodic harmonic sum per DOF whose
+    peak is exactly amplitude_rad (see tawe_engine.signals.quasi_periodic)."""
+
+    amplitude_rad: tuple[NonNegFloat, NonNegFloat] = (0.4, 0.2)
+    freq_hz: tuple[list[PosFloat], list[PosFloat]] = ([0.2, 0.25, 0.3, 0.35, 0.4], [0.2, 0.25, 0.3, 0.35, 0.4])
+    offset_rad: tuple[Finite, Finite] = (0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> VoluntarySection:
+        for j, name in enumerate(("wfe", "rud")):
+            if not self.freq_hz[j]:
+                raise ValueError(f"freq_hz[{j}] ({name}) needs at least one frequency")
+            if max(self.freq_hz[j]) > 2.0:
+                raise ValueError(f"voluntary frequencies above 2 Hz ({name}) overlap the tremor band")
+        lim = (math.radians(80), math.radians(40))
+        for j in range(2):
+            if self.amplitude_rad[j] + abs(self.offset_rad[j]) > lim[j]:
+                raise ValueError("voluntary motion would leave the wrist range of motion (WFE ±80°, RUD ±40°)")
+        return self
+
+
+class TremorSection(_Strict):
+    """[[tremor]]: one tremor torque component on a wrist DOF."""
+
+    dof: Literal["wfe", "rud"]
+    freq_hz: Annotated[float, Field(ge=1.0, le=20.0)]
+    amplitude_nm: Annotated[float, Field(ge=0.0, le=2.0)]
+    sweep_hz: NonNegFloat = 0.0
+    sweep_period_s: PosFloat = 10.0
+    phase_rad: Finite | None = None
+
+    @model_validator(mode="after")
+    def _sweep(self) -> TremorSection:
+        if self.sweep_hz >= self.freq_hz:
+            raise ValueError("sweep_hz must be smaller than freq_hz")
+        return self
+
+
+class ControllerSection(_Strict):
+    """[controller]: exoskeleton controller; ``off`` leaves the exoskeleton worn but unpowered."""
+
+    kind: Literal["off", "pd", "smc", "iorac"] = "off"
+    active: bool = False
+    exo_on_s: NonNegFloat = 2.0
+
+
+class NoiseSection(_Strict):
+    """[noise]: sensor noise. ``true`` uses the default level, a number sets the standard
+    deviation (encoder: rad; imu: gyro rad/s and accelerometer in m/s² scaled by 10)."""
+
+    encoder: bool | NonNegFloat = False
+    imu: bool | NonNegFloat = False
+
+
+class Scenario(_Strict):
+    """A complete headless simulation scenario."""
+
+    run: RunSection = RunSection()
+    subject: SubjectSection = SubjectSection()
+    exoskeleton: ExoskeletonSection = ExoskeletonSection()
+    voluntary: VoluntarySection = VoluntarySection()
+    tremor: list[TremorSection] = Field(default_factory=list)
+    controller: ControllerSection = ControllerSection()
+    noise: NoiseSection = NoiseSection()
+
+    @model_validator(mode="after")
+    def _exo_on(self) -> Scenario:
+        if self.controller.exo_on_s >= self.run.duration_s:
+            raise ValueError("controller.exo_on_s must be before the end of the run (run.duration_s)")
+        return self
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    """One line per problem, naming the dotted field path."""
+    lines = [f"{source}: invalid scenario"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key (check the spelling; see docs/scenario.md)"
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_scenario(data: dict[str, object], source: str = "scenario") -> Scenario:
+    """Validate a scenario mapping; raises :class:`ConfigError` with field-named messages."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None
+
+
+def load_scenario(path: str | Path, *, duration_s: float | None = None) -> Scenario:
+    """Read and validate a TOML scenario file (``duration_s`` overrides [run].duration_s)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"cannot read scenario file: {err.strerror}", field=str(p)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML: {err}") from None
+    if duration_s is not None:
+        run = dict(data.get("run", {}))  # type: ignore[call-overload]
+        run["duration_s"] = duration_s
+        data["run"] = run
+    return parse_scenario(data, str(p))
+
+
+def scenario_json_schema() -> dict[str, object]:
+    """JSON schema of the scenario format (written to docs/scenario.schema.json)."""
+    return Scenario.model_json_schema()

@@ -54,7 +54,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None, seed: int =
     plant_B = ControlTargetingModel()  # the reduced plant itself
     dt = 1e-3
     sub = 4
-    n_cycles = int(round(duration * 250.0))
+    n_cycles = round(duration * 250.0)
     xb = np.concatenate([r0[0], r0[1]])
 
     def f_b(x: np.ndarray, u: np.ndarray) -> np.ndarray:

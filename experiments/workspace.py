@@ -36,7 +36,7 @@ def table_2_1_params(base: TaweParams | None = None) -> TaweParams:
     return replace(base or TaweParams(), l21xyz=(-0.068, 0.012, 0.0215), l25=0.0, l13=(0.0, -0.03, -0.005))
 
 
-def _plot(ax: Any, m: WorkspaceMap, title: str) -> None:
+def _plot(ax: Any, m: WorkspaceMap, title: str) -> Any:
     R, W = np.meshgrid(m.rud_rad, m.wfe_rad)
     pcm = ax.pcolormesh(R, W, m.ratio, vmin=0.0, vmax=1.0, cmap="viridis", shading="nearest")
     ax.contour(R, W, np.nan_to_num(m.ratio, nan=0.0), levels=[0.25], colors="k", linewidths=1.2)
@@ -50,8 +50,10 @@ def _plot(ax: Any, m: WorkspaceMap, title: str) -> None:
     return pcm
 
 
-def _map_set(params: TaweParams, step_deg: float, progress: Any, label: str, base_done: int, grand_total: int) -> list[tuple[str, tuple[float, float], WorkspaceMap]]:
-    out = []
+def _map_set(
+    params: TaweParams, step_deg: float, progress: Any, label: str, base_done: int, grand_total: int
+) -> list[tuple[str, tuple[float, float], WorkspaceMap]]:
+    out: list[tuple[str, tuple[float, float], WorkspaceMap]] = []
     for model in MODELS:
         for off in OFFSETS:
             k = base_done + len(out)
@@ -95,7 +97,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     png: dict[str, str] = {}
     for name, maps in sets.items():
         fig, axes = plt.subplots(2, 2, figsize=(9, 8), sharex=True, sharey=True)
-        pcm = None
+        pcm: Any = None
         for ax, (model, off, m) in zip(axes.ravel(), maps, strict=True):
             pcm = _plot(ax, m, f"{model.upper()}  d_y = {off[0] * 100:.0f} cm, d_x = {off[1] * 100:.0f} cm")
         fig.colorbar(pcm, ax=axes, label="|z1| / |z2|  (eq. 2.48)")

@@ -8,12 +8,12 @@ configuration time and for the edges (CLI, API).
 from __future__ import annotations
 
 __all__ = [
-    "TaweError",
-    "ConfigError",
-    "GeometryError",
     "ClosureError",
+    "ConfigError",
     "DeviceFault",
+    "GeometryError",
     "SimulationError",
+    "TaweError",
 ]
 
 

@@ -21,28 +21,28 @@ from tawe_engine.errors import GeometryError
 
 __all__ = [
     "IDENTITY_QUAT",
-    "skew",
+    "euler_zyx_body_rate_matrix",
+    "euler_zyx_to_matrix",
+    "euler_zyx_to_quat",
+    "euler_zyx_world_rate_matrix",
+    "matrix_to_euler_zyx",
+    "matrix_to_quat",
+    "quat_axis",
+    "quat_conj",
+    "quat_derivative",
+    "quat_from_axis_angle",
+    "quat_mul",
+    "quat_normalize",
+    "quat_rotate",
+    "quat_to_euler_zyx",
+    "quat_to_matrix",
+    "rot_axis",
     "rot_x",
     "rot_y",
     "rot_z",
-    "rot_axis",
-    "quat_mul",
-    "quat_conj",
-    "quat_normalize",
-    "quat_to_matrix",
-    "matrix_to_quat",
-    "quat_from_axis_angle",
-    "quat_rotate",
-    "quat_axis",
-    "euler_zyx_to_matrix",
-    "euler_zyx_to_quat",
-    "quat_to_euler_zyx",
-    "matrix_to_euler_zyx",
+    "skew",
     "transform",
     "transform_inverse",
-    "quat_derivative",
-    "euler_zyx_body_rate_matrix",
-    "euler_zyx_world_rate_matrix",
 ]
 
 Array = NDArray[np.float64]
@@ -118,7 +118,7 @@ def quat_mul(a: ArrayLike, b: ArrayLike) -> Array:
 def quat_conj(q: ArrayLike) -> Array:
     """Conjugate ξ* = [w, -x, -y, -z] (eq. 2.2a)."""
     q = _vec(q, 4, "q")
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return np.asarray(q * np.array([1.0, -1.0, -1.0, -1.0]), dtype=np.float64)
 
 
 def quat_normalize(q: ArrayLike) -> Array:
@@ -127,7 +127,7 @@ def quat_normalize(q: ArrayLike) -> Array:
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(n < 1e-12):
         raise GeometryError("cannot normalize a zero quaternion")
-    return q / n
+    return np.asarray(q / n, dtype=np.float64)
 
 
 def quat_to_matrix(q: ArrayLike) -> Array:
@@ -162,7 +162,7 @@ def matrix_to_quat(R: ArrayLike) -> Array:
     else:
         s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
-    q = q / np.linalg.norm(q)
+    q = np.asarray(q / np.linalg.norm(q), dtype=np.float64)
     return q if q[0] >= 0.0 else -q
 
 
@@ -212,8 +212,11 @@ def quat_to_euler_zyx(q: ArrayLike) -> Array:
     and kz is not unique; the returned angles still reproduce the rotation.
     """
     w, x, y, z = _vec(q, 4, "q")
+    sin_ky = 2.0 * (w * y - x * z) / (w * w + x * x + y * y + z * z)
+    if abs(sin_ky) > 1.0 - 1e-10:  # gimbal lock: only kz − kx (or kz + kx) is defined
+        return matrix_to_euler_zyx(quat_to_matrix(quat_normalize(np.array([w, x, y, z]))))
     kx = np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
-    ky = np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0))
+    ky = np.arcsin(np.clip(sin_ky, -1.0, 1.0))
     kz = np.arctan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
     return np.array([kx, ky, kz])
 
@@ -222,7 +225,7 @@ def matrix_to_euler_zyx(R: ArrayLike) -> Array:
     """z-y-x Euler angles [kx, ky, kz] of a rotation matrix (same branch as eq. 2.3)."""
     m = np.asarray(R, dtype=np.float64)
     ky = np.arcsin(np.clip(-m[2, 0], -1.0, 1.0))
-    if abs(m[2, 0]) < 1.0 - 1e-12:
+    if abs(m[2, 0]) < 1.0 - 1e-10:
         kx = np.arctan2(m[2, 1], m[2, 2])
         kz = np.arctan2(m[1, 0], m[0, 0])
     else:  # gimbal lock: put everything into kz

@@ -18,7 +18,7 @@ import numpy as np
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["Body", "TaweParams", "Arm4DParams", "inertia_matrix"]
+__all__ = ["Arm4DParams", "Body", "TaweParams", "inertia_matrix"]
 
 Vec3 = tuple[float, float, float]
 Inertia = tuple[float, float, float, float, float, float]

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["QuasiPeriodic", "quasi_periodic", "band_power", "TREMOR_BAND_HZ"]
+__all__ = ["TREMOR_BAND_HZ", "QuasiPeriodic", "band_power", "quasi_periodic"]
 
 Array = NDArray[np.float64]
 TREMOR_BAND_HZ = (3.0, 12.0)
@@ -34,12 +34,12 @@ class QuasiPeriodic:
         tt = np.asarray(t, dtype=float)
         ph = 2.0 * np.pi * self.freq_hz[..., None] * tt.reshape(1, 1, -1)
         y = np.sum(self.a[..., None] * np.sin(ph) + self.b[..., None] * np.cos(ph), axis=1)
-        return y[:, 0] if tt.ndim == 0 else y
+        return np.asarray(y[:, 0] if tt.ndim == 0 else y, dtype=np.float64)
 
     @property
     def peak_bound(self) -> Array:
         """Σ_k √(a²+b²) per row: no sample of y can exceed it in magnitude."""
-        return np.sum(np.hypot(self.a, self.b), axis=1)
+        return np.asarray(np.sum(np.hypot(self.a, self.b), axis=1), dtype=np.float64)
 
 
 def quasi_periodic(

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "scenario_json_schema", "format_validation_error"]
+__all__ = ["Scenario", "format_validation_error", "load_scenario", "parse_scenario", "scenario_json_schema"]
 
 PosFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]

@@ -22,7 +22,7 @@ from tawe_engine.params import TaweParams
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power, quasi_periodic
 from tawe_lab.scenario import Scenario
 
-__all__ = ["Simulation", "build_simulation", "run_simulation", "SimResult", "ENCODER_LSB_RAD"]
+__all__ = ["ENCODER_LSB_RAD", "SimResult", "Simulation", "build_simulation", "run_simulation"]
 
 Array = NDArray[np.float64]
 ENCODER_LSB_RAD = 2.0 * math.pi / 4096.0  # 12-bit absolute encoders
@@ -56,7 +56,7 @@ def build_simulation(sc: Scenario) -> Simulation:
     if sc.controller.kind != "off":
         raise ConfigError(
             f"controller kind {sc.controller.kind!r} is not available yet: this build simulates the "
-            "unpowered exoskeleton only (kind = \"off\")",
+            'unpowered exoskeleton only (kind = "off")',
             field="controller.kind",
         )
     seeds = np.random.SeedSequence(sc.run.seed).spawn(3)
@@ -74,7 +74,7 @@ def build_simulation(sc: Scenario) -> Simulation:
     ex = sc.exoskeleton
     if ex.d_y_m is not None or ex.d_x_m is not None:
         p = p.with_offsets(d_y=p.l23 if ex.d_y_m is None else ex.d_y_m, d_x=p.l24 if ex.d_x_m is None else ex.d_x_m)
-    wrist = WristModel(s.wrist_model, **({"radii_m": s.ellipsoid_radii_m} if s.ellipsoid_radii_m else {}))
+    wrist = WristModel(s.wrist_model, radii_m=s.ellipsoid_radii_m) if s.ellipsoid_radii_m else WristModel(s.wrist_model)
     v = sc.voluntary
     ref = quasi_periodic(rng_vol, [list(v.freq_hz[0]), list(v.freq_hz[1])], list(v.amplitude_rad))
     tremor = tuple(
@@ -114,7 +114,7 @@ class SimResult:
     summary: dict[str, object]
 
     def save_samples(self, path: str | Path) -> None:
-        np.savez_compressed(Path(path), **self.arrays)
+        np.savez_compressed(Path(path), **self.arrays)  # type: ignore[arg-type]
 
 
 def run_simulation(sim: Simulation, *, progress: object | None = None) -> SimResult:
@@ -122,8 +122,8 @@ def run_simulation(sim: Simulation, *, progress: object | None = None) -> SimRes
     sc = sim.scenario
     pl = sim.plant
     fs = sc.run.control_rate_hz
-    sub = int(round(sc.run.plant_rate_hz / fs))
-    n = int(math.floor(sc.run.duration_s * fs + 1e-9))
+    sub = round(sc.run.plant_rate_hz / fs)
+    n = math.floor(sc.run.duration_s * fs + 1e-9)
     t = np.zeros(n)
     rho = np.zeros((n, 2))
     rho_ref = np.zeros((n, 2))
@@ -194,7 +194,9 @@ def run_simulation(sim: Simulation, *, progress: object | None = None) -> SimRes
         "tremor_band_hz": list(TREMOR_BAND_HZ),
         "tremor_band_power_rad2": {d: band_power(rho[seg, j], fs) for j, d in enumerate(DOFS)},
         "rms_rad": {d: float(np.sqrt(np.mean(rho[seg, j] ** 2))) for j, d in enumerate(DOFS)},
-        "voluntary_tracking_rms_rad": {d: float(np.sqrt(np.mean((rho[seg, j] - rho_ref[seg, j]) ** 2))) for j, d in enumerate(DOFS)},
+        "voluntary_tracking_rms_rad": {
+            d: float(np.sqrt(np.mean((rho[seg, j] - rho_ref[seg, j]) ** 2))) for j, d in enumerate(DOFS)
+        },
         "max_abs_u_exo_nm": float(np.max(np.abs(u_exo))),
         "max_abs_u_user_nm": float(np.max(np.abs(u_user))),
         "max_constraint_residual": float(np.max(psi)),

@@ -20,7 +20,7 @@ from tawe_engine.dynamics.plant import Excitation, MultibodyPlant, PlantConfig, 
 from tawe_engine.kinematics.tree import FrameSpec, TreeData, TreeModel, tree_kinematics
 from tawe_engine.params import Arm4DParams, Body
 
-__all__ = ["build_arm4d_tree", "Arm4DPlant", "tetrahedron_vertices", "tetrahedron_gravity_force", "ARM4D_NQ"]
+__all__ = ["ARM4D_NQ", "Arm4DPlant", "build_arm4d_tree", "tetrahedron_gravity_force", "tetrahedron_vertices"]
 
 Array = NDArray[np.float64]
 ARM4D_NQ = 4
@@ -83,9 +83,7 @@ class Arm4DPlant(MultibodyPlant):
         self.params = params or Arm4DParams()
         tree = build_arm4d_tree(self.params)
         p = self.params
-        bodies = tuple(
-            Body(f"link{k + 1}", f"link{k + 1}_com", p.masses[k], p.inertias[k], gravity_accel=p.g) for k in range(4)
-        )
+        bodies = tuple(Body(f"link{k + 1}", f"link{k + 1}_com", p.masses[k], p.inertias[k], gravity_accel=p.g) for k in range(4))
         cfg = config or PlantConfig(rate_hz=rate_hz, user_pid=UserPIDGains(enabled=False))
         super().__init__(
             tree,

@@ -24,10 +24,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
-    "mass_bias_gravity",
     "chol_factor",
     "chol_solve",
     "constrained_accel",
+    "mass_bias_gravity",
 ]
 
 Array = NDArray[np.float64]

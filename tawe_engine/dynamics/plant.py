@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -33,7 +34,7 @@ from tawe_engine.kinematics.tree import TreeData, TreeModel, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import Body, TaweParams, inertia_matrix
 
-__all__ = ["PlantConfig", "UserPIDGains", "Excitation", "TremorComponent", "MultibodyPlant", "TawePlant"]
+__all__ = ["Excitation", "MultibodyPlant", "PlantConfig", "TawePlant", "TremorComponent", "UserPIDGains"]
 
 Array = NDArray[np.float64]
 
@@ -85,7 +86,7 @@ class Excitation:
     base_a: Array = field(default_factory=lambda: np.zeros((3, 1)))
     base_b: Array = field(default_factory=lambda: np.zeros((3, 1)))
 
-    def arrays(self) -> tuple[Array, ...]:
+    def arrays(self) -> tuple[NDArray[Any], ...]:
         trem = np.zeros((max(1, len(self.tremor)), 6))
         trem[:, 0] = -1.0
         for i, c in enumerate(self.tremor):
@@ -130,7 +131,7 @@ class PlantConfig:
 
 
 @nb.njit(cache=True)
-def _excitation(t: float, exc: tuple, r: Array, rd: Array, tau: Array, abase: Array) -> None:  # type: ignore[type-arg]
+def _excitation(t: float, exc: tuple[Any, ...], r: Array, rd: Array, tau: Array, abase: Array) -> None:
     ref_f, ref_a, ref_b, ref_off, trem, base_f, base_a, base_b = exc
     two_pi = 2.0 * np.pi
     for j in range(2):
@@ -163,7 +164,18 @@ def _excitation(t: float, exc: tuple, r: Array, rd: Array, tau: Array, abase: Ar
 
 
 @nb.njit(cache=True)
-def _rhs(t: float, x: Array, xd: Array, tree: tuple, data: tuple, bodies: tuple, ctrl: tuple, exc: tuple, con: tuple, ws: tuple) -> bool:  # type: ignore[type-arg]
+def _rhs(
+    t: float,
+    x: Array,
+    xd: Array,
+    tree: tuple[Any, ...],
+    data: tuple[Any, ...],
+    bodies: tuple[Any, ...],
+    ctrl: tuple[Any, ...],
+    exc: tuple[Any, ...],
+    con: tuple[Any, ...],
+    ws: tuple[Any, ...],
+) -> bool:
     """ẋ = f(t, x). Returns False when the mass or constraint matrix is singular."""
     parent, kind, axis, qi, offset, R0, q0, t0, wparams, wq = tree
     R, quat, p, w, v, Jw, Jv, aw, av, ok = data
@@ -208,11 +220,24 @@ def _rhs(t: float, x: Array, xd: Array, tree: tuple, data: tuple, bodies: tuple,
     for a in range(nq):
         xd[a] = qd[a]
         xd[nq + a] = qdd[a]
-    return good
+    return bool(good)
 
 
 @nb.njit(cache=True)
-def _rk4_run(t: float, x: Array, dt: float, n: int, tree: tuple, data: tuple, bodies: tuple, ctrl: tuple, exc: tuple, con: tuple, ws: tuple, k: Array) -> int:  # type: ignore[type-arg]
+def _rk4_run(
+    t: float,
+    x: Array,
+    dt: float,
+    n: int,
+    tree: tuple[Any, ...],
+    data: tuple[Any, ...],
+    bodies: tuple[Any, ...],
+    ctrl: tuple[Any, ...],
+    exc: tuple[Any, ...],
+    con: tuple[Any, ...],
+    ws: tuple[Any, ...],
+    k: Array,
+) -> int:
     """Advance x in place by n RK4 steps of dt. Returns the number of steps taken (< n on failure)."""
     m = x.shape[0]
     xs = np.empty(m)
@@ -331,7 +356,20 @@ class MultibodyPlant:
 
     def step(self, n: int = 1) -> None:
         """Advance n RK4 steps. Raises :class:`SimulationError` if the state becomes invalid."""
-        done = _rk4_run(self.t, self.x, self.dt, n, self.tree.arrays(), self.data.arrays(), self._bodies, self._ctrl, self._exc, self._con, self._ws, self._k)
+        done = _rk4_run(
+            self.t,
+            self.x,
+            self.dt,
+            n,
+            self.tree.arrays(),
+            self.data.arrays(),
+            self._bodies,
+            self._ctrl,
+            self._exc,
+            self._con,
+            self._ws,
+            self._k,
+        )
         self.steps += done
         self.t = self.steps * self.dt
         if done < n:
@@ -409,5 +447,5 @@ class TawePlant(MultibodyPlant):
         self.x[:] = 0.0
         self.x[:N_Q] = res.q
         self.x[N_Q : 2 * N_Q] = res.qd
-        self.steps = int(round(t / self.dt))
+        self.steps = round(t / self.dt)
         self.t = self.steps * self.dt

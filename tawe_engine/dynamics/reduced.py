@@ -30,7 +30,7 @@ from tawe_engine.kinematics.tree import TreeData, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams, inertia_matrix
 
-__all__ = ["ReducedTerms", "ControlTargetingModel"]
+__all__ = ["ControlTargetingModel", "ReducedTerms"]
 
 Array = NDArray[np.float64]
 
@@ -52,7 +52,7 @@ class ReducedTerms:
         """ρ̈ from eq. 2.45 for wrist torques u_wrist (2,) and servo torques u_exo (2,)."""
         rho_dot = self.qd[list(WRIST_Q)]
         rhs = -self.C_ct @ rho_dot - self.g_ct + np.asarray(u_wrist) + self.J_u_exo.T @ np.asarray(u_exo)
-        return np.linalg.solve(self.M_ct, rhs)
+        return np.asarray(np.linalg.solve(self.M_ct, rhs), dtype=np.float64)
 
 
 class ControlTargetingModel:
@@ -62,14 +62,18 @@ class ControlTargetingModel:
     wrist: the wrist model (true or identified); damping: include B q̇ in g_ct.
     """
 
-    def __init__(self, params: TaweParams | None = None, wrist: WristModel | None = None, *, damping: bool = True, fd_eps: float = 1e-6):
+    def __init__(
+        self, params: TaweParams | None = None, wrist: WristModel | None = None, *, damping: bool = True, fd_eps: float = 1e-6
+    ):
         self.params = params or TaweParams()
         self.wrist = wrist or WristModel("frtw")
         self.tree = build_tawe_tree(self.params, self.wrist)
         self.closure = ChainClosure(self.tree)
         self._data = TreeData(self.tree)
         self._bodies = [
-            (self.tree.index[b.frame], b.mass, inertia_matrix(b.inertia), b.gravity_accel) for b in self.params.bodies if b.mass > 0.0
+            (self.tree.index[b.frame], b.mass, inertia_matrix(b.inertia), b.gravity_accel)
+            for b in self.params.bodies
+            if b.mass > 0.0
         ]
         self._b = np.array([self.params.b_wrist] * 2 + [self.params.b_exo] * 6) if damping else np.zeros(N_Q)
         self.fd_eps = fd_eps

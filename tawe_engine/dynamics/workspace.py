@@ -11,6 +11,7 @@ as the union of four quarter-ellipses with those semi-axes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,7 +22,7 @@ from tawe_engine.kinematics.tawe_chain import ACTUATED_Q, EXO_Q, WRIST_Q, build_
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 
-__all__ = ["WorkspaceMap", "in_circumduction_envelope", "eigen_ratio", "workspace_map"]
+__all__ = ["WorkspaceMap", "eigen_ratio", "in_circumduction_envelope", "workspace_map"]
 
 Array = NDArray[np.float64]
 
@@ -32,10 +33,10 @@ ENVELOPE_RUD_RAD = (np.radians(-40.0), np.radians(25.0))
 def in_circumduction_envelope(wfe: Array, rud: Array) -> Array:
     """Boolean mask of poses inside the approximate circumduction envelope (Fig. 2.8)."""
     r_semi = np.where(np.asarray(rud) >= 0.0, ENVELOPE_RUD_RAD[1], -ENVELOPE_RUD_RAD[0])
-    return (np.asarray(wfe) / ENVELOPE_WFE_RAD) ** 2 + (np.asarray(rud) / r_semi) ** 2 <= 1.0
+    return np.asarray((np.asarray(wfe) / ENVELOPE_WFE_RAD) ** 2 + (np.asarray(rud) / r_semi) ** 2 <= 1.0)
 
 
-def eigen_ratio(J: Array) -> tuple[float, float]:
+def eigen_ratio(J: NDArray[np.floating[Any]]) -> tuple[float, float]:
     """(f = |z₁|/|z₂|, |z₁|) for the eigenvalues of a 2×2 matrix (eq. 2.48)."""
     z = np.linalg.eigvals(J)
     a = np.sort(np.abs(z))

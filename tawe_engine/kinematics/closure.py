@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from tawe_engine.kinematics.attachment import attachment_constraint
 from tawe_engine.errors import ClosureError
+from tawe_engine.kinematics.attachment import attachment_constraint
 from tawe_engine.kinematics.tawe_chain import EXO_Q, N_Q, WRIST_Q
 from tawe_engine.kinematics.tree import TreeData, TreeModel, tree_kinematics
 

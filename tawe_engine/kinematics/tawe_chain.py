@@ -24,7 +24,7 @@ from tawe_engine.kinematics.tree import FrameSpec, TreeModel
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 
-__all__ = ["N_Q", "WRIST_Q", "EXO_Q", "ACTUATED_Q", "build_tawe_tree", "BODY_FRAMES"]
+__all__ = ["ACTUATED_Q", "BODY_FRAMES", "EXO_Q", "N_Q", "WRIST_Q", "build_tawe_tree"]
 
 Array = NDArray[np.float64]
 

@@ -18,6 +18,7 @@ at q̈ = 0), which the dynamics needs for its bias forces and the constraints fo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -27,7 +28,7 @@ from tawe_engine import geometry as geo
 from tawe_engine.errors import ConfigError
 from tawe_engine.kinematics.wrist import WristModel, wrist_local
 
-__all__ = ["FIXED", "REVOLUTE", "WRIST", "FrameSpec", "TreeModel", "TreeData", "tree_kinematics"]
+__all__ = ["FIXED", "REVOLUTE", "WRIST", "FrameSpec", "TreeData", "TreeModel", "tree_kinematics"]
 
 Array = NDArray[np.float64]
 FIXED, REVOLUTE, WRIST = 0, 1, 2
@@ -97,9 +98,20 @@ class TreeModel:
         for arr in (self.parent, self.kind, self.axis, self.qi, self.offset, self.R0, self.q0, self.t0):
             arr.setflags(write=False)
 
-    def arrays(self) -> tuple[Array, ...]:
+    def arrays(self) -> tuple[NDArray[Any], ...]:
         """The constant arrays in the order the kernels take them."""
-        return (self.parent, self.kind, self.axis, self.qi, self.offset, self.R0, self.q0, self.t0, self.wrist_params, self.wrist_q)
+        return (
+            self.parent,
+            self.kind,
+            self.axis,
+            self.qi,
+            self.offset,
+            self.R0,
+            self.q0,
+            self.t0,
+            self.wrist_params,
+            self.wrist_q,
+        )
 
 
 class TreeData:
@@ -118,7 +130,7 @@ class TreeData:
         self.av = np.zeros((nf, 3))
         self.ok = np.ones(1, dtype=np.bool_)
 
-    def arrays(self) -> tuple[Array, ...]:
+    def arrays(self) -> tuple[NDArray[Any], ...]:
         return (self.R, self.quat, self.p, self.w, self.v, self.Jw, self.Jv, self.aw, self.av, self.ok)
 
 

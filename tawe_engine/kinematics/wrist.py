@@ -33,14 +33,14 @@ from tawe_engine.errors import ConfigError
 
 __all__ = [
     "WRIST_KINDS",
-    "WristModel",
     "WristLocal",
-    "wrist_local",
-    "flc_vector",
-    "flc_size",
+    "WristModel",
+    "constraint_c_xi",
     "ellipsoid_d_closed_form",
     "ellipsoid_d_numeric",
-    "constraint_c_xi",
+    "flc_size",
+    "flc_vector",
+    "wrist_local",
 ]
 
 Array = NDArray[np.float64]
@@ -524,9 +524,7 @@ def ellipsoid_d_closed_form(R: Array, radii_m: tuple[float, float, float]) -> Ar
     # As printed, eq. A.2a/A.2c put c_3² in front of the bracket; the algebra (and the numeric
     # solve of eq. 3.7 + 3.9) needs it on the first term inside: cos(x)·(c_3² sin x sin y − …).
     z1 = -(cx * (c3 * sx * sy - c1 * sx * sy + (c1 - c2) * sx * sy * cz**2 + (c2 - c1) * cy * sz * cz))
-    z2 = np.sqrt(
-        c3 * sx**2 - c1 * sz**2 * sx**2 + c1 * sz**2 + c2 * sz**2 * sx**2 - c2 * sz**2 - c2 * sx**2 + c2
-    )
+    z2 = np.sqrt(c3 * sx**2 - c1 * sz**2 * sx**2 + c1 * sz**2 + c2 * sz**2 * sx**2 - c2 * sz**2 - c2 * sx**2 + c2)
     z3 = -(cx * (c3 * cy * sx - c1 * cy * sx + (c1 - c2) * cy * sx * cz**2 + (c1 - c2) * sz * sy * cz))
     z4 = np.sqrt(-c3 * cx**2 + c3 - c1 * cz**2 * cx**2 + c1 * cx**2 + c2 * cz**2 * cx**2)
     return np.array([z1 / z4, z2, z3 / z4])

@@ -1,0 +1,66 @@
+"""The 6-DOF wrist kinematics measurement tool, WKMT (sec. 3.2.3, Table 3.1, eq. 3.29-3.31).
+
+Chain A1 → J1 … J6 → A2 with joint angles ρ_WKMT (6,). Only ρ1..ρ4 carry encoders; ρ5, ρ6
+follow from the IMU rotation Ω_a,end (eq. 3.30-3.31), after which d_a,end follows from the
+chain, giving the WKI input u_WKI = [ξ_a,end; d_a,end] (eq. 3.29).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tawe_engine import geometry as geo
+
+__all__ = ["WKMTGeometry", "wkmt_forward", "wkmt_measurement", "wkmt_unmeasured_angles"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class WKMTGeometry:
+    """Link translations of Table 3.1 (m, parent axes)."""
+
+    d_j1_j2: tuple[float, float, float] = (0.01, 0.04, 0.035)
+    d_j2_j3: tuple[float, float, float] = (-0.003, 0.0, 0.0)
+    d_j3_j4: tuple[float, float, float] = (0.0, 0.0, 0.12)
+    d_j4_j5: tuple[float, float, float] = (0.0, 0.12, 0.0)
+    d_j5_j6: tuple[float, float, float] = (0.0, 0.0, -0.02)
+
+
+_AXES = ("z", "y", "x", "x", "x", "z")
+
+
+def wkmt_forward(rho: Array, geom: WKMTGeometry | None = None) -> tuple[Array, Array]:
+    """(Ω_a,end (3,3), d_a,end (3,)) of A2 in A1 for joint angles ρ (6,) (Table 3.1)."""
+    g = geom or WKMTGeometry()
+    offsets = [(0.0, 0.0, 0.0), g.d_j1_j2, g.d_j2_j3, g.d_j3_j4, g.d_j4_j5, g.d_j5_j6]
+    R = np.eye(3)
+    p = np.zeros(3)
+    for k in range(6):
+        p = p + R @ np.asarray(offsets[k])
+        R = R @ geo.rot_axis(_AXES[k], float(rho[k]))
+    return R, p  # J6 → A2 is the identity
+
+
+def wkmt_unmeasured_angles(rho14: Array, R_a_end: Array) -> tuple[float, float]:
+    """ρ5, ρ6 from the four encoders and the IMU rotation (eq. 3.30-3.31).
+
+    Ω_56 = (Ω_z(ρ1) Ω_y(ρ2) Ω_x(ρ3) Ω_x(ρ4))ᵀ Ω_a,end = Ω_x(ρ5) Ω_z(ρ6). We use atan2 for
+    the arctangents of eq. 3.31 so that the full angle range is recovered.
+    """
+    R14 = geo.rot_z(rho14[0]) @ geo.rot_y(rho14[1]) @ geo.rot_x(rho14[2]) @ geo.rot_x(rho14[3])
+    Z = R14.T @ R_a_end
+    rho5 = float(np.arctan2(-Z[1, 2], Z[2, 2]))
+    rho6 = float(np.arctan2(-Z[0, 1], Z[0, 0]))
+    return rho5, rho6
+
+
+def wkmt_measurement(rho14: Array, xi_a_end: Array, geom: WKMTGeometry | None = None) -> tuple[Array, Array]:
+    """u_WKI = (ξ_a,end (4,), d_a,end (3,)) from four encoder angles and the IMU quaternion."""
+    R = geo.quat_to_matrix(geo.quat_normalize(xi_a_end))
+    r5, r6 = wkmt_unmeasured_angles(rho14, R)
+    _, d = wkmt_forward(np.array([*rho14, r5, r6]), geom)
+    return geo.quat_normalize(xi_a_end), d

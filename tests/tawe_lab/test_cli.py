@@ -1,0 +1,113 @@
+"""The ``tawe`` command end to end (subprocess: exit codes, stdout JSON, stderr messages)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def tawe(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tawe_lab.cli", *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+SCENARIO = """
+[run]
+duration_s = 4.0
+seed = 7
+[subject]
+wrist_model = "{model}"
+[voluntary]
+amplitude_rad = [0.3, 0.15]
+freq_hz = [[0.2, 0.3], [0.25]]
+[[tremor]]
+dof = "wfe"
+freq_hz = 5.0
+amplitude_nm = 0.2
+[controller]
+kind = "off"
+exo_on_s = 1.0
+[noise]
+encoder = true
+"""
+
+
+@pytest.mark.parametrize("model", ["frtw", "ellipsoidal"])
+def test_sim_writes_summary_and_samples(tmp_path: Path, model: str) -> None:
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENARIO.format(model=model), encoding="utf-8")
+    out, npz = tmp_path / "o.json", tmp_path / "s.npz"
+    r = tawe("sim", str(sc), "--json", str(out), "--samples", str(npz))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert doc == json.loads(r.stdout)
+    for key in ("tremor_band_power_rad2", "rms_rad", "max_abs_u_exo_nm", "realtime_factor", "samples"):
+        assert key in doc
+    assert doc["samples"] == 1000
+    assert doc["max_abs_u_exo_nm"] == 0.0
+    assert doc["tremor_band_power_rad2"]["wfe"] > 10 * doc["tremor_band_power_rad2"]["rud"]  # tremor only on WFE
+    assert doc["max_constraint_residual"] < 1e-8
+    arr = np.load(npz)
+    assert arr["rho_rad"].shape == (1000, 2)
+    lsb = 2 * np.pi / 4096
+    np.testing.assert_allclose(arr["encoder_rad"] / lsb, np.round(arr["encoder_rad"] / lsb), atol=1e-6)
+    # same seed, same result
+    r2 = tawe("sim", str(sc))
+    d2 = json.loads(r2.stdout)
+    assert d2["tremor_band_power_rad2"] == doc["tremor_band_power_rad2"]
+
+
+def test_bad_input_gives_a_message_not_a_traceback(tmp_path: Path) -> None:
+    sc = tmp_path / "typo.toml"
+    sc.write_text("[run]\nduraton_s = 3\n", encoding="utf-8")
+    r = tawe("sim", str(sc))
+    assert r.returncode == 2
+    assert "run.duraton_s: unknown key" in r.stderr
+    assert "Traceback" not in r.stderr
+    far = tmp_path / "far.toml"
+    far.write_text("[subject]\nd_a1_m = [0.0, 0.45, 0.0]\n", encoding="utf-8")
+    r = tawe("sim", str(far))
+    assert r.returncode == 2 and "cannot close the chain" in r.stderr and "rho_wfe" in r.stderr
+    assert "Traceback" not in r.stderr
+    ctl = tmp_path / "ctl.toml"
+    ctl.write_text('[controller]\nkind = "iorac"\n', encoding="utf-8")
+    r = tawe("sim", str(ctl))
+    assert r.returncode == 2 and "controller.kind" in r.stderr
+
+
+def test_unavailable_commands_exit_non_zero() -> None:
+    for args in (("serve", "--sim"), ("devices", "scan"), ("experiment", "nope"), ("bench", "nope")):
+        r = tawe(*args)
+        assert r.returncode == 2, args
+        assert r.stdout == ""
+        assert r.stderr.strip()
+
+
+def test_workspace_quick(tmp_path: Path) -> None:
+    out = tmp_path / "w.json"
+    r = tawe("experiment", "workspace", "--quick", "--json", str(out), "--out-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    cfgs = {(c["model"], tuple(c["offsets_m"])): c for c in doc["configs"]}
+    assert set(cfgs) == {(m, o) for m in ("frtw", "fwtr") for o in ((0.0, 0.0), (0.03, 0.01))}
+    for c in doc["configs"]:
+        assert set(c) >= {"model", "offsets_m", "fraction_ratio_above_0_5_in_envelope", "min_abs_eig1_in_envelope"}
+    assert cfgs[("frtw", (0.03, 0.01))]["fraction_ratio_above_0_5_in_envelope"] >= 0.95
+    assert cfgs[("fwtr", (0.03, 0.01))]["fraction_ratio_above_0_5_in_envelope"] >= 0.95
+    assert cfgs[("frtw", (0.0, 0.0))]["min_ratio_in_envelope"] < 0.25
+    for p in doc["plots"]:
+        assert Path(p).stat().st_size > 10_000
+
+
+def test_crosscheck_quick(tmp_path: Path) -> None:
+    r = tawe("experiment", "crosscheck", "--quick", "--out-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert max(doc["max_abs_diff_deg"].values()) < 0.05
+    assert max(doc["tracking_rms_deg_constrained"].values()) < 2.0

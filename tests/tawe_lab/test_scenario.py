@@ -1,0 +1,54 @@
+"""Scenario validation: clear, field-named errors; shipped examples valid; schema current."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tawe_engine.errors import ConfigError
+from tawe_lab.scenario import load_scenario, parse_scenario, scenario_json_schema
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "examples").glob("*.toml")), ids=lambda p: p.name)
+def test_examples_are_valid(path: Path) -> None:
+    sc = load_scenario(path)
+    assert sc.run.duration_s > sc.controller.exo_on_s
+
+
+def test_schema_in_docs_is_current() -> None:
+    on_disk = json.loads((ROOT / "docs" / "scenario.schema.json").read_text(encoding="utf-8"))
+    assert on_disk == json.loads(json.dumps(scenario_json_schema()))
+
+
+@pytest.mark.parametrize(
+    "data,needle",
+    [
+        ({"run": {"duraton_s": 5}}, "run.duraton_s: unknown key"),
+        ({"subjct": {}}, "subjct: unknown key"),
+        ({"subject": {"wrist_model": "ball"}}, "subject.wrist_model"),
+        ({"run": {"duration_s": -1}}, "run.duration_s"),
+        ({"run": {"plant_rate_hz": 1000, "control_rate_hz": 300}}, "integer multiple"),
+        ({"tremor": [{"dof": "wfe", "freq_hz": 5, "amplitude_nm": 9}]}, "tremor.0.amplitude_nm"),
+        ({"tremor": [{"dof": "pronation", "freq_hz": 5, "amplitude_nm": 0.1}]}, "tremor.0.dof"),
+        ({"voluntary": {"amplitude_rad": [1.6, 0.2]}}, "range of motion"),
+        ({"controller": {"exo_on_s": 30}, "run": {"duration_s": 10}}, "exo_on_s"),
+        ({"subject": {"hand_mass_kg": "heavy"}}, "subject.hand_mass_kg"),
+    ],
+)
+def test_bad_input_names_the_field(data: dict, needle: str) -> None:  # type: ignore[type-arg]
+    with pytest.raises(ConfigError) as err:
+        parse_scenario(data)
+    assert needle in str(err.value)
+
+
+def test_bad_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_scenario(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[run\nduration_s = 1", encoding="utf-8")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_scenario(bad)

@@ -45,7 +45,7 @@ def test_tawe_bodies_match_sheet() -> None:
 def test_arm4d_matches_sheet() -> None:
     a = _sheet()["arm4d"]
     p = Arm4DParams()
-    for k, name in enumerate(("link0", "link1", "link2", "link3", "link4")):
+    for name in ("link0", "link1", "link2", "link3", "link4"):
         np.testing.assert_allclose(getattr(p, name), a["geometry"][name], err_msg=name)
     np.testing.assert_allclose(p.com, [a["geometry"][f"COM{k}"] for k in range(1, 5)])
     bodies = {b["name"]: b for b in a["bodies"]}

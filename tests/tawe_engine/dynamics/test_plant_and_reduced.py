@@ -3,6 +3,8 @@ properties the text relies on: M SPD, Ṁ − 2C skew-symmetric, energy conserva
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -93,7 +95,7 @@ def test_damping_dissipates() -> None:
     for _ in range(10):
         plant.step(100)
         E.append(sum(plant.energy()))
-    assert all(b <= a + 1e-9 for a, b in zip(E, E[1:]))
+    assert all(b <= a + 1e-9 for a, b in itertools.pairwise(E))
 
 
 def test_user_pid_holds_the_hand_and_tracks() -> None:
@@ -129,5 +131,5 @@ def test_invalid_config_and_divergence_are_reported() -> None:
     plant = TawePlant(config=NO_PID)
     plant.reset([0.3, -0.1])
     plant.set_inputs(u_act=np.array([np.nan, 0.0]))
-    with pytest.raises(SimulationError, match="integration failed at t = 0.0000 s"):
+    with pytest.raises(SimulationError, match=r"integration failed at t = 0\.0000 s"):
         plant.step(10)

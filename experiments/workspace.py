@@ -102,7 +102,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
             pcm = _plot(ax, m, f"{model.upper()}  d_y = {off[0] * 100:.0f} cm, d_x = {off[1] * 100:.0f} cm")
         fig.colorbar(pcm, ax=axes, label="|z1| / |z2|  (eq. 2.48)")
         fig.suptitle(
-            f"Eigenvalue-norm ratio of J_u,exo ({name.replace('_', ' ')} geometry); solid: ratio 0.25, "
+            f"Eigenvalue-norm ratio of J_u,exo ({'Table 2.1' if name == 'table_2_1' else 'published prototype'} geometry); solid: ratio 0.25, "
             "dashed: |z1| = 0.25, red: circumduction envelope",
             fontsize=9,
         )

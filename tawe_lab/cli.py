@@ -31,9 +31,9 @@ PLANNED = {
 
 
 def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
-    from experiments import crosscheck, workspace
+    from experiments import crosscheck, plant_checks, workspace
 
-    return {"workspace": workspace.run, "crosscheck": crosscheck.run}
+    return {"workspace": workspace.run, "crosscheck": crosscheck.run, "plant-checks": plant_checks.run}
 
 
 def _clean(obj: Any) -> Any:

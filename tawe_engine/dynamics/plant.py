@@ -23,7 +23,7 @@ from typing import Any
 
 import numba as nb
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from tawe_engine.dynamics.multibody import constrained_accel, mass_bias_gravity
 from tawe_engine.errors import ConfigError, SimulationError
@@ -441,7 +441,7 @@ class TawePlant(MultibodyPlant):
         )
         self.closure = ChainClosure(tree)
 
-    def reset(self, rho: Array = (0.0, 0.0), rho_dot: Array = (0.0, 0.0), *, t: float = 0.0) -> None:  # type: ignore[assignment]
+    def reset(self, rho: ArrayLike = (0.0, 0.0), rho_dot: ArrayLike = (0.0, 0.0), *, t: float = 0.0) -> None:
         """Place the system at wrist state (ρ, ρ̇) with the chain closed exactly."""
         res = self.closure.solve(np.asarray(rho, float), np.asarray(rho_dot, float))
         self.x[:] = 0.0

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent
+from tawe_engine.dynamics.reduced import ControlTargetingModel
 from tawe_engine.signals import quasi_periodic
 from tawe_lab.machine import machine_info
 
@@ -22,6 +23,37 @@ def _pin_one_core() -> int | None:
         os.sched_setaffinity(0, {core})
         return core
     return None
+
+
+def _baseline_reduced_numpy(exc: Excitation, seconds: float) -> float:
+    """Real-time factor of the straightforward numpy path: the reduced model, closing the
+    chain at every RK4 stage (the cross-check's plant B), with the same user PID and tremor."""
+    model = ControlTargetingModel()
+    g = PlantConfig().user_pid
+    kp, ki, kd = (np.asarray(v) for v in (g.kp, g.ki, g.kd))
+    r0, rd0, _ = exc.reference(0.0)
+    x = np.concatenate([r0, rd0, np.zeros(2)])
+    dt = 1e-3
+
+    def f(t: float, x: np.ndarray) -> np.ndarray:
+        r, rd, _ = exc.reference(t)
+        tau = np.zeros(2)
+        for c in exc.tremor:
+            tau[c.dof] += c.amplitude_nm * np.sin(2 * np.pi * c.freq_hz * t + c.phase_rad)
+        u = -kp * (x[:2] - r) - ki * x[4:] - kd * (x[2:4] - rd) + tau
+        T = model.evaluate(x[:2], x[2:4])
+        return np.concatenate([x[2:4], T.accel(u, np.zeros(2)), x[:2] - r])
+
+    n = int(seconds / dt)
+    t0 = time.perf_counter()
+    for k in range(n):
+        t = k * dt
+        k1 = f(t, x)
+        k2 = f(t + dt / 2, x + dt / 2 * k1)
+        k3 = f(t + dt / 2, x + dt / 2 * k2)
+        k4 = f(t + dt, x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return (n * dt) / (time.perf_counter() - t0)
 
 
 def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
@@ -51,6 +83,7 @@ def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
             prog((k + 1) / 250.0, seconds)
     wall = time.perf_counter() - t0
     sim_s = n_cycles * 4 * pl.dt
+    base_rtf = _baseline_reduced_numpy(exc, 0.1 if quick else 0.5)
     return {
         "bench": "sim",
         "what": "constrained TAWE plant alone, RK4 1 kHz, user PID on, exoskeleton unpowered",
@@ -59,6 +92,9 @@ def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
         "realtime_factor": sim_s / wall,
         "us_per_plant_step": wall / (n_cycles * 4) * 1e6,
         "goal_realtime_factor": 20.0,
+        "baseline": "numpy control-targeting model (eq. 2.45) integrated directly, same RK4 and inputs",
+        "baseline_realtime_factor": base_rtf,
+        "speedup_vs_baseline": (sim_s / wall) / base_rtf,
         "pinned_core": core,
         "machine": machine_info(),
     }

@@ -127,6 +127,22 @@ class ControllerSection(_Strict):
     exo_on_s: NonNegFloat = 2.0
 
 
+class BaseExcitationSection(_Strict):
+    """[base_excitation]: translational forearm acceleration, a sum of sinusoids per world axis
+    a_j(t) = Σ_k amplitude_m_s2[j] / K · sin(2π f_k t) (m/s²); rotation of the forearm is not modelled."""
+
+    amplitude_m_s2: tuple[NonNegFloat, NonNegFloat, NonNegFloat] = (0.0, 0.0, 0.0)
+    freq_hz: list[Annotated[float, Field(gt=0.0, le=30.0)]] = Field(default_factory=lambda: [1.0])
+
+    @model_validator(mode="after")
+    def _check(self) -> BaseExcitationSection:
+        if not self.freq_hz:
+            raise ValueError("freq_hz needs at least one frequency")
+        if max(self.amplitude_m_s2) > 20.0:
+            raise ValueError("base accelerations above 20 m/s² are not a seated-subject experiment")
+        return self
+
+
 class NoiseSection(_Strict):
     """[noise]: sensor noise. ``true`` uses the default level, a number sets the standard
     deviation (encoder: rad; imu: gyro rad/s and accelerometer in m/s² scaled by 10)."""
@@ -145,6 +161,7 @@ class Scenario(_Strict):
     tremor: list[TremorSection] = Field(default_factory=list)
     controller: ControllerSection = ControllerSection()
     noise: NoiseSection = NoiseSection()
+    base_excitation: BaseExcitationSection = BaseExcitationSection()
 
     @model_validator(mode="after")
     def _exo_on(self) -> Scenario:

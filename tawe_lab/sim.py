@@ -88,7 +88,18 @@ def build_simulation(sc: Scenario) -> Simulation:
         )
         for c in sc.tremor
     )
-    exc = Excitation(ref_freq_hz=ref.freq_hz, ref_a=ref.a, ref_b=ref.b, ref_offset=np.asarray(v.offset_rad), tremor=tremor)
+    be = sc.base_excitation
+    k = len(be.freq_hz)
+    exc = Excitation(
+        ref_freq_hz=ref.freq_hz,
+        ref_a=ref.a,
+        ref_b=ref.b,
+        ref_offset=np.asarray(v.offset_rad),
+        tremor=tremor,
+        base_freq_hz=np.tile(np.asarray(be.freq_hz, dtype=float), (3, 1)),
+        base_a=np.repeat(np.asarray(be.amplitude_m_s2, dtype=float)[:, None] / k, k, axis=1),
+        base_b=np.zeros((3, k)),
+    )
     g = s.user_pid
     cfg = PlantConfig(rate_hz=sc.run.plant_rate_hz, user_pid=UserPIDGains(kp=g.kp, ki=g.ki, kd=g.kd))
     plant = TawePlant(p, wrist, config=cfg, excitation=exc)

@@ -135,6 +135,15 @@ class TreeData:
 
 
 @nb.njit(cache=True)
+def _quat_mul_into(a: Array, b: Array, out: Array) -> None:
+    """out <- a ⊗ b (Hamilton); out may not alias a or b."""
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+
+
+@nb.njit(cache=True)
 def tree_kinematics(
     parent: Array, kind: Array, axis: Array, qi: Array, offset: Array, R0: Array, q0: Array, t0: Array,
     wparams: Array, wq: Array,
@@ -200,11 +209,7 @@ def tree_kinematics(
             e = np.zeros(4)
             e[0] = ch
             e[1 + ax] = sh
-            w0, x0, y0, z0 = q0[i, 0], q0[i, 1], q0[i, 2], q0[i, 3]
-            ql[0] = w0 * e[0] - x0 * e[1] - y0 * e[2] - z0 * e[3]
-            ql[1] = w0 * e[1] + x0 * e[0] + y0 * e[3] - z0 * e[2]
-            ql[2] = w0 * e[2] - x0 * e[3] + y0 * e[0] + z0 * e[1]
-            ql[3] = w0 * e[3] + x0 * e[2] - y0 * e[1] + z0 * e[0]
+            _quat_mul_into(q0[i], e, ql)
         else:
             rho[0] = q[wq[0]]
             rho[1] = q[wq[1]]
@@ -235,11 +240,7 @@ def tree_kinematics(
                         s2 += R0[i, a, b] * wJd[b, j]
                     Jwl[a, wq[j]] += s1
                     Jtl[a, wq[j]] += s2
-            w0, x0, y0, z0 = q0[i, 0], q0[i, 1], q0[i, 2], q0[i, 3]
-            ql[0] = w0 * wqt[0] - x0 * wqt[1] - y0 * wqt[2] - z0 * wqt[3]
-            ql[1] = w0 * wqt[1] + x0 * wqt[0] + y0 * wqt[3] - z0 * wqt[2]
-            ql[2] = w0 * wqt[2] - x0 * wqt[3] + y0 * wqt[0] + z0 * wqt[1]
-            ql[3] = w0 * wqt[3] + x0 * wqt[2] - y0 * wqt[1] + z0 * wqt[0]
+            _quat_mul_into(q0[i], wqt, ql)
 
         pi = parent[i]
         if pi < 0:
@@ -279,16 +280,10 @@ def tree_kinematics(
                     acc += R[pi, a, h] * Rl[h, b]
                 R[i, a, b] = acc
             p[i, a] = p[pi, a] + r[a]
-        pw, px, py, pz = quat[pi, 0], quat[pi, 1], quat[pi, 2], quat[pi, 3]
-        nw = pw * ql[0] - px * ql[1] - py * ql[2] - pz * ql[3]
-        nx = pw * ql[1] + px * ql[0] + py * ql[3] - pz * ql[2]
-        ny = pw * ql[2] - px * ql[3] + py * ql[0] + pz * ql[1]
-        nz = pw * ql[3] + px * ql[2] - py * ql[1] + pz * ql[0]
-        nn = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        quat[i, 0] = nw * nn
-        quat[i, 1] = nx * nn
-        quat[i, 2] = ny * nn
-        quat[i, 3] = nz * nn
+        _quat_mul_into(quat[pi], ql, quat[i])
+        nn = 1.0 / np.sqrt(quat[i, 0] ** 2 + quat[i, 1] ** 2 + quat[i, 2] ** 2 + quat[i, 3] ** 2)
+        for a in range(4):
+            quat[i, a] *= nn
         # Jacobians: Jw_i = Jw_p + R_p Jw_l ; Jv_i = Jv_p − [r]× Jw_p + R_p Jt_l
         for b in range(nq):
             jx = Jw[pi, 0, b]

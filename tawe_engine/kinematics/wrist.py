@@ -287,6 +287,15 @@ def wrist_local(
     ad_ = rhod[0]
     cd_ = rhod[1]
     m = (2 * order + 1) ** 2 - 1
+    # FLC vector and derivatives (eq. 3.12-3.13), shared by rotation and translation
+    z = np.zeros(m)
+    za = np.zeros(m)
+    zc = np.zeros(m)
+    zaa = np.zeros(m)
+    zac = np.zeros(m)
+    zcc = np.zeros(m)
+    if kind == 4 and m > 0:
+        _flc_terms(order, a, c, z, za, zc, zaa, zac, zcc)
     # elementary rotation sequence: axes, angles, gradients (2,), biases ρ̇ᵀHρ̇
     n_el = 0
     axes = np.empty(4, dtype=np.int64)
@@ -318,13 +327,6 @@ def wrist_local(
         Kcc = -0.25 * cxi * Sa * Sc
         Kac = 0.25 * cxi * Ca * Cc
         if kind == 4 and m > 0:
-            z = np.empty(m)
-            za = np.empty(m)
-            zc = np.empty(m)
-            zaa = np.empty(m)
-            zac = np.empty(m)
-            zcc = np.empty(m)
-            _flc_terms(order, a, c, z, za, zc, zaa, zac, zcc)
             off = _P_HEAD
             for i in range(m):
                 cf = params[off + i]
@@ -478,13 +480,6 @@ def wrist_local(
             Jd[i, 0] = params[off_lin + 2 * i]
             Jd[i, 1] = params[off_lin + 2 * i + 1]
         if m > 0:
-            z = np.empty(m)
-            za = np.empty(m)
-            zc = np.empty(m)
-            zaa = np.empty(m)
-            zac = np.empty(m)
-            zcc = np.empty(m)
-            _flc_terms(order, a, c, z, za, zc, zaa, zac, zcc)
             for i in range(3):
                 for h in range(m):
                     D = params[off_flc + i * m + h]

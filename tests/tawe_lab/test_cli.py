@@ -111,3 +111,14 @@ def test_crosscheck_quick(tmp_path: Path) -> None:
     doc = json.loads(r.stdout)
     assert max(doc["max_abs_diff_deg"].values()) < 0.05
     assert max(doc["tracking_rms_deg_constrained"].values()) < 2.0
+
+
+def test_base_excitation_moves_the_wrist(tmp_path: Path) -> None:
+    base = "[run]\nduration_s = 3.0\n[voluntary]\namplitude_rad = [0.0, 0.0]\n[controller]\nexo_on_s = 0.5\n"
+    still = tmp_path / "still.toml"
+    still.write_text(base, encoding="utf-8")
+    shaken = tmp_path / "shaken.toml"
+    shaken.write_text(base + "[base_excitation]\namplitude_m_s2 = [0.0, 0.0, 5.0]\nfreq_hz = [6.0]\n", encoding="utf-8")
+    p_still = json.loads(tawe("sim", str(still)).stdout)["tremor_band_power_rad2"]["wfe"]
+    p_shaken = json.loads(tawe("sim", str(shaken)).stdout)["tremor_band_power_rad2"]["wfe"]
+    assert p_shaken > 100 * max(p_still, 1e-14)

@@ -58,7 +58,8 @@ def _baseline_reduced_numpy(exc: Excitation, seconds: float) -> float:
 
 def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Real-time factor of the constrained plant alone: 1 kHz RK4, user PID on, exoskeleton
-    unpowered, voluntary motion plus 3-6 Hz tremor, stepped 4 plant steps per 250 Hz cycle."""
+    unpowered, voluntary motion plus 4-5 Hz tremor, stepped 4 plant steps per 250 Hz cycle.
+    The median of three 20 s runs (one with ``quick``) is reported."""
     core = _pin_one_core()
     seconds = 5.0 if quick else 20.0
     rng = np.random.default_rng(0)
@@ -74,27 +75,35 @@ def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     r0, rd0, _ = exc.reference(0.0)
     pl.reset(r0, rd0)
     pl.step(4)  # compile / load the kernels outside the timed region
+    repeats = 1 if quick else 3
     n_cycles = int(seconds * 250)
     prog = progress or (lambda d, t: None)
-    t0 = time.perf_counter()
-    for k in range(n_cycles):
-        pl.step(4)
-        if (k + 1) % 250 == 0:
-            prog((k + 1) / 250.0, seconds)
-    wall = time.perf_counter() - t0
+    rtfs = []
+    for rep in range(repeats):
+        pl.reset(r0, rd0)
+        t0 = time.perf_counter()
+        for k in range(n_cycles):
+            pl.step(4)
+            if (k + 1) % 250 == 0:
+                prog(rep * seconds + (k + 1) / 250.0, repeats * seconds)
+        rtfs.append(n_cycles * 4 * pl.dt / (time.perf_counter() - t0))
+    rtf = float(np.median(rtfs))
     sim_s = n_cycles * 4 * pl.dt
+    wall = sim_s / rtf
     base_rtf = _baseline_reduced_numpy(exc, 0.1 if quick else 0.5)
     return {
         "bench": "sim",
         "what": "constrained TAWE plant alone, RK4 1 kHz, user PID on, exoskeleton unpowered",
         "sim_seconds": sim_s,
         "wall_seconds": wall,
-        "realtime_factor": sim_s / wall,
+        "repeats": repeats,
+        "realtime_factor": rtf,
+        "realtime_factor_runs": rtfs,
         "us_per_plant_step": wall / (n_cycles * 4) * 1e6,
         "goal_realtime_factor": 20.0,
         "baseline": "numpy control-targeting model (eq. 2.45) integrated directly, same RK4 and inputs",
         "baseline_realtime_factor": base_rtf,
-        "speedup_vs_baseline": (sim_s / wall) / base_rtf,
+        "speedup_vs_baseline": rtf / base_rtf,
         "pinned_core": core,
         "machine": machine_info(),
     }

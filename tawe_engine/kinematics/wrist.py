@@ -288,13 +288,14 @@ def wrist_local(
     cd_ = rhod[1]
     m = (2 * order + 1) ** 2 - 1
     # FLC vector and derivatives (eq. 3.12-3.13), shared by rotation and translation
-    z = np.zeros(m)
-    za = np.zeros(m)
-    zc = np.zeros(m)
-    zaa = np.zeros(m)
-    zac = np.zeros(m)
-    zcc = np.zeros(m)
-    if kind == 4 and m > 0:
+    mz = m if kind == 4 else 0
+    z = np.zeros(mz)
+    za = np.zeros(mz)
+    zc = np.zeros(mz)
+    zaa = np.zeros(mz)
+    zac = np.zeros(mz)
+    zcc = np.zeros(mz)
+    if mz > 0:
         _flc_terms(order, a, c, z, za, zc, zaa, zac, zcc)
     # elementary rotation sequence: axes, angles, gradients (2,), biases ρ̇ᵀHρ̇
     n_el = 0

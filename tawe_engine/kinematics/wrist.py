@@ -36,6 +36,7 @@ __all__ = [
     "WristLocal",
     "WristModel",
     "constraint_c_xi",
+    "ellipsoid_d",
     "ellipsoid_d_closed_form",
     "ellipsoid_d_numeric",
     "flc_size",
@@ -500,6 +501,15 @@ def flc_vector(rho: Array, order: int = 2) -> Array:
     out = [np.empty(m) for _ in range(6)]
     _flc_terms(order, float(rho[0]), float(rho[1]), *out)
     return out[0]
+
+
+def ellipsoid_d(R: Array, radii_m: tuple[float, float, float]) -> Array:
+    """d_wrist of the ellipsoidal joint (eq. 3.7-3.9), not rest-subtracted: d = P e_y / √P_yy
+    with P = Ω C² Ωᵀ. R: (3, 3) or (n, 3, 3) -> (3,) or (n, 3)."""
+    C2 = np.asarray(radii_m, dtype=float) ** 2
+    Rm = np.asarray(R, dtype=float)
+    a = np.einsum("...ij,j,...j->...i", Rm, C2, Rm[..., 1, :])  # P e_y = Ω C² (Ωᵀ e_y)
+    return np.asarray(a / np.sqrt(a[..., 1:2]), dtype=np.float64)
 
 
 def ellipsoid_d_closed_form(R: Array, radii_m: tuple[float, float, float]) -> Array:

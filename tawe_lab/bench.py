@@ -110,3 +110,134 @@ def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
 
 
 BENCHES: dict[str, Callable[..., dict[str, Any]]] = {"sim": bench_sim}
+
+
+def _wki_data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy FRTW motion for timing (vectorized synthesis, reference model of eq. 3.34-3.36)."""
+    from experiments.wki_data import D_A1, D_A2, XI_A1, make_motion
+    from tawe_engine import geometry as geo
+
+    rng = np.random.default_rng(seed)
+    rho = make_motion(rng, min(n, 30000))
+    reps = int(np.ceil(n / rho.shape[0]))
+    rho = np.tile(rho, (reps, 1))[:n]
+    a, c = rho[:, 0], rho[:, 1]
+    qz = np.stack([np.cos(c / 2), 0 * c, 0 * c, np.sin(c / 2)], 1)
+    qx = np.stack([np.cos(a / 2), np.sin(a / 2), 0 * a, 0 * a], 1)
+    qw = geo.quat_mul(qz, qx)
+    xi = geo.quat_mul(np.broadcast_to(XI_A1, qw.shape), qw)
+    Ra1 = geo.quat_to_matrix(XI_A1)
+    Rw = np.stack([geo.rot_z(ci) @ geo.rot_x(ai) for ai, ci in zip(a[:30000], c[:30000])])
+    Rw = np.tile(Rw, (reps, 1, 1))[:n]
+    d = D_A1 + (Ra1 @ (Rw @ D_A2).T).T
+    xi = xi + rng.normal(0.0, 1e-3, xi.shape)
+    xi /= np.linalg.norm(xi, axis=1, keepdims=True)
+    d = d + rng.normal(0.0, 2e-4, d.shape)
+    return xi, d
+
+
+def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """Steps/s of the WKI (full model, SP-EKF) against a straightforward filterpy EKF with
+    finite-difference Jacobians, in the same run; and the covariance after many steps."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from tawe_engine.estimation.wki import WKIConfig, WKIReference, WristKinematicsIdentifier
+    from tawe_engine.estimation.wki_model import wki_observe, wki_predict_kappa
+
+    core = _pin_one_core()
+    prog = progress or (lambda d, t: None)
+    n_long = 20000 if quick else 1_000_000
+    xi, d = _wki_data(n_long, 0)
+    cfg = WKIConfig(secondary_release_steps=2000)
+    fast = WristKinematicsIdentifier(cfg)
+    for k in range(200):
+        fast.step(xi[k], d[k])
+    n_timed = 5000 if quick else 30000
+    t0 = time.perf_counter()
+    for k in range(200, 200 + n_timed):
+        fast.step(xi[k], d[k])
+    fast_rate = n_timed / (time.perf_counter() - t0)
+    prog(1, 4)
+    # the plain dense form with exact Jacobians (filterpy update)
+    ref = WKIReference(cfg)
+    n_ref = 200 if quick else 1000
+    t0 = time.perf_counter()
+    for k in range(n_ref):
+        ref.step(xi[k], d[k])
+    ref_rate = n_ref / (time.perf_counter() - t0)
+    prog(2, 4)
+    # baseline: filterpy EKF, the same model but finite-difference Jacobians of f and h
+    L = cfg.layout
+    ekf = ExtendedKalmanFilter(dim_x=L.n, dim_z=cfg.n_obs)
+    x0, P0 = cfg.initial_state()
+    ekf.x, ekf.P, ekf.R = x0.reshape(-1, 1), P0, np.diag(cfg.r_diag())
+    lay, sp = L.ints(), cfg.sparse_weights()
+
+    def f(x: np.ndarray, q: np.ndarray) -> np.ndarray:
+        out = x.copy()
+        kap = np.empty(3)
+        wki_predict_kappa(x[0:4], q, kap, np.empty((3, 4)), np.empty((3, 4)))
+        out[L.i_kappa : L.i_kappa + 3] = kap
+        out[L.i_int : L.i_int + 3] = x[L.i_int : L.i_int + 3] + cfg.c_int * kap
+        return out
+
+    def hfun(x: np.ndarray, dd: np.ndarray) -> np.ndarray:
+        h = np.zeros(cfg.n_obs)
+        wki_observe(np.ascontiguousarray(x), dd, lay, *sp, cfg.c_sp, cfg.c_sp0, cfg.sparsity, h, np.zeros((cfg.n_obs, L.n)))
+        return h
+
+    def fd_jac(fun: Any, x: np.ndarray, m: int) -> np.ndarray:
+        J = np.zeros((m, x.size))
+        for i in range(x.size):
+            e = np.zeros(x.size)
+            e[i] = 1e-7
+            J[:, i] = (fun(x + e) - fun(x - e)) / 2e-7
+        return J
+
+    Qd = np.diag(cfg.q_params())
+    n_base = 20 if quick else 100
+    t0 = time.perf_counter()
+    for k in range(n_base):
+        x = ekf.x[:, 0]
+        qk = xi[k].copy()
+        F = fd_jac(lambda z, qk=qk: f(z, qk), x, L.n)
+        Fw = fd_jac(lambda qq, x=x: f(x, qq), qk, L.n)
+        ekf.x = f(x, xi[k]).reshape(-1, 1)
+        ekf.P = F @ ekf.P @ F.T + cfg.q_input * Fw @ Fw.T + Qd
+        dk = d[k]
+        ekf.update(
+            np.zeros((cfg.n_obs, 1)),
+            lambda z, dk=dk: fd_jac(lambda zz: hfun(zz, dk), z[:, 0], cfg.n_obs),
+            lambda z, dk=dk: hfun(z[:, 0], dk).reshape(-1, 1),
+        )
+    base_rate = n_base / (time.perf_counter() - t0)
+    prog(3, 4)
+    # long run: the covariance stays symmetric positive definite
+    long = WristKinematicsIdentifier(cfg)
+    for k in range(n_long):
+        long.step(xi[k], d[k])
+        if (k + 1) % 50000 == 0:
+            prog(3 + (k + 1) / n_long, 4)
+    eig = np.linalg.eigvalsh(long.P)
+    return {
+        "bench": "wki",
+        "what": "WKI full model (FLC order 2, 119 states), SP-EKF, one step = predict + 9 pseudo-observations",
+        "n_states": L.n,
+        "steps_per_s": fast_rate,
+        "us_per_step": 1e6 / fast_rate,
+        "reference_dense_filterpy_steps_per_s": ref_rate,
+        "baseline": "filterpy ExtendedKalmanFilter with central-difference Jacobians of f and h",
+        "baseline_steps_per_s": base_rate,
+        "ratio_vs_baseline": fast_rate / base_rate,
+        "goal_steps_per_s": 3000.0,
+        "long_run_steps": n_long,
+        "long_run_rejected_steps": long.rejected,
+        "long_run_covariance_spd": bool(long.covariance_is_spd()),
+        "long_run_min_eig_P": float(eig.min()),
+        "long_run_max_eig_P": float(eig.max()),
+        "pinned_core": core,
+        "machine": machine_info(),
+    }
+
+
+BENCHES["wki"] = bench_wki

@@ -31,9 +31,16 @@ PLANNED = {
 
 
 def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
-    from experiments import crosscheck, plant_checks, workspace
+    from experiments import crosscheck, plant_checks, wki_studies, workspace
 
-    return {"workspace": workspace.run, "crosscheck": crosscheck.run, "plant-checks": plant_checks.run}
+    return {
+        "workspace": workspace.run,
+        "crosscheck": crosscheck.run,
+        "plant-checks": plant_checks.run,
+        "wki-classify": wki_studies.run_classify,
+        "wki-full": wki_studies.run_full,
+        "wki-wkmt": wki_studies.run_wkmt,
+    }
 
 
 def _clean(obj: Any) -> Any:

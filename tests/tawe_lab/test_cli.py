@@ -122,3 +122,17 @@ def test_base_excitation_moves_the_wrist(tmp_path: Path) -> None:
     p_still = json.loads(tawe("sim", str(still)).stdout)["tremor_band_power_rad2"]["wfe"]
     p_shaken = json.loads(tawe("sim", str(shaken)).stdout)["tremor_band_power_rad2"]["wfe"]
     assert p_shaken > 100 * max(p_still, 1e-14)
+
+
+def test_wki_experiments_quick(tmp_path: Path) -> None:
+    r = tawe("experiment", "wki-classify", "--quick", "--out-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert set(doc["c_xi"]) == {"frtw", "fwtr", "wrwr"}
+    for m in ("frtw", "fwtr", "wrwr"):
+        assert set(doc[f"errors_{m}"]) == {"err_xi_a1", "err_d_a1_m", "err_d_a2_m"}
+        assert doc[f"errors_{m}"]["err_d_a1_m"] < 1e-3  # translation identified within 1 mm
+    r = tawe("experiment", "wki-wkmt", "--quick", "--out-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["rate_hz"] == 200.0 and doc["max_err_mm_after_warmup"] < 10.0

@@ -87,3 +87,59 @@ def band_power(x: Array, fs: float, band: tuple[float, float] = TREMOR_BAND_HZ) 
     freqs = np.fft.rfftfreq(n, 1.0 / fs)
     sel = (freqs >= band[0]) & (freqs <= band[1])
     return float(np.sum(psd[sel]) * (fs / n))
+
+
+def synth_tremor_signal(
+    rng: np.random.Generator,
+    *,
+    duration_s: float = 30.0,
+    fs: float = 100.0,
+    vol_band_hz: tuple[float, float] = (0.1, 0.2),
+    tremor_band_hz: tuple[float, float] = (3.0, 6.0),
+    n_vol: int = 5,
+    n_tremor: int = 5,
+    tremor_ratio: float = 0.4,
+    jumps: int = 0,
+    noise_std: float = 0.0,
+    amplitude: float = 0.5,
+) -> tuple[Array, Array, Array]:
+    """Synthesized tremor movement (sec. 5.1): voluntary harmonics in ``vol_band_hz`` plus tremor
+    harmonics in ``tremor_band_hz`` (random frequencies, amplitudes and phases; the tremor's
+    peak is ``tremor_ratio`` of the voluntary peak), optional discrete jumps and white noise, the
+    sum normalized so that its largest excursion equals ``amplitude``.
+
+    Returns (μ, voluntary, tremor), each (n,).
+    """
+    n = round(duration_s * fs)
+    t = np.arange(n) / fs
+    fv = rng.uniform(*vol_band_hz, n_vol)
+    ft = rng.uniform(*tremor_band_hz, n_tremor)
+    vol = quasi_periodic(rng, [list(fv)], [1.0])(t)[0]
+    tre = quasi_periodic(rng, [list(ft)], [tremor_ratio])(t)[0]
+    if jumps:
+        for tj in rng.uniform(0.2 * duration_s, 0.9 * duration_s, jumps):
+            vol = vol + rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 0.6) * (t >= tj)
+    mu = vol + tre
+    if noise_std > 0.0:
+        mu = mu + rng.normal(0.0, noise_std, n)
+    scale = amplitude / np.max(np.abs(mu))
+    return mu * scale, vol * scale, tre * scale
+
+
+def vme_metrics(
+    est: Array, ref: Array, fs: float, *, start_s: float = 5.0, window_s: float = 20.0, max_lag_s: float = 0.5
+) -> dict[str, float]:
+    """Scores of sec. 5.3 against the zero-phase reference over [start_s, start_s + window_s]:
+    ∫e² dt, ∫ė² dt (ė by first differences) and the delay (s) maximizing the cross-correlation
+    of the estimate with the reference (positive: the estimate lags)."""
+    i0 = round(start_s * fs)
+    i1 = min(est.size, i0 + round(window_s * fs))
+    e = est[i0:i1] - ref[i0:i1]
+    ie2 = float(np.sum(e**2) / fs)
+    ide2 = float(np.sum((np.diff(e) * fs) ** 2) / fs)
+    L = round(max_lag_s * fs)
+    lags = np.arange(-min(L, i0), min(L, est.size - i1) + 1)
+    seg = ref[i0:i1]
+    # Pearson correlation of the reference window with the estimate shifted by each lag
+    xc = np.array([np.corrcoef(est[i0 + k : i1 + k], seg)[0, 1] for k in lags])
+    return {"ie2": ie2, "ide2": ide2, "delay_s": float(lags[int(np.argmax(xc))] / fs)}

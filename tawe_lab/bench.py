@@ -241,3 +241,81 @@ def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
 
 
 BENCHES["wki"] = bench_wki
+
+
+def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """Per-sample cost of the voluntary-movement estimators at 100 Hz on one channel, after
+    warm-up: SVR-VME (m_vol = 200, recursive), the same with a direct solve per training update,
+    KF-BMFLC (3-13 Hz at 0.1 Hz: 204 states) and the IIR."""
+    from tawe_engine.estimation.lowpass import LowPassConfig
+    from tawe_engine.estimation.svr_vme import SVRVME
+    from tawe_engine.estimation.vme import DEFAULT_SVR, IIRVME, KFBMFLC, BMFLCConfig
+    from tawe_engine.signals import synth_tremor_signal
+
+    core = _pin_one_core()
+    prog = progress or (lambda d, t: None)
+    mu, _, _ = synth_tremor_signal(np.random.default_rng(0), duration_s=30.0)
+    n_warm = 800
+    n = 500 if quick else 2000
+
+    def per_sample_us(step: Any, samples: np.ndarray) -> float:
+        t0 = time.perf_counter()
+        for m in samples:
+            step(m)
+        return (time.perf_counter() - t0) / samples.size * 1e6
+
+    svr = SVRVME(DEFAULT_SVR)
+    for m in mu[:n_warm]:
+        svr.step(m)
+    svr_us = per_sample_us(svr.step, mu[n_warm : n_warm + n])
+    prog(1, 4)
+
+    class _Direct(SVRVME):
+        """Reference form: solve the bordered system directly at every training update."""
+
+        def _refresh_all(self) -> None:
+            for ch in self._ch:
+                if ch.active.any():
+                    th, b = self.direct_solution()
+                    ch.theta[:] = 0.0
+                    ch.theta[ch.active] = th
+                    ch.b = b
+
+        def step(self, m: Any) -> Any:  # type: ignore[override]
+            out = super().step(m)
+            if (self.k - 1) % self.config.update_every == 0:
+                self._refresh_all()
+            return out
+
+    direct = _Direct(DEFAULT_SVR)
+    for m in mu[:n_warm]:
+        direct.step(m)
+    n_d = 50 if quick else 200
+    direct_us = per_sample_us(direct.step, mu[n_warm : n_warm + n_d])
+    prog(2, 4)
+    bm = KFBMFLC(BMFLCConfig())
+    for m in mu[:n_warm]:
+        bm.step(m)
+    bm_us = per_sample_us(bm.step, mu[n_warm : n_warm + n])
+    iir = IIRVME(LowPassConfig().fs)
+    iir_us = per_sample_us(iir.step, mu[n_warm : n_warm + n])
+    prog(4, 4)
+    return {
+        "bench": "vme",
+        "what": "µs per sample at 100 Hz, one channel; SVR trains every 2nd sample",
+        "svr_step_us": svr_us,
+        "svr_direct_step_us": direct_us,
+        "svr_speedup_vs_direct": direct_us / svr_us,
+        "svr_m_vol": DEFAULT_SVR.m_vol,
+        "svr_condition_number": svr.condition_number(),
+        "bmflc_step_us": bm_us,
+        "bmflc_states": bm.n_states,
+        "iir_step_us": iir_us,
+        "goal_svr_step_us": 100.0,
+        "goal_speedup": 20.0,
+        "pinned_core": core,
+        "machine": machine_info(),
+    }
+
+
+BENCHES["vme"] = bench_vme

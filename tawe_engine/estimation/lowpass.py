@@ -1,0 +1,80 @@
+"""Low-pass filtering of the voluntary movement (sec. 5.1.1, eq. 5.2).
+
+* :class:`CausalLowPass` — a streaming Butterworth IIR (3rd order, 1.5 Hz by default), one state
+  per channel, transposed direct form II, no allocation per sample;
+* :func:`zero_phase_lowpass` — the forward-backward (zero-phase) filter of a whole record, the
+  non-causal reference lpf₀ used for scoring (eq. 5.7).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import butter, filtfilt, lfilter_zi
+
+from tawe_engine.errors import ConfigError
+
+__all__ = ["CausalLowPass", "LowPassConfig", "zero_phase_lowpass"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LowPassConfig:
+    """order and cutoff_hz of the Butterworth design; fs the sampling rate (Hz)."""
+
+    fs: float = 100.0
+    cutoff_hz: float = 1.5
+    order: int = 3
+
+    def __post_init__(self) -> None:
+        if not (self.fs > 0 and 0 < self.cutoff_hz < self.fs / 2):
+            raise ConfigError("cutoff must lie in (0, fs/2)", field="lowpass.cutoff_hz")
+        if not 1 <= self.order <= 8:
+            raise ConfigError("order must be 1..8", field="lowpass.order")
+
+    def coefficients(self) -> tuple[Array, Array]:
+        b, a = butter(self.order, self.cutoff_hz / (self.fs / 2.0))
+        return np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
+
+
+class CausalLowPass:
+    """Streaming IIR low-pass over n_channels; the first sample initializes the steady state."""
+
+    def __init__(self, config: LowPassConfig | None = None, n_channels: int = 1) -> None:
+        self.config = config or LowPassConfig()
+        self.b, self.a = self.config.coefficients()
+        self._zi_unit = np.asarray(lfilter_zi(self.b, self.a), dtype=np.float64)
+        self.n_channels = n_channels
+        self.z = np.zeros((n_channels, self.config.order))
+        self._started = False
+        self._out = np.zeros(n_channels)
+
+    def reset(self) -> None:
+        self._started = False
+        self.z[:] = 0.0
+
+    def step(self, x: Array | float) -> Array:
+        """Filter one sample per channel; returns a view of the (n_channels,) output."""
+        xv = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        if not self._started:
+            self.z[:] = xv[:, None] * self._zi_unit[None, :]
+            self._started = True
+        b, a, z, out = self.b, self.a, self.z, self._out
+        n = self.config.order
+        for c in range(self.n_channels):
+            y = b[0] * xv[c] + z[c, 0]
+            for i in range(n - 1):
+                z[c, i] = b[i + 1] * xv[c] + z[c, i + 1] - a[i + 1] * y
+            z[c, n - 1] = b[n] * xv[c] - a[n] * y
+            out[c] = y
+        return out
+
+
+def zero_phase_lowpass(x: Array, config: LowPassConfig | None = None) -> Array:
+    """Forward-backward Butterworth filtering of a record x (n,) or (n, channels) (lpf₀, eq. 5.7)."""
+    cfg = config or LowPassConfig()
+    b, a = cfg.coefficients()
+    return np.asarray(filtfilt(b, a, np.asarray(x, dtype=np.float64), axis=0), dtype=np.float64)

@@ -31,7 +31,7 @@ PLANNED = {
 
 
 def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
-    from experiments import crosscheck, plant_checks, wki_studies, workspace
+    from experiments import crosscheck, plant_checks, vme_studies, wki_studies, workspace
 
     return {
         "workspace": workspace.run,
@@ -40,6 +40,12 @@ def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
         "wki-classify": wki_studies.run_classify,
         "wki-full": wki_studies.run_full,
         "wki-wkmt": wki_studies.run_wkmt,
+        "vme-synth": vme_studies.run_synth,
+        "vme-horizon": vme_studies.run_horizon,
+        "vme-noise": vme_studies.run_noise,
+        "vme-transient": vme_studies.run_transient,
+        "vme-offband": vme_studies.run_offband,
+        "vme-tune": vme_studies.run_tune,
     }
 
 

@@ -3,9 +3,10 @@
     vme = make_vme("default", fs=250.0, n_channels=2)   # also "svr", "bmflc", "iir"
     s = vme.step(mu)
 
-``"iir"`` is the causal 3rd-order 1.5 Hz Butterworth, ``"bmflc"`` KF-BMFLC (eq. 5.4),
-``"svr"`` SVR-VME with the text's parameters (sec. 5.3), ``"default"`` the configuration the
-engine uses (see docs/vme.md for how it was chosen). Window lengths given in samples at 100 Hz
+``"iir"`` is the causal 3rd-order 1.5 Hz Butterworth, ``"bmflc"`` KF-BMFLC (eq. 5.4) and
+``"svr"`` SVR-VME (eq. 5.5-5.26), both with the parameters tuned by ``tawe experiment vme-tune``;
+``"default"`` is the one the engine uses (see docs/vme.md for how it was chosen). The text's
+own values remain available as ``SVRVMEConfig()``. Window lengths given in samples at 100 Hz
 are rescaled to the requested rate so that they span the same time.
 """
 
@@ -22,13 +23,25 @@ from tawe_engine.estimation.bmflc import KFBMFLC, BMFLCConfig
 from tawe_engine.estimation.lowpass import CausalLowPass, LowPassConfig
 from tawe_engine.estimation.svr_vme import SVRVME, SVRVMEConfig
 
-__all__ = ["DEFAULT_SVR", "IIRVME", "KFBMFLC", "SVRVME", "BMFLCConfig", "SVRVMEConfig", "VoluntaryEstimator", "make_vme"]
+__all__ = [
+    "DEFAULT_BMFLC",
+    "DEFAULT_SVR",
+    "IIRVME",
+    "KFBMFLC",
+    "SVRVME",
+    "BMFLCConfig",
+    "SVRVMEConfig",
+    "VoluntaryEstimator",
+    "make_vme",
+]
 
 Array = NDArray[np.float64]
 
-# Until the vme-tune study sets it, the default SVR-VME uses DESIGN.md §5's starting point for
-# amplitude-0.5 signals (c_Q = 1e-4, c_K = 2); the text's own c_Q = 1e3, c_K = 0.1 over-regularize.
-DEFAULT_SVR = SVRVMEConfig(c_q=1e-4, c_k=2.0)
+# Tuned by `tawe experiment vme-tune` on 10 training signals disjoint from the 49 evaluation
+# trials (docs/vme.md); both at 100 Hz, rescaled in time by make_vme for other rates. The text's
+# own SVR values (c_Q = 1e3, c_K = 0.1, m_future = 10) over-regularize and under-predict.
+DEFAULT_SVR = SVRVMEConfig(c_q=1e-5, c_k=64.0, m_lag=50, m_future=20)
+DEFAULT_BMFLC = BMFLCConfig(q_p=1e-4, q_sdot=0.1)
 
 
 class VoluntaryEstimator(Protocol):
@@ -72,9 +85,9 @@ def make_vme(kind: str = "default", *, fs: float = 100.0, n_channels: int = 1) -
     if kind == "iir":
         return IIRVME(fs, n_channels)
     if kind == "bmflc":
-        return KFBMFLC(BMFLCConfig(fs=fs), n_channels)
+        return KFBMFLC(replace(DEFAULT_BMFLC, fs=fs), n_channels)
     if kind == "svr":
-        return SVRVME(_rescale(SVRVMEConfig(), fs), n_channels)
+        return SVRVME(_rescale(DEFAULT_SVR, fs), n_channels)
     if kind == "default":
         return SVRVME(_rescale(DEFAULT_SVR, fs), n_channels)
     raise ConfigError(f"unknown estimator {kind!r}; use default, svr, bmflc or iir", field="vme.kind")

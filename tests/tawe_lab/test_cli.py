@@ -136,3 +136,16 @@ def test_wki_experiments_quick(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["rate_hz"] == 200.0 and doc["max_err_mm_after_warmup"] < 10.0
+
+
+def test_vme_synth_quick(tmp_path: Path) -> None:
+    r = tawe("experiment", "vme-synth", "--quick", "--out-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    for key in ("median_ie2", "median_ide2", "median_delay_ms"):
+        assert set(doc[key]) == {"raw", "iir", "bmflc", "svr"}
+    assert isinstance(doc["svr_wins_vs_bmflc"], int)
+    # the shipped estimators beat the causal low-pass on both error and delay
+    for k in ("bmflc", "svr"):
+        assert doc["median_ie2"][k] < 0.5 * doc["median_ie2"]["iir"]
+        assert doc["median_delay_ms"][k] <= 20.0 < doc["median_delay_ms"]["iir"]

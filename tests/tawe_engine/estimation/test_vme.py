@@ -47,7 +47,7 @@ def _predictions(v: SVRVME, th: np.ndarray, b: float) -> float:
     return float(np.exp(-np.sum((F - x) ** 2, axis=1) / cfg.c_k**2) @ th + b)
 
 
-@pytest.mark.parametrize("c_q,c_k,check_theta", [(1e-4, 2.0, False), (1e-2, 1.0, True), (1e3, 0.1, True)])
+@pytest.mark.parametrize("c_q,c_k,check_theta", [(1e-5, 64.0, False), (1e-4, 2.0, False), (1e-2, 1.0, True), (1e3, 0.1, True)])
 def test_recursive_inverse_equals_direct_solve(c_q: float, c_k: float, check_theta: bool) -> None:
     """The estimate equals the direct solve to 1e-8 (relative) over partly filled, full and
     sliding windows. With c_Q = 1e-4 the kernel system has cond ≈ 1e6, so its dual coefficients θ
@@ -137,3 +137,24 @@ def test_bad_config_and_shape() -> None:
         BMFLCConfig(band_lo_hz=10.0, band_hi_hz=5.0)
     with pytest.raises(ConfigError, match=r"vme\.step"):
         make_vme("svr", n_channels=2).step(1.0)
+
+
+@pytest.mark.parametrize("kind", ["default", "svr", "bmflc"])
+def test_engine_rate_two_channels(kind: str) -> None:
+    """make_vme rescales windows to 250 Hz: the same signal at 250 Hz is estimated as well."""
+    fs = 250.0
+    rng = np.random.default_rng(9)
+    mu, _, _ = synth_tremor_signal(rng, fs=fs)
+    mu2 = np.stack([mu, 0.5 * mu[::-1]], axis=1)
+    v = make_vme(kind, fs=fs, n_channels=2)
+    est = np.array([v.step(x) for x in mu2])
+    assert est.shape == mu2.shape
+    cfg = LowPassConfig(fs=fs)
+    iir = make_vme("iir", fs=fs, n_channels=2)
+    est_iir = np.array([iir.step(x) for x in mu2])
+    for c in range(2):
+        ref = zero_phase_lowpass(mu2[:, c], cfg)
+        m = vme_metrics(est[:, c], ref, fs)
+        m_iir = vme_metrics(est_iir[:, c], ref, fs)
+        assert m["ie2"] < 0.5 * m_iir["ie2"]
+        assert m["delay_s"] < 0.5 * m_iir["delay_s"]

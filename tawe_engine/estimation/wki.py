@@ -328,12 +328,17 @@ class _Schedule:
     """Staged identification (our addition, docs/wki.md): the secondary parameters (c_FLC,
     D_lin, D_FLC) start frozen at zero — zero covariance and process noise — so the filter first
     identifies the primary parameters exactly like the simplified model; at
-    ``secondary_release_steps`` they are released with their P_xx,0 and Q_WKI,p."""
+    ``secondary_release_steps`` they are released with their P_xx,0 and Q_WKI,p, and the primary
+    parameters' covariance is reset to its P_xx,0 (decorrelated), because it collapsed on a model
+    that could not represent the data and would otherwise lock the primaries in."""
 
     def __init__(self, config: WKIConfig) -> None:
         self.idx = config.secondary_indices()
+        L = config.layout
+        self.primary = np.r_[0:5, L.i_da1 : L.i_da1 + 6]
         _, P0 = config.initial_state()
         self.p0 = np.diag(P0)[self.idx].copy()
+        self.p0_primary = np.diag(P0)[self.primary].copy()
         self.q = config.q_params()[self.idx].copy()
         self.release = config.secondary_release_steps if self.idx.size else 0
         self.frozen = False
@@ -349,6 +354,9 @@ class _Schedule:
         if self.frozen and steps_done >= self.release:
             P[self.idx, self.idx] = self.p0
             qp[self.idx] = self.q
+            P[self.primary, :] = 0.0
+            P[:, self.primary] = 0.0
+            P[self.primary, self.primary] = self.p0_primary
             self.frozen = False
 
 

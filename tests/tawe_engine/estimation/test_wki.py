@@ -80,7 +80,7 @@ def test_prediction_jacobians_are_exact() -> None:
     [
         (SIMPLE, 300),
         (WKIConfig(sparsity=True, secondary_release_steps=0), 60),
-        (WKIConfig(sparsity=False, secondary_release_steps=150), 300),
+        (WKIConfig(sparsity=False, secondary_release_steps=120), 200),
     ],
     ids=["simplified", "full-sp", "full-staged"],
 )

@@ -60,6 +60,23 @@ def _score(make: Factory | None, sigs: list[tuple[Array, Array]]) -> list[dict[s
     return [vme_metrics(_run(make, mu), ref, FS) for mu, ref in sigs]
 
 
+def _trace_plot(
+    mu: Array, ref: Array, curves: dict[str, Factory], path: Path, *, xlim: tuple[float, float] | None, mu_label: str
+) -> str:
+    """μ, the zero-phase reference and each estimator's output over one signal."""
+    t = np.arange(mu.size) / FS
+    fig, ax = plt.subplots(figsize=(11, 4))
+    ax.plot(t, mu, color="0.8", label=mu_label)
+    ax.plot(t, ref, "k", lw=2, label="zero-phase low-pass (reference)")
+    for name, make in curves.items():
+        ax.plot(t, _run(make, mu), label=name)
+    if xlim:
+        ax.set_xlim(*xlim)
+    ax.set_xlabel("t (s)")
+    ax.legend(fontsize=8, ncol=3)
+    return save(fig, path)
+
+
 def _medians(rows: list[dict[str, float]]) -> dict[str, float]:
     return {
         "ie2": float(np.median([r["ie2"] for r in rows])),
@@ -94,17 +111,7 @@ def run_synth(out_dir: Path, *, quick: bool = False, progress: Any = None) -> di
             ax[j].set_yscale("log")
     fig.suptitle(f"{len(seeds)} synthesized trials: raw, IIR, KF-BMFLC, SVR-VME (engine defaults)")
     p1 = save(fig, out_dir / "vme_synth_box.png")
-    mu, ref = sigs[0]
-    t = np.arange(mu.size) / FS
-    fig, ax = plt.subplots(figsize=(11, 4))
-    ax.plot(t, mu, color="0.8", label="μ (full movement)")
-    ax.plot(t, ref, "k", lw=2, label="zero-phase low-pass (reference)")
-    for n in ESTIMATORS:
-        ax.plot(t, _run(ESTIMATORS[n], mu), label=n)
-    ax.set_xlim(10, 20)
-    ax.set_xlabel("t (s)")
-    ax.legend(fontsize=8, ncol=3)
-    p2 = save(fig, out_dir / "vme_synth_trace.png")
+    p2 = _trace_plot(*sigs[0], ESTIMATORS, out_dir / "vme_synth_trace.png", xlim=(10, 20), mu_label="μ (full movement)")
     return {
         "experiment": "vme-synth",
         "quick": quick,
@@ -170,16 +177,7 @@ def run_transient(out_dir: Path, *, quick: bool = False, progress: Any = None) -
     sigs = _signals(TRIAL_SEEDS[:4] if quick else TRIAL_SEEDS[:15], jumps=2)
     res = {n: _medians(_score(ESTIMATORS.get(n), sigs)) for n in ["raw", *ESTIMATORS]}
     prog(1, 1)
-    mu, ref = sigs[0]
-    t = np.arange(mu.size) / FS
-    fig, ax = plt.subplots(figsize=(11, 4))
-    ax.plot(t, mu, color="0.8", label="μ with jumps")
-    ax.plot(t, ref, "k", lw=2, label="zero-phase reference")
-    for n in ESTIMATORS:
-        ax.plot(t, _run(ESTIMATORS[n], mu), label=n)
-    ax.set_xlabel("t (s)")
-    ax.legend(fontsize=8, ncol=3)
-    p = save(fig, out_dir / "vme_transient.png")
+    p = _trace_plot(*sigs[0], ESTIMATORS, out_dir / "vme_transient.png", xlim=None, mu_label="μ with jumps")
     return {"experiment": "vme-transient", "quick": quick, "trials": len(sigs), "medians": res, "plots": [p]}
 
 
@@ -194,17 +192,11 @@ def run_offband(out_dir: Path, *, quick: bool = False, progress: Any = None) -> 
         "iir": _medians(_score(ESTIMATORS["iir"], sigs)),
     }
     prog(1, 1)
-    mu, ref = sigs[0]
-    t = np.arange(mu.size) / FS
-    fig, ax = plt.subplots(figsize=(11, 4))
-    ax.plot(t, mu, color="0.8", label="μ")
-    ax.plot(t, ref, "k", lw=2, label="reference")
-    ax.plot(t, _run(lambda: KFBMFLC(DEFAULT_BMFLC), mu), label="BMFLC 3-13 Hz")
-    ax.plot(t, _run(lambda: KFBMFLC(off), mu), label="BMFLC 8-13 Hz (off band)")
-    ax.set_xlim(10, 16)
-    ax.set_xlabel("t (s)")
-    ax.legend(fontsize=8)
-    p = save(fig, out_dir / "vme_offband.png")
+    curves: dict[str, Factory] = {
+        "BMFLC 3-13 Hz": partial(KFBMFLC, DEFAULT_BMFLC),
+        "BMFLC 8-13 Hz (off band)": partial(KFBMFLC, off),
+    }
+    p = _trace_plot(*sigs[0], curves, out_dir / "vme_offband.png", xlim=(10, 16), mu_label="μ")
     return {"experiment": "vme-offband", "quick": quick, "trials": len(sigs), **res, "plots": [p]}
 
 

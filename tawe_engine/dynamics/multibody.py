@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 __all__ = [
     "chol_factor",
     "chol_solve",
+    "chol_solve_rows",
     "constrained_accel",
     "mass_bias_gravity",
 ]
@@ -132,6 +133,18 @@ def chol_solve(L: Array, b: Array, x: Array) -> None:
 
 
 @nb.njit(cache=True)
+def chol_solve_rows(L: Array, B: Array, X: Array) -> None:
+    """X[r, :] = (L Lᵀ)⁻¹ B[r, :] for every row r (X may alias B)."""
+    col = np.empty(L.shape[0])
+    for r in range(B.shape[0]):
+        for i in range(L.shape[0]):
+            col[i] = B[r, i]
+        chol_solve(L, col, col)
+        for i in range(L.shape[0]):
+            X[r, i] = col[i]
+
+
+@nb.njit(cache=True)
 def constrained_accel(M: Array, rhs: Array, J: Array, gamma: Array, qdd: Array, lam: Array) -> bool:
     """Solve M q̈ + Jᵀ λ = rhs, J q̈ = γ for q̈ (n,) and λ (m,) (eq. B.9). False if singular."""
     n = M.shape[0]
@@ -145,20 +158,14 @@ def constrained_accel(M: Array, rhs: Array, J: Array, gamma: Array, qdd: Array, 
         for i in range(n):
             qdd[i] = x[i]
         return True
-    Y = np.empty((n, m))  # M⁻¹ Jᵀ
-    col = np.empty(n)
-    for j in range(m):
-        for i in range(n):
-            col[i] = J[j, i]
-        chol_solve(L, col, col)
-        for i in range(n):
-            Y[i, j] = col[i]
+    Yt = np.empty((m, n))  # (M⁻¹ Jᵀ)ᵀ
+    chol_solve_rows(L, J, Yt)
     S = np.empty((m, m))
     for a in range(m):
         for b in range(m):
             s = 0.0
             for i in range(n):
-                s += J[a, i] * Y[i, b]
+                s += J[a, i] * Yt[b, i]
             S[a, b] = s
     Ls = np.empty((m, m))
     if not chol_factor(S, Ls):
@@ -173,6 +180,6 @@ def constrained_accel(M: Array, rhs: Array, J: Array, gamma: Array, qdd: Array, 
     for i in range(n):
         s = x[i]
         for j in range(m):
-            s -= Y[i, j] * lam[j]
+            s -= Yt[j, i] * lam[j]
         qdd[i] = s
     return True

@@ -36,7 +36,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from tawe_engine.dynamics.multibody import chol_factor, chol_solve
+from tawe_engine.dynamics.multibody import chol_factor, chol_solve_rows
 from tawe_engine.errors import ConfigError
 from tawe_engine.estimation.wki_model import WKILayout, wki_observe, wki_predict_kappa
 
@@ -283,13 +283,7 @@ def _wki_step(
             S[b, a] = v
     if not chol_factor(S, Ls):
         return 3
-    col = np.empty(my)
-    for i in range(n):
-        for r in range(my):
-            col[r] = PHt[i, r]
-        chol_solve(Ls, col, col)
-        for r in range(my):
-            K[i, r] = col[r]
+    chol_solve_rows(Ls, PHt, K)  # K = P̂Hᵀ S⁻¹ (S symmetric)
     xn = np.empty(n)
     for i in range(n):
         s = xh[i]

@@ -1,0 +1,179 @@
+"""Exoskeleton tracking controllers of ch. 4 for any n_q: PD, SMC and IO-RAC feedback with the
+MRAC feed-forward (eq. 4.19-4.26, 4.34-4.36), BMFLC active tremor compensation (eq. 4.40-4.41)
+and the input mapping to the actuators (eq. 4.8).
+
+The model supplies, at each control instant, the *known* part of the dynamics and the
+uncertainty structure of eq. 4.13 through :class:`ControlModel`::
+
+    M_y0 ζ̇ + C_y0 ζ + g_y0   (n,)          known feed-forward
+    J_p(ζ, ζ̇)              (n_p, n)        so that J_pᵀ p = the uncertain part (eq. 4.24)
+    J_u,exo,y               (n_u, n)        u_exo,y = J_u,exo,yᵀ u_exo (eq. 4.7b)
+    J_w,y                   (n_w, n)        disturbance map, used by IO-RAC's K_R (eq. 4.35)
+
+With ε = y − r, χ = ε̇ + K_ε ε, ζ = ṙ − K_ε ε, ζ̇ = r̈ − K_ε ε̇ (eq. 4.19):
+
+    u_exo,y = M_y0 ζ̇ + C_y0 ζ + g_y0 + J_pᵀ p̂ + u_fb                         (eq. 4.24, 4.36a)
+    u_fb = −K_χ χ (PD), −K_SMC f_SMC(χ) − K_χ χ (SMC, eq. 4.20-4.23),
+           −c_R1 (J_w,yᵀ J_w,y + K_χ) χ (IO-RAC, eq. 4.34-4.35)
+    dp̂/dt = −Γ⁻¹ J_p χ                                                       (eq. 4.25, 4.36b)
+
+The parameter update is integrated with the control period (explicit Euler on the held
+χ and J_p: p̂ ← p̂ − dt Γ⁻¹ J_p χ), evaluated once per control cycle like the feedback.
+The actuator command is the minimum-norm solution of J_u,exo,yᵀ u_exo = u_exo,y, i.e.
+u_exo = (J_u,exo,yᵀ)⁺ u_exo,y. (Eq. 4.8 as printed, (J Jᵀ)⁻¹ J, needs J Jᵀ invertible, which an
+over-actuated n_u > n_q system does not have; the two agree when n_u = n_q.)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tawe_engine.errors import ConfigError
+
+__all__ = ["BMFLCTremorRegressor", "ControlModel", "ControllerConfig", "ModelTerms", "TrackingController", "f_smc"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ModelTerms:
+    """What the model returns for given (t, ζ, ζ̇); shapes in the module docstring."""
+
+    known: Array
+    J_p: Array
+    J_u: Array
+    J_w: Array
+
+
+class ControlModel(Protocol):
+    """Supplies the known dynamics and the uncertainty structure (eq. 4.13) at the current state."""
+
+    n_q: int
+    n_p: int
+
+    def terms(self, t: float, zeta: Array, zeta_dot: Array) -> ModelTerms: ...
+
+
+def f_smc(z: Array, c: float) -> Array:
+    """2(sigmoid(c z) − 0.5) = (1 − e^{−cz})/(1 + e^{−cz}) (eq. 4.23), elementwise."""
+    return np.asarray(np.tanh(0.5 * c * np.asarray(z)), dtype=np.float64)
+
+
+class BMFLCTremorRegressor:
+    """J_g,y of eq. 4.40-4.41: per DOF, [sin(ω_k t), cos(ω_k t)] over N frequencies, block
+    diagonal, so p_g (2 n_q N,) holds the tremor amplitudes of every DOF. The regressor is the
+    BMFLC of eq. 4.2 as a function of time (the published code drops t; sheet §G.3)."""
+
+    def __init__(self, freqs_hz: Array, n_q: int) -> None:
+        self.freqs_hz = np.asarray(freqs_hz, dtype=float)
+        if self.freqs_hz.ndim != 1 or self.freqs_hz.size == 0 or np.any(self.freqs_hz <= 0):
+            raise ConfigError("need a non-empty list of positive frequencies", field="bmflc.freqs_hz")
+        self.n_q = n_q
+        self.N = self.freqs_hz.size
+        self.n_p = 2 * n_q * self.N
+        self._w = 2.0 * np.pi * self.freqs_hz
+        self._J = np.zeros((self.n_p, n_q))
+
+    def jacobian(self, t: float) -> Array:
+        """(2 n_q N, n_q); a view reused between calls."""
+        s = np.sin(self._w * t)
+        c = np.cos(self._w * t)
+        J = self._J
+        for i in range(self.n_q):
+            base = 2 * self.N * i
+            J[base : base + self.N, i] = s
+            J[base + self.N : base + 2 * self.N, i] = c
+        return J
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """kind: "pd" | "smc" | "iorac". Gains per eq. 4.19-4.36; ``gamma_inv`` is the diagonal of
+    Γ⁻¹ for the model parameters and ``gamma_inv_bmflc`` for the BMFLC amplitudes."""
+
+    kind: Literal["pd", "smc", "iorac"] = "iorac"
+    dt: float = 1.0 / 250.0
+    k_eps: tuple[float, ...] = (4.0, 4.0)
+    k_chi: tuple[float, ...] = (0.25, 0.25)
+    k_smc: tuple[float, ...] = (0.5, 0.5)
+    c_smc: float = 50.0
+    c_r1: float = 2.0
+    gamma_inv: tuple[float, ...] = ()
+    gamma_inv_bmflc: float = 10.0
+    bmflc_freqs_hz: tuple[float, ...] = ()
+    p_hat0: tuple[float, ...] = ()
+    adapt: bool = True
+    n_q: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("pd", "smc", "iorac"):
+            raise ConfigError("must be 'pd', 'smc' or 'iorac'", field="controller.kind")
+        n = len(self.k_eps)
+        object.__setattr__(self, "n_q", n)
+        if n == 0 or len(self.k_chi) != n or len(self.k_smc) != n:
+            raise ConfigError("k_eps, k_chi and k_smc need one value per DOF", field="controller.gains")
+        for name in ("k_eps", "k_chi", "k_smc"):
+            if any((not math.isfinite(v)) or v <= 0 for v in getattr(self, name)):
+                raise ConfigError("gains must be positive", field=f"controller.{name}")
+        if not (self.dt > 0 and self.c_smc > 0):
+            raise ConfigError("dt and c_smc must be positive", field="controller.dt")
+        if self.kind == "iorac" and self.c_r1 < 2.0:
+            raise ConfigError("IO-RAC needs c_R1 ≥ 2 for its stability proof (eq. 4.32)", field="controller.c_r1")
+        if any(g < 0 for g in self.gamma_inv) or self.gamma_inv_bmflc < 0:
+            raise ConfigError("Γ⁻¹ must be non-negative", field="controller.gamma_inv")
+
+
+class TrackingController:
+    """PD / SMC / IO-RAC with MRAC feed-forward and optional BMFLC tremor compensation.
+
+    ``step(t, y, y_dot, r, r_dot, r_ddot, model)`` -> u_exo (n_u,); ``p_hat`` is the adaptive
+    state (model parameters followed by the BMFLC amplitudes when active).
+    """
+
+    def __init__(self, config: ControllerConfig, n_p: int) -> None:
+        self.config = config
+        n = config.n_q
+        self.K_eps = np.diag(config.k_eps)
+        self.K_chi = np.diag(config.k_chi)
+        self.K_smc = np.asarray(config.k_smc)
+        self.tremor = BMFLCTremorRegressor(np.asarray(config.bmflc_freqs_hz), n) if config.bmflc_freqs_hz else None
+        n_g = self.tremor.n_p if self.tremor else 0
+        self.n_p_model = n_p
+        gi = np.asarray(config.gamma_inv, dtype=float) if config.gamma_inv else np.ones(n_p)
+        if gi.size != n_p:
+            raise ConfigError(f"gamma_inv needs {n_p} entries", field="controller.gamma_inv")
+        self.gamma_inv = np.concatenate([gi, np.full(n_g, config.gamma_inv_bmflc)])
+        p0 = np.asarray(config.p_hat0, dtype=float) if config.p_hat0 else np.zeros(n_p)
+        if p0.size != n_p:
+            raise ConfigError(f"p_hat0 needs {n_p} entries", field="controller.p_hat0")
+        self.p_hat = np.concatenate([p0, np.zeros(n_g)])
+        self.last: dict[str, Array] = {}
+
+    def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
+        c = self.config
+        eps = np.asarray(y) - np.asarray(r)  # eq. 4.9
+        eps_dot = np.asarray(y_dot) - np.asarray(r_dot)
+        chi = eps_dot + self.K_eps @ eps  # eq. 4.19
+        zeta = np.asarray(r_dot) - self.K_eps @ eps
+        zeta_dot = np.asarray(r_ddot) - self.K_eps @ eps_dot
+        mt = model.terms(t, zeta, zeta_dot)
+        J_p = mt.J_p if self.tremor is None else np.vstack([mt.J_p, self.tremor.jacobian(t)])
+        u_ff = mt.known + J_p.T @ self.p_hat  # eq. 4.24
+        if c.kind == "pd":
+            u_fb = -self.K_chi @ chi  # eq. 4.20
+        elif c.kind == "smc":
+            u_fb = -self.K_smc * f_smc(chi, c.c_smc) - self.K_chi @ chi  # eq. 4.20, 4.23
+        else:
+            K_R_inv = mt.J_w.T @ mt.J_w + self.K_chi  # eq. 4.35
+            u_fb = -c.c_r1 * K_R_inv @ chi  # eq. 4.34
+        u_y = u_ff + u_fb  # eq. 4.36a
+        if c.adapt:
+            self.p_hat -= c.dt * self.gamma_inv * (J_p @ chi)  # eq. 4.25 / 4.36b, explicit Euler
+        u_exo = np.linalg.pinv(mt.J_u.T) @ u_y  # eq. 4.8 (minimum-norm)
+        self.last = {"chi": chi, "u_ff": u_ff, "u_fb": u_fb, "u_y": u_y}
+        return np.asarray(u_exo, dtype=np.float64)

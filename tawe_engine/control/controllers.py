@@ -79,15 +79,16 @@ class BMFLCTremorRegressor:
         self._w = 2.0 * np.pi * self.freqs_hz
         self._J = np.zeros((self.n_p, n_q))
 
-    def jacobian(self, t: float) -> Array:
-        """(2 n_q N, n_q); a view reused between calls."""
-        s = np.sin(self._w * t)
-        c = np.cos(self._w * t)
+    def jacobian(self, t: float, phase: Array | None = None) -> Array:
+        """(2 n_q N, n_q); a view reused between calls. ``phase`` (n_q, N) shifts each
+        component's argument (the phase-compensated regressor of the update, see
+        :class:`TrackingController`)."""
         J = self._J
         for i in range(self.n_q):
+            arg = self._w * t if phase is None else self._w * t + phase[i]
             base = 2 * self.N * i
-            J[base : base + self.N, i] = s
-            J[base + self.N : base + 2 * self.N, i] = c
+            J[base : base + self.N, i] = np.sin(arg)
+            J[base + self.N : base + 2 * self.N, i] = np.cos(arg)
         return J
 
 
@@ -106,6 +107,7 @@ class ControllerConfig:
     gamma_inv: tuple[float, ...] = ()
     gamma_inv_bmflc: float = 10.0
     bmflc_freqs_hz: tuple[float, ...] = ()
+    bmflc_phase_inertia: tuple[float, ...] = ()  # per-DOF nominal M_y diagonal for phase compensation
     p_hat0: tuple[float, ...] = ()
     adapt: bool = True
     n_q: int = field(init=False, default=0)
@@ -153,6 +155,18 @@ class TrackingController:
             raise ConfigError(f"p_hat0 needs {n_p} entries", field="controller.p_hat0")
         self.p_hat = np.concatenate([p0, np.zeros(n_g)])
         self.last: dict[str, Array] = {}
+        self._phase: Array | None = None
+        if self.tremor is not None and config.bmflc_phase_inertia:
+            m = np.asarray(config.bmflc_phase_inertia, dtype=float)
+            if m.size != n or np.any(m <= 0):
+                raise ConfigError("needs one positive inertia per DOF", field="controller.bmflc_phase_inertia")
+            if config.kind == "iorac":
+                k_fb = config.c_r1 * (1.0 + np.asarray(config.k_chi))  # ≈ c_R1 (J_wᵀJ_w + K_χ), J_w ~ I
+            else:
+                k_fb = np.asarray(config.k_chi)
+            w = 2.0 * np.pi * self.tremor.freqs_hz
+            # phase of the force → χ response of m χ̇ = f − k χ, plus the ZOH and one-cycle update delay
+            self._phase = -np.arctan2(np.outer(m, w), k_fb[:, None]) - 1.5 * config.dt * w[None, :]
 
     def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
         c = self.config
@@ -164,6 +178,9 @@ class TrackingController:
         mt = model.terms(t, zeta, zeta_dot)
         J_p = mt.J_p if self.tremor is None else np.vstack([mt.J_p, self.tremor.jacobian(t)])
         u_ff = mt.known + J_p.T @ self.p_hat  # eq. 4.24
+        J_upd = J_p
+        if self.tremor is not None and self._phase is not None:
+            J_upd = np.vstack([mt.J_p, self.tremor.jacobian(t, self._phase)])
         if c.kind == "pd":
             u_fb = -self.K_chi @ chi  # eq. 4.20
         elif c.kind == "smc":
@@ -173,7 +190,7 @@ class TrackingController:
             u_fb = -c.c_r1 * K_R_inv @ chi  # eq. 4.34
         u_y = u_ff + u_fb  # eq. 4.36a
         if c.adapt:
-            self.p_hat -= c.dt * self.gamma_inv * (J_p @ chi)  # eq. 4.25 / 4.36b, explicit Euler
+            self.p_hat -= c.dt * self.gamma_inv * (J_upd @ chi)  # eq. 4.25 / 4.36b, explicit Euler
         u_exo = np.linalg.pinv(mt.J_u.T) @ u_y  # eq. 4.8 (minimum-norm)
         self.last = {"chi": chi, "u_ff": u_ff, "u_fb": u_fb, "u_y": u_y}
         return np.asarray(u_exo, dtype=np.float64)

@@ -12,6 +12,7 @@ import pytest
 from tawe_engine.control.controllers import BMFLCTremorRegressor, ControllerConfig, ModelTerms, TrackingController, f_smc
 from tawe_engine.control.user_pid import check_user_pid, routh_hurwitz_margin
 from tawe_engine.errors import ConfigError
+from tawe_engine.signals import band_power
 
 M_TRUE = np.array([0.8, 0.5])
 G0 = 9.81 * 0.1
@@ -129,3 +130,20 @@ def test_validation() -> None:
     check_user_pid([5.0, 5.0], [10.0, 10.0], [0.2, 0.2], [0.004, 0.006])
     with pytest.raises(ConfigError, match="Routh-Hurwitz"):
         check_user_pid([0.5], [100.0], [0.01], [0.006])
+
+
+def test_bmflc_needs_the_phase_compensated_update() -> None:
+    """docs/control.md: the plain gradient update of the BMFLC amplitudes (eq. 4.36b) makes a
+    5 Hz tremor *worse* at 250 Hz; correlating χ with a regressor shifted by the force→χ phase
+    (inertia 0.8/0.5, PD feedback, ZOH delay) removes > 90 % of the tremor-band error power."""
+    freqs = tuple(np.linspace(3.0, 7.0, 21))
+    base = dict(kind="pd", k_eps=(2.0, 2.0), k_chi=(0.1, 0.1), gamma_inv=(10.0, 10.0))
+    passive = band_power(_simulate(ControllerConfig(**base), 40.0, tremor_amp=0.3)["err"][-2500:, 0], 250.0)  # type: ignore[arg-type]
+    plain = _simulate(ControllerConfig(**base, bmflc_freqs_hz=freqs, gamma_inv_bmflc=1.0), 40.0, tremor_amp=0.3)  # type: ignore[arg-type]
+    comp = _simulate(
+        ControllerConfig(**base, bmflc_freqs_hz=freqs, gamma_inv_bmflc=1.0, bmflc_phase_inertia=(0.8, 0.5)),  # type: ignore[arg-type]
+        40.0,
+        tremor_amp=0.3,
+    )
+    assert band_power(plain["err"][-2500:, 0], 250.0) > passive
+    assert band_power(comp["err"][-2500:, 0], 250.0) < 0.1 * passive

@@ -24,7 +24,7 @@ from tawe_engine.kinematics.tree import FrameSpec, TreeModel
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 
-__all__ = ["ACTUATED_Q", "BODY_FRAMES", "EXO_Q", "N_Q", "WRIST_Q", "build_tawe_tree"]
+__all__ = ["ACTUATED_Q", "BODY_FRAMES", "EXO_Q", "N_Q", "WRIST_Q", "ExoForwardKinematics", "build_tawe_tree"]
 
 Array = NDArray[np.float64]
 
@@ -86,3 +86,35 @@ def build_tawe_tree(params: TaweParams | None = None, wrist: WristModel | None =
         FrameSpec("exo_link_joint_com", "exo_attach", translation=p.lm2[5]),
     ]
     return TreeModel(frames, N_Q, wrist=w, wrist_q=WRIST_Q)
+
+
+class ExoForwardKinematics:
+    """The WKI input measured by the exoskeleton (sec. 3.2.3, eq. 3.29): from the six joint
+    angles, the rotation ξ_a,end (4,) and translation d_a,end (3,) of E2 (exo IMU2) in E1 (exo
+    IMU1) axes — on the closed chain, the hand IMU A2 relative to the forearm IMU A1.
+
+    Preallocated; ``measure`` allocates only its two small outputs.
+    """
+
+    def __init__(self, tree: TreeModel) -> None:
+        from tawe_engine.kinematics.tree import TreeData
+
+        self.tree = tree
+        self.data = TreeData(tree)
+        self._q = np.zeros(tree.n_q)
+        self._qd = np.zeros(tree.n_q)
+        self.i_base = tree.index["exo_imu1"]
+        self.i_end = tree.index["exo_imu2"]
+
+    def measure(self, q_exo: Array) -> tuple[Array, Array]:
+        from tawe_engine import geometry as geo
+        from tawe_engine.kinematics.tree import tree_kinematics
+
+        self._q[2:] = q_exo
+        d = self.data
+        tree_kinematics(*self.tree.arrays(), self._q, self._qd, *d.arrays())
+        Rb = d.R[self.i_base]
+        xi = geo.quat_mul(geo.quat_conj(d.quat[self.i_base]), d.quat[self.i_end])
+        if xi[0] < 0.0:
+            xi = -xi
+        return xi, Rb.T @ (d.p[self.i_end] - d.p[self.i_base])

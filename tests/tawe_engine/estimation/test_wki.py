@@ -159,3 +159,35 @@ def test_config_validation() -> None:
         WKIConfig(r_sp=0.0)
     with pytest.raises(ConfigError, match="xi_a1_0"):
         WKIConfig(xi_a1_0=(2.0, 0.0, 0.0, 0.0))
+
+
+def test_wki_from_the_exoskeleton_encoders() -> None:
+    """End to end: the simulated TAWE plant moves the wrist (user PID), the six exo joint angles
+    give ξ_a,end and d_a,end by forward kinematics (eq. 3.29), and the simplified WKI recovers the
+    published subject: d_a,1 = l11, d_a,2 = l12, ξ_a,1 = Ω(rf1Dev) (FRTW plant, c_ξ ≈ 1)."""
+    from tawe_engine.dynamics.plant import Excitation, TawePlant
+    from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics
+    from tawe_engine.params import TaweParams
+    from tawe_engine.signals import quasi_periodic
+
+    ref = quasi_periodic(np.random.default_rng(3), [list(np.linspace(0.13, 0.5, 6))] * 2, [1.0, 0.5])
+    exc = Excitation(ref_freq_hz=ref.freq_hz, ref_a=ref.a, ref_b=ref.b)
+    plant = TawePlant(excitation=exc)
+    r0, rd0, _ = exc.reference(0.0)
+    plant.reset(r0, rd0)
+    fk = ExoForwardKinematics(plant.tree)
+    w = WristKinematicsIdentifier(SIMPLE)
+    i_hand = plant.tree.index["arm_imu2"]
+    for k in range(30000):
+        plant.step(4)
+        xi, d = fk.measure(plant.q[2:])
+        if k % 5000 == 0:  # on the closed chain the exo measures the hand IMU pose
+            plant.evaluate()
+            np.testing.assert_allclose(d, plant.data.p[i_hand], atol=1e-9)
+        est = w.step(xi, d)
+    p = TaweParams()
+    np.testing.assert_allclose(est.d_a1, p.l11, atol=2e-5)
+    np.testing.assert_allclose(est.d_a2, p.l12, atol=2e-5)
+    q_true = geo.euler_zyx_to_quat(p.rf1Dev)
+    assert min(np.linalg.norm(est.xi_a1 - q_true), np.linalg.norm(est.xi_a1 + q_true)) < 0.005
+    assert abs(est.c_xi - 1.0) < 0.1

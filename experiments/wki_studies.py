@@ -19,7 +19,7 @@ from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement
 from tawe_engine.kinematics.wrist import ellipsoid_d
 from tawe_engine.signals import quasi_periodic
 
-__all__ = ["run_classify", "run_full", "run_wkmt"]
+__all__ = ["run_classify", "run_exo", "run_full", "run_wkmt"]
 
 Array = NDArray[np.float64]
 MODELS = ("frtw", "fwtr", "wrwr")
@@ -348,3 +348,62 @@ def run_wkmt(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
         "final_err_mm": float(err[-1]),
         "plots": [p1],
     }
+
+
+# ----------------------------------------------------------------------------- wki-exo
+
+
+def run_exo(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """WKI fed by the simulated TAWE: the user PID moves the wrist of the constrained plant, the
+    six exoskeleton joint angles (12-bit encoders) give ξ_a,end and d_a,end by forward kinematics,
+    and the simplified WKI identifies the subject and estimates the wrist angles ρ (the control
+    output y) — for the FRTW and ellipsoidal plants."""
+    from tawe_engine.dynamics.plant import Excitation, TawePlant
+    from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics
+    from tawe_engine.kinematics.wrist import WristModel
+    from tawe_engine.params import TaweParams
+
+    prog = progress or (lambda d, t: None)
+    n = 7500 if quick else 30000
+    lsb = 2 * np.pi / 4096
+    p = TaweParams()
+    xi_true = geo.euler_zyx_to_quat(p.rf1Dev)
+    ref = quasi_periodic(np.random.default_rng(3), [list(np.linspace(0.13, 0.5, 6))] * 2, [1.0, 0.5])
+    exc = Excitation(ref_freq_hz=ref.freq_hz, ref_a=ref.a, ref_b=ref.b)
+    out: dict[str, Any] = {}
+    traces = {}
+    for j, kind in enumerate(("frtw", "ellipsoidal")):
+        plant = TawePlant(p, WristModel(kind), excitation=exc)
+        r0, rd0, _ = exc.reference(0.0)
+        plant.reset(r0, rd0)
+        fk = ExoForwardKinematics(plant.tree)
+        w = WristKinematicsIdentifier(WKIConfig(model="simplified", sparsity=False))
+        rho_err = np.zeros((n, 2))
+        for k in range(n):
+            plant.step(4)
+            enc = np.round(plant.q[2:] / lsb) * lsb
+            est = w.step(*fk.measure(enc))
+            rho_err[k] = est.rho - plant.q[:2]
+            if (k + 1) % 2500 == 0:
+                prog(j + (k + 1) / n, 2)
+        late = rho_err[n // 2 :]
+        out[kind] = {
+            "err_d_a1_m": float(np.linalg.norm(est.d_a1 - np.asarray(p.l11))),
+            "err_d_a2_m": float(np.linalg.norm(est.d_a2 - np.asarray(p.l12))),
+            "err_xi_a1": _quat_err(est.xi_a1, xi_true),
+            "c_xi": est.c_xi,
+            "rho_rms_err_deg_second_half": [float(v) for v in np.degrees(np.sqrt(np.mean(late**2, axis=0)))],
+        }
+        traces[kind] = rho_err
+    t = np.arange(n) / 250.0
+    fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    for kind, e in traces.items():
+        ax[0].plot(t, np.degrees(e[:, 0]), label=kind)
+        ax[1].plot(t, np.degrees(e[:, 1]), label=kind)
+    ax[0].set_ylabel("ρ̂_WFE − ρ_WFE (deg)")
+    ax[1].set_ylabel("ρ̂_RUD − ρ_RUD (deg)")
+    ax[1].set_xlabel("t (s)")
+    ax[0].legend(fontsize=8)
+    fig.suptitle("WKI from the exoskeleton's encoders on the simulated TAWE (simplified model)")
+    path = save(fig, out_dir / "wki_exo.png")
+    return {"experiment": "wki-exo", "quick": quick, "steps": n, "encoder_bits": 12, "models": out, "plots": [path]}

@@ -51,7 +51,7 @@ def _plot(ax: Any, m: WorkspaceMap, title: str) -> Any:
 
 
 def _map_set(
-    params: TaweParams, step_deg: float, progress: Any, label: str, base_done: int, grand_total: int
+    params: TaweParams, step_deg: float, progress: Any, base_done: int, grand_total: int
 ) -> list[tuple[str, tuple[float, float], WorkspaceMap]]:
     out: list[tuple[str, tuple[float, float], WorkspaceMap]] = []
     for model in MODELS:
@@ -91,8 +91,8 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     step = 5.0 if quick else 2.0
     prog = progress or (lambda d, t: None)
     sets = {
-        "table_2_1": _map_set(table_2_1_params(), step, prog, "table", 0, 8),
-        "published": _map_set(TaweParams(), step, prog, "published", 4, 8),
+        "table_2_1": _map_set(table_2_1_params(), step, prog, 0, 8),
+        "published": _map_set(TaweParams(), step, prog, 4, 8),
     }
     png: dict[str, str] = {}
     for name, maps in sets.items():

@@ -40,6 +40,7 @@ def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
         "wki-classify": wki_studies.run_classify,
         "wki-full": wki_studies.run_full,
         "wki-wkmt": wki_studies.run_wkmt,
+        "wki-exo": wki_studies.run_exo,
         "vme-synth": vme_studies.run_synth,
         "vme-horizon": vme_studies.run_horizon,
         "vme-noise": vme_studies.run_noise,

@@ -56,8 +56,8 @@ def test_euler_round_trips(kx: float, ky: float, kz: float) -> None:
     R = geo.euler_zyx_to_matrix(k)
     np.testing.assert_allclose(R, geo.rot_z(kz) @ geo.rot_y(ky) @ geo.rot_x(kx), atol=1e-14)  # eq. 2.4
     np.testing.assert_allclose(geo.quat_to_matrix(geo.euler_zyx_to_quat(k)), R, atol=1e-12)
-    np.testing.assert_allclose(geo.quat_to_euler_zyx(geo.euler_zyx_to_quat(k)), k, atol=1e-9)  # eq. 2.3
-    np.testing.assert_allclose(geo.matrix_to_euler_zyx(R), k, atol=1e-9)
+    for k2 in (geo.quat_to_euler_zyx(geo.euler_zyx_to_quat(k)), geo.matrix_to_euler_zyx(R)):  # eq. 2.3
+        np.testing.assert_allclose(np.angle(np.exp(1j * (k2 - k))), 0.0, atol=1e-9)  # equal modulo 2π
 
 
 @pytest.mark.parametrize("ky", [np.pi / 2, -np.pi / 2])

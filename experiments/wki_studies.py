@@ -68,28 +68,26 @@ def run_classify(out_dir: Path, *, quick: bool = False, progress: Any = None) ->
         errs[model] = {"err_xi_a1": e["xi_a1"], "err_d_a1_m": e["d_a1_m"], "err_d_a2_m": e["d_a2_m"]}
         done += 1
         prog(done, total)
+
     # c_ξ against motion amplitude (WFE amplitude; RUD = WFE/2.2)
+    def final_c_xi(model: str, s: int, amp: tuple[float, float] = (55.0, 25.0)) -> float:
+        _, xi, d = synthesize(ReferenceModel(model, 1), np.random.default_rng(s), n, amplitude_deg=amp)
+        w = WristKinematicsIdentifier(cfg)
+        for k in range(n):
+            w.step(xi[k], d[k])
+        return float(w.x[4])
+
     amps = [15.0, 55.0] if quick else [15.0, 25.0, 40.0, 55.0, 65.0]
+    seeds = [] if quick else [0, 1, 2, 3, 4]  # robustness over random motions
     vs_amp: dict[str, list[float]] = {m: [] for m in MODELS}
-    for model in MODELS:
-        for a in amps:
-            _, xi, d = synthesize(ReferenceModel(model, 1), np.random.default_rng(seed), n, amplitude_deg=(a, a / 2.2))
-            w = WristKinematicsIdentifier(cfg)
-            for k in range(n):
-                w.step(xi[k], d[k])
-            vs_amp[model].append(float(w.x[4]))
-            done += 1
-            prog(done, total)
-    # robustness over random motions
-    seeds = [] if quick else [0, 1, 2, 3, 4]
     per_seed: dict[str, list[float]] = {m: [] for m in MODELS}
     for model in MODELS:
+        for a in amps:
+            vs_amp[model].append(final_c_xi(model, seed, (a, a / 2.2)))
+            done += 1
+            prog(done, total)
         for s in seeds:
-            _, xi, d = synthesize(ReferenceModel(model, 1), np.random.default_rng(s), n)
-            w = WristKinematicsIdentifier(cfg)
-            for k in range(n):
-                w.step(xi[k], d[k])
-            per_seed[model].append(float(w.x[4]))
+            per_seed[model].append(final_c_xi(model, s))
             done += 1
             prog(done, total)
     # plots: Fig. 3.6 (a)-(d) and c_ξ against amplitude

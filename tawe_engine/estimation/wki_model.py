@@ -26,7 +26,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from tawe_engine.kinematics.wrist import _flc_terms, flc_size
+from tawe_engine.kinematics.wrist import _flc_arrays, flc_size
 
 __all__ = ["WKILayout", "kappa_of_quat", "quat_matrix_and_derivs", "rot_zyx_and_derivs", "wki_observe", "wki_predict_kappa"]
 
@@ -248,14 +248,7 @@ def wki_observe(
         for c in range(n):
             H[r, c] = 0.0
     kx, ky, kz = x[i_k], x[i_k + 1], x[i_k + 2]
-    z = np.zeros(m)
-    za = np.zeros(m)
-    zc = np.zeros(m)
-    zaa = np.zeros(m)
-    zac = np.zeros(m)
-    zcc = np.zeros(m)
-    if m > 0:
-        _flc_terms(order, kx, kz, z, za, zc, zaa, zac, zcc)
+    z, za, zc, _, _, _ = _flc_arrays(order, kx, kz, m)
     # ---- rotation constraint r = −ξ_y(κ) + c_ξ sin(κx/2) sin(κz/2) + c_FLCᵀ z   (eq. 3.16)
     Cx, Sx = np.cos(0.5 * kx), np.sin(0.5 * kx)
     Cy, Sy = np.cos(0.5 * ky), np.sin(0.5 * ky)

@@ -249,6 +249,20 @@ def _flc_terms(order: int, a: float, c: float, z: Array, za: Array, zc: Array, z
 
 
 @nb.njit(cache=True)
+def _flc_arrays(order: int, a: float, c: float, m: int) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """(z, z_a, z_c, z_aa, z_ac, z_cc), each (m,), of :func:`_flc_terms`; zeros when m = 0."""
+    z = np.zeros(m)
+    za = np.zeros(m)
+    zc = np.zeros(m)
+    zaa = np.zeros(m)
+    zac = np.zeros(m)
+    zcc = np.zeros(m)
+    if m > 0:
+        _flc_terms(order, a, c, z, za, zc, zaa, zac, zcc)
+    return z, za, zc, zaa, zac, zcc
+
+
+@nb.njit(cache=True)
 def _cross(a: Array, b: Array, out: Array) -> None:
     x = a[1] * b[2] - a[2] * b[1]
     y = a[2] * b[0] - a[0] * b[2]
@@ -289,15 +303,7 @@ def wrist_local(
     cd_ = rhod[1]
     m = (2 * order + 1) ** 2 - 1
     # FLC vector and derivatives (eq. 3.12-3.13), shared by rotation and translation
-    mz = m if kind == 4 else 0
-    z = np.zeros(mz)
-    za = np.zeros(mz)
-    zc = np.zeros(mz)
-    zaa = np.zeros(mz)
-    zac = np.zeros(mz)
-    zcc = np.zeros(mz)
-    if mz > 0:
-        _flc_terms(order, a, c, z, za, zc, zaa, zac, zcc)
+    z, za, zc, zaa, zac, zcc = _flc_arrays(order, a, c, m if kind == 4 else 0)
     # elementary rotation sequence: axes, angles, gradients (2,), biases ρ̇ᵀHρ̇
     n_el = 0
     axes = np.empty(4, dtype=np.int64)

@@ -149,3 +149,15 @@ def test_vme_synth_quick(tmp_path: Path) -> None:
     for k in ("bmflc", "svr"):
         assert doc["median_ie2"][k] < 0.5 * doc["median_ie2"]["iir"]
         assert doc["median_delay_ms"][k] <= 20.0 < doc["median_delay_ms"]["iir"]
+
+
+def test_arm4d_quick(tmp_path: Path) -> None:
+    r = tawe("experiment", "arm4d", "--quick", "--out-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["p_ma2_rel_err_final"] < 0.2  # body 2's mass offset identified within 20 % in 40 s
+    assert len(doc["c_mo_err_final"]) == 3
+    for name in ("pd", "smc", "iorac"):
+        assert set(doc[name]) == {"tracking_rms_rad", "u_fb_total_variation", "u_fb_rms"}
+        assert max(doc[name]["tracking_rms_rad"]) < 0.05  # no divergence under disturbance
+    assert sum(doc["smc"]["u_fb_total_variation"]) > sum(doc["pd"]["u_fb_total_variation"])  # SMC chatters most

@@ -1,0 +1,66 @@
+"""TAWE's control model with the hand unknown: known part + J_pᵀ p equals the full reduced model."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tawe_engine.control.tawe_model import TaweControlModel, _true_hand_params, hand_at_frame_origin
+from tawe_engine.dynamics.reduced import ControlTargetingModel
+
+
+def test_hand_regressor_reproduces_the_reduced_model() -> None:
+    p = hand_at_frame_origin()  # the hand COM on its frame origin: exactly the uncertain-body structure
+    full = ControlTargetingModel(p)
+    model = TaweControlModel(p)
+    theta = _true_hand_params(p)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        rho = rng.uniform([-0.8, -0.5], [0.8, 0.3])
+        rd = rng.uniform(-1.5, 1.5, 2)
+        zeta, zeta_dot = rng.uniform(-1, 1, 2), rng.uniform(-3, 3, 2)
+        model.update(rho, rd)
+        mt = model.terms(0.0, zeta, zeta_dot)
+        T = full.evaluate(rho, rd)
+        expected = T.M_ct @ zeta_dot + T.C_ct @ zeta + T.g_ct
+        np.testing.assert_allclose(mt.known + mt.J_p.T @ theta, expected, rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(mt.J_w, 0.5 * T.J_u_exo)
+
+
+def test_iorac_tracks_on_the_constrained_plant() -> None:
+    """Fig. 4.13's set-up in miniature: known kinematics, hand unknown (p̂ = 0 at start), no
+    disturbance, IO-RAC at 250 Hz on the constrained 1 kHz plant: tracking within 0.2° and
+    |u_exo| below the 2 N·m torque ceiling."""
+    from tawe_engine.control.controllers import ControllerConfig, TrackingController
+    from tawe_engine.dynamics.plant import PlantConfig, TawePlant, UserPIDGains
+    from tawe_engine.signals import quasi_periodic
+
+    p = hand_at_frame_origin()
+    ref = quasi_periodic(np.random.default_rng(0), [list(np.linspace(0.2, 0.4, 10))] * 2, [0.4, 0.2], normalize_peak=False)
+    w = 2 * np.pi * ref.freq_hz
+
+    def r_of(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, c = np.sin(w * t), np.cos(w * t)
+        return (
+            np.sum(ref.a * s + ref.b * c, 1),
+            np.sum(w * (ref.a * c - ref.b * s), 1),
+            np.sum(-w * w * (ref.a * s + ref.b * c), 1),
+        )
+
+    plant = TawePlant(p, config=PlantConfig(user_pid=UserPIDGains(enabled=False)))
+    r0 = r_of(0.0)
+    plant.reset(r0[0], r0[1])
+    model = TaweControlModel(p)
+    gi = (1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0)
+    ctl = TrackingController(ControllerConfig(kind="iorac", k_eps=(4.0, 4.0), k_chi=(0.25, 0.25), c_r1=2.0, gamma_inv=gi), n_p=10)
+    errs, u_max = [], 0.0
+    for k in range(2500):  # 10 s
+        t = k / 250.0
+        model.update(plant.q[:2], plant.qd[:2])
+        u = ctl.step(t, plant.q[:2], plant.qd[:2], *r_of(t), model)
+        u_max = max(u_max, float(np.max(np.abs(u))))
+        plant.set_inputs(u_act=u)
+        plant.step(4)
+        errs.append(plant.q[:2] - r_of(plant.t)[0])
+    e = np.array(errs)
+    assert np.degrees(np.max(np.abs(e[500:]))) < 0.2
+    assert u_max < 2.0

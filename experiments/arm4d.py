@@ -60,15 +60,10 @@ def _run(
 ) -> dict[str, Array]:
     plant = Arm4DPlant(rate_hz=500.0)
     q0 = np.array(plant.params.q0)
-    w = 2 * np.pi * ref.freq_hz
 
     def r_of(t: float) -> tuple[Array, Array, Array]:
-        s, c = np.sin(w * t), np.cos(w * t)
-        return (
-            q0 + np.sum(ref.a * s + ref.b * c, 1),
-            np.sum(w * (ref.a * c - ref.b * s), 1),
-            np.sum(-w * w * (ref.a * s + ref.b * c), 1),
-        )
+        r, rd, rdd = ref.derivatives(t)
+        return q0 + r, rd, rdd
 
     r0 = r_of(0.0)
     plant.reset(r0[0], r0[1])

@@ -36,6 +36,15 @@ class QuasiPeriodic:
         y = np.sum(self.a[..., None] * np.sin(ph) + self.b[..., None] * np.cos(ph), axis=1)
         return np.asarray(y[:, 0] if tt.ndim == 0 else y, dtype=np.float64)
 
+    def derivatives(self, t: float) -> tuple[Array, Array, Array]:
+        """(y, ẏ, ÿ) at a scalar time t, each (rows,), from the analytic derivatives."""
+        w = 2.0 * np.pi * self.freq_hz
+        s, c = np.sin(w * t), np.cos(w * t)
+        y = np.sum(self.a * s + self.b * c, axis=1)
+        yd = np.sum(w * (self.a * c - self.b * s), axis=1)
+        ydd = np.sum(-w * w * (self.a * s + self.b * c), axis=1)
+        return np.asarray(y), np.asarray(yd), np.asarray(ydd)
+
     @property
     def peak_bound(self) -> Array:
         """Σ_k √(a²+b²) per row: no sample of y can exceed it in magnitude."""

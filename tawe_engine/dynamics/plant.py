@@ -33,6 +33,7 @@ from tawe_engine.kinematics.tawe_chain import ACTUATED_Q, BODY_FRAMES, N_Q, buil
 from tawe_engine.kinematics.tree import TreeData, TreeModel, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import Body, TaweParams, inertia_matrix
+from tawe_engine.signals import QuasiPeriodic
 
 __all__ = ["Excitation", "MultibodyPlant", "PlantConfig", "TawePlant", "TremorComponent", "UserPIDGains"]
 
@@ -104,12 +105,8 @@ class Excitation:
 
     def reference(self, t: float) -> tuple[Array, Array, Array]:
         """r_user(t), ṙ_user(t), r̈_user(t), each (2,)."""
-        w = 2.0 * np.pi * self.ref_freq_hz
-        s, c = np.sin(w * t), np.cos(w * t)
-        r = self.ref_offset + np.sum(self.ref_a * s + self.ref_b * c, axis=1)
-        rd = np.sum(w * (self.ref_a * c - self.ref_b * s), axis=1)
-        rdd = np.sum(-w * w * (self.ref_a * s + self.ref_b * c), axis=1)
-        return r, rd, rdd
+        r, rd, rdd = QuasiPeriodic(self.ref_freq_hz, self.ref_a, self.ref_b).derivatives(t)
+        return self.ref_offset + r, rd, rdd
 
 
 @dataclass(frozen=True)

@@ -36,15 +36,7 @@ def test_iorac_tracks_on_the_constrained_plant() -> None:
 
     p = hand_at_frame_origin()
     ref = quasi_periodic(np.random.default_rng(0), [list(np.linspace(0.2, 0.4, 10))] * 2, [0.4, 0.2], normalize_peak=False)
-    w = 2 * np.pi * ref.freq_hz
-
-    def r_of(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        s, c = np.sin(w * t), np.cos(w * t)
-        return (
-            np.sum(ref.a * s + ref.b * c, 1),
-            np.sum(w * (ref.a * c - ref.b * s), 1),
-            np.sum(-w * w * (ref.a * s + ref.b * c), 1),
-        )
+    r_of = ref.derivatives
 
     plant = TawePlant(p, config=PlantConfig(user_pid=UserPIDGains(enabled=False)))
     r0 = r_of(0.0)

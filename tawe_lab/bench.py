@@ -319,3 +319,54 @@ def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
 
 
 BENCHES["vme"] = bench_vme
+
+
+def bench_control(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """Per-cycle cost of the TAWE controller: the control model update (closure, Λ, M_ct, C_ct,
+    g_ct and the hand regressor, numpy) and the IO-RAC step with 121 BMFLC components per DOF
+    (3-6 Hz, sec. 6.2.3), timed separately on one core."""
+    from tawe_engine.control.controllers import ControllerConfig, TrackingController
+    from tawe_engine.control.tawe_model import TaweControlModel
+
+    core = _pin_one_core()
+    prog = progress or (lambda d, t: None)
+    model = TaweControlModel()
+    freqs = tuple(np.linspace(3.0, 6.0, 121))
+    ctl = TrackingController(
+        ControllerConfig(
+            kind="iorac", k_eps=(4.0, 4.0), k_chi=(0.25, 0.25), c_r1=2.0, gamma_inv=(1.0,) * 10, bmflc_freqs_hz=freqs
+        ),
+        n_p=model.n_p,
+    )
+    n = 200 if quick else 1000
+    rho = np.radians(np.array([20.0, -8.0]))
+    rd = np.array([0.3, -0.1])
+    model.update(rho, rd)
+    ctl.step(0.0, rho, rd, rho, rd, np.zeros(2), model)
+    t_upd = 0.0
+    t_ctl = 0.0
+    for k in range(n):
+        r = rho + 0.01 * np.sin(0.1 * k)
+        t0 = time.perf_counter()
+        model.update(r, rd)
+        t1 = time.perf_counter()
+        ctl.step(k / 250.0, r, rd, rho, rd, np.zeros(2), model)
+        t2 = time.perf_counter()
+        t_upd += t1 - t0
+        t_ctl += t2 - t1
+        if (k + 1) % 100 == 0:
+            prog(k + 1, n)
+    return {
+        "bench": "control",
+        "what": "TAWE IO-RAC cycle: control-model update + controller step with 2 x 121 BMFLC components",
+        "model_update_us": t_upd / n * 1e6,
+        "controller_step_us": t_ctl / n * 1e6,
+        "cycle_us": (t_upd + t_ctl) / n * 1e6,
+        "n_adaptive_parameters": int(ctl.p_hat.size),
+        "budget_us": 1000.0,
+        "pinned_core": core,
+        "machine": machine_info(),
+    }
+
+
+BENCHES["control"] = bench_control

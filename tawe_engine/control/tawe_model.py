@@ -51,7 +51,7 @@ class TaweControlModel:
     ) -> None:
         p = params or TaweParams()
         self.params_known = p.with_hand(mass=0.0)
-        self.model = ControlTargetingModel(self.params_known, wrist or WristModel("frtw"))
+        self.model = ControlTargetingModel(self.params_known, wrist or WristModel("frtw"), fd_eps=eps)
         self.tree = self.model.tree
         self.i_hand = self.tree.index["arm_imu2_adjust"]
         self.g = p.g
@@ -60,7 +60,6 @@ class TaweControlModel:
         self.eps = eps
         self._d = [TreeData(self.tree) for _ in range(3)]
         self._terms = self.model.evaluate(np.zeros(2))
-        self._L_dot = np.zeros((N_Q, 2))
 
     def update(self, rho: Array, rho_dot: Array) -> None:
         T = self.model.evaluate(np.asarray(rho, float), np.asarray(rho_dot, float))
@@ -68,7 +67,6 @@ class TaweControlModel:
         q, qd, e = T.q, T.qd, self.eps
         for d, qq, vv in ((self._d[0], q, qd), (self._d[1], q + e * qd, np.zeros(N_Q)), (self._d[2], q - e * qd, np.zeros(N_Q))):
             tree_kinematics(*self.tree.arrays(), qq, vv, *d.arrays())
-        self._L_dot = (self.model.null_space(q + e * qd) - self.model.null_space(q - e * qd)) / (2 * e)
 
     def _point_jv(self, d: TreeData, v: Array) -> Array:
         """J_d (3, n) of a point fixed at v (frame axes) in the hand frame."""
@@ -79,7 +77,7 @@ class TaweControlModel:
 
     def terms(self, t: float, zeta: Array, zeta_dot: Array) -> ModelTerms:
         T = self._terms
-        L, Ld = T.Lambda, self._L_dot
+        L, Ld = T.Lambda, T.Lambda_dot
         known = T.M_ct @ zeta_dot + T.C_ct @ zeta + T.g_ct
         d0, dp, dm = self._d
         i, e = self.i_hand, self.eps

@@ -38,13 +38,14 @@ Array = NDArray[np.float64]
 @dataclass(frozen=True)
 class ReducedTerms:
     """Terms of eq. 2.45 at one wrist state; M_ct, C_ct (2,2), g_ct (2,), J_u_exo (2,2)
-    (rows: servo joints 1, 2; columns: [wfe, rud]), Lambda (8,2), closed-chain q, qd (8,)."""
+    (rows: servo joints 1, 2; columns: [wfe, rud]), Lambda and Lambda_dot (8,2), closed-chain q, qd (8,)."""
 
     M_ct: Array
     C_ct: Array
     g_ct: Array
     J_u_exo: Array
     Lambda: Array
+    Lambda_dot: Array
     q: Array
     qd: Array
 
@@ -89,7 +90,6 @@ class ControlTargetingModel:
 
     def mass_coriolis_gravity(self, q: Array, qd: Array) -> tuple[Array, Array, Array]:
         """Full-coordinate M (8,8), C (8,8) (eq. B.5) and Q_g (8,) by the direct formulas."""
-        d = self._kin(q, qd)
         eps = self.fd_eps
         Jp = self._jacobians(q + eps * qd)
         Jm = self._jacobians(q - eps * qd)
@@ -133,4 +133,6 @@ class ControlTargetingModel:
         C_ct = L.T @ C @ L + L.T @ M @ L_dot  # eq. 2.43a
         g_ct = -L.T @ (Qg - self._b * qd)  # eq. 2.43a (generalized force as −g)
         J_u_exo = L[list(ACTUATED_Q), :].copy()  # eq. 2.44
-        return ReducedTerms(M_ct=0.5 * (M_ct + M_ct.T), C_ct=C_ct, g_ct=g_ct, J_u_exo=J_u_exo, Lambda=L, q=q, qd=qd)
+        return ReducedTerms(
+            M_ct=0.5 * (M_ct + M_ct.T), C_ct=C_ct, g_ct=g_ct, J_u_exo=J_u_exo, Lambda=L, Lambda_dot=L_dot, q=q, qd=qd
+        )

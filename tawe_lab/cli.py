@@ -76,12 +76,12 @@ def _emit(doc: dict[str, Any], json_out: str | None) -> None:
 def _cmd_sim(args: argparse.Namespace) -> int:
     from tawe_lab.progress import progress_bar
     from tawe_lab.scenario import load_scenario
-    from tawe_lab.sim import build_simulation, run_simulation
+    from tawe_lab.sim import run_simulation
 
     sc = load_scenario(args.scenario, duration_s=args.duration)
-    sim = build_simulation(sc)
-    with progress_bar(f"sim {Path(args.scenario).name}", sc.run.duration_s) as update:
-        res = run_simulation(sim, progress=update)
+    total = sc.run.duration_s * (1 if sc.controller.kind == "off" else 2)
+    with progress_bar(f"sim {Path(args.scenario).name}", total) as update:
+        res = run_simulation(sc, progress=update)
     if args.samples:
         res.save_samples(args.samples)
         res.summary["samples_file"] = str(args.samples)

@@ -120,11 +120,55 @@ class TremorSection(_Strict):
 
 
 class ControllerSection(_Strict):
-    """[controller]: exoskeleton controller; ``off`` leaves the exoskeleton worn but unpowered."""
+    """[controller]: exoskeleton controller; ``off`` leaves the exoskeleton worn but unpowered.
+
+    The engine arms at the first cycle and starts the controller at ``exo_on_s`` (output ramped
+    in over safety.ramp_s). ``active`` adds the BMFLC tremor term (eq. 4.40-4.41) over
+    ``bmflc_band_hz`` in steps of ``bmflc_step_hz``. Gains default to the TAWE IO-RAC of
+    docs/control.md."""
 
     kind: Literal["off", "pd", "smc", "iorac"] = "off"
     active: bool = False
     exo_on_s: NonNegFloat = 2.0
+    k_eps: tuple[PosFloat, PosFloat] = (4.0, 4.0)
+    k_chi: tuple[PosFloat, PosFloat] = (0.25, 0.25)
+    k_smc: tuple[PosFloat, PosFloat] = (0.5, 0.5)
+    c_r1: Annotated[float, Field(ge=2.0, le=1000.0)] = 2.0
+    gamma_inv_bmflc: NonNegFloat = 1.0
+    bmflc_band_hz: tuple[PosFloat, PosFloat] = (3.0, 7.0)
+    bmflc_step_hz: Annotated[float, Field(ge=0.05, le=2.0)] = 0.25
+    phase_compensation: bool = True
+    model_divisor: Annotated[int, Field(ge=1, le=25)] = 1
+    wrist_model: Literal["frtw", "fwtr", "wrwr", "ellipsoidal"] | None = Field(
+        default=None, description="kinematics the controller's model assumes; default: the subject's (known kinematics)"
+    )
+
+    @model_validator(mode="after")
+    def _band(self) -> ControllerSection:
+        lo, hi = self.bmflc_band_hz
+        if not lo < hi:
+            raise ValueError("bmflc_band_hz must be (low, high) with low < high")
+        return self
+
+
+class SafetySection(_Strict):
+    """[safety]: limits enforced by the engine's supervisor (DESIGN.md §6); may only be tighter
+    than the hardware ceiling of 2 N·m."""
+
+    torque_max_nm: Annotated[float, Field(gt=0.0, le=2.0)] = 2.0
+    velocity_max_rad_s: PosFloat = 10.0
+    ramp_s: NonNegFloat = 1.0
+
+
+class EstimationSection(_Strict):
+    """[estimation]: WKI model (ch. 3) and voluntary-movement estimator (ch. 5)."""
+
+    wki_model: Literal["full", "simplified"] = "full"
+    wki_sparsity: bool = True
+    wki_initial_guess: Literal["nominal", "zero"] = Field(
+        default="nominal", description="start the WKI at the published subject's kinematics or at the text's zeros"
+    )
+    vme: Literal["default", "svr", "bmflc", "iir"] = "default"
 
 
 class BaseExcitationSection(_Strict):
@@ -162,11 +206,15 @@ class Scenario(_Strict):
     controller: ControllerSection = ControllerSection()
     noise: NoiseSection = NoiseSection()
     base_excitation: BaseExcitationSection = BaseExcitationSection()
+    safety: SafetySection = SafetySection()
+    estimation: EstimationSection = EstimationSection()
 
     @model_validator(mode="after")
     def _exo_on(self) -> Scenario:
-        if self.controller.exo_on_s >= self.run.duration_s:
-            raise ValueError("controller.exo_on_s must be before the end of the run (run.duration_s)")
+        if self.controller.exo_on_s + 2.0 >= self.run.duration_s:
+            raise ValueError(
+                "controller.exo_on_s + 2 s must be before the end of the run (run.duration_s): the metrics use that segment"
+            )
         return self
 
 

@@ -1,28 +1,44 @@
-"""Headless simulation of a scenario: the plant at plant_rate_hz, sampled at control_rate_hz.
+"""Headless simulation of a scenario through the full engine (tawe_engine.pipeline): the
+simulated plant (devices.sim_plant) at plant_rate_hz, the 250 Hz pipeline in lock-step.
 
-In this stage the exoskeleton is worn but unpowered (controller kind ``off``); the engine
-pipeline with controllers replaces the zero servo command later (issues 5-6). Outputs are the
-JSON summary of docs/cli.md and optionally the per-cycle arrays (``--samples OUT.npz``).
+The scenario's controller is armed at the first cycle and started at ``exo_on_s``; when it is
+not ``off`` the same scenario and seed also run with the exoskeleton off, and the summary
+compares the two over the segment [exo_on_s + 2 s, end] (docs/cli.md).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from devices.sim_plant import SimulatedTawe
+from tawe_engine.control.reference import ReferenceConfig
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent, UserPIDGains
 from tawe_engine.errors import ConfigError
+from tawe_engine.estimation.wki import WKIConfig
+from tawe_engine.geometry import euler_zyx_to_quat
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
+from tawe_engine.pipeline import DEFAULT_IORAC, Pipeline, PipelineConfig
+from tawe_engine.runtime.engine import Engine, HeadlessResult, run_headless
+from tawe_engine.safety import SafetyLimits
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power, quasi_periodic
 from tawe_lab.scenario import Scenario
 
-__all__ = ["ENCODER_LSB_RAD", "SimResult", "Simulation", "build_simulation", "run_simulation"]
+__all__ = [
+    "ENCODER_LSB_RAD",
+    "SimResult",
+    "Simulation",
+    "build_engine",
+    "build_simulation",
+    "pipeline_config",
+    "run_simulation",
+]
 
 Array = NDArray[np.float64]
 ENCODER_LSB_RAD = 2.0 * math.pi / 4096.0  # 12-bit absolute encoders
@@ -30,6 +46,7 @@ DEFAULT_ENCODER_NOISE_RAD = ENCODER_LSB_RAD
 DEFAULT_GYRO_NOISE_RADS = 0.01
 DEFAULT_ACCEL_NOISE_MS2 = 0.05
 DOFS = ("wfe", "rud")
+ANALYSIS_DELAY_S = 2.0
 
 
 @dataclass
@@ -53,12 +70,6 @@ def _noise_level(v: bool | float, default: float) -> float:
 
 def build_simulation(sc: Scenario) -> Simulation:
     """Turn a validated scenario into a ready-to-run plant (seeded)."""
-    if sc.controller.kind != "off":
-        raise ConfigError(
-            f"controller kind {sc.controller.kind!r} is not available yet: this build simulates the "
-            'unpowered exoskeleton only (kind = "off")',
-            field="controller.kind",
-        )
     seeds = np.random.SeedSequence(sc.run.seed).spawn(3)
     rng_vol, rng_trem, rng_noise = (np.random.default_rng(s) for s in seeds)
     p = TaweParams()
@@ -117,101 +128,192 @@ def build_simulation(sc: Scenario) -> Simulation:
     )
 
 
+def pipeline_config(sc: Scenario, params: TaweParams | None = None) -> PipelineConfig:
+    """The engine configuration a scenario asks for."""
+    fs = sc.run.control_rate_hz
+    p = params or TaweParams()
+    c = sc.controller
+    freqs: tuple[float, ...] = ()
+    phase: tuple[float, ...] = ()
+    if c.active:
+        lo, hi = c.bmflc_band_hz
+        n = int(math.floor((hi - lo) / c.bmflc_step_hz + 1e-9)) + 1
+        freqs = tuple(float(lo + k * c.bmflc_step_hz) for k in range(n))
+        if c.phase_compensation:
+            phase = _nominal_wrist_inertia(p, c.wrist_model or sc.subject.wrist_model)
+    control = replace(
+        DEFAULT_IORAC,
+        kind=c.kind if c.kind != "off" else "iorac",
+        dt=1.0 / fs,
+        k_eps=c.k_eps,
+        k_chi=c.k_chi,
+        k_smc=c.k_smc,
+        c_r1=c.c_r1,
+        gamma_inv_bmflc=c.gamma_inv_bmflc,
+        bmflc_freqs_hz=freqs,
+        bmflc_phase_inertia=phase,
+    )
+    e = sc.estimation
+    wki = WKIConfig(model=e.wki_model, sparsity=e.wki_sparsity, rate_hz=fs)
+    if e.wki_initial_guess == "nominal":
+        wki = replace(
+            wki,
+            xi_a1_0=tuple(float(v) for v in euler_zyx_to_quat(p.rf1Dev)),  # type: ignore[arg-type]
+            d_a1_0=tuple(float(v) for v in p.l11),  # type: ignore[arg-type]
+            d_a2_0=tuple(float(v) for v in p.l12),  # type: ignore[arg-type]
+            c_xi_0=1.0 if (c.wrist_model or "frtw") == "frtw" else 0.0,
+        )
+    s = sc.safety
+    return PipelineConfig(
+        rate_hz=fs,
+        controller=c.kind,
+        control=control,
+        params=p,
+        wrist_model=c.wrist_model or sc.subject.wrist_model,
+        wki=wki,
+        vme=e.vme,
+        reference=ReferenceConfig(rate_hz=fs),
+        safety=SafetyLimits(torque_max_nm=s.torque_max_nm, velocity_max_rad_s=s.velocity_max_rad_s, ramp_s=s.ramp_s),
+        tilt=replace(PipelineConfig().tilt, rate_hz=fs),
+        model_divisor=c.model_divisor,
+    )
+
+
+def _nominal_wrist_inertia(p: TaweParams, wrist: str) -> tuple[float, ...]:
+    """Diagonal of M_ct at the neutral pose with the nominal hand (for the BMFLC phase)."""
+    from tawe_engine.dynamics.reduced import ControlTargetingModel
+
+    T = ControlTargetingModel(p, WristModel(wrist)).evaluate(np.zeros(2))
+    return (float(T.M_ct[0, 0]), float(T.M_ct[1, 1]))
+
+
+def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engine:
+    """The engine wired to the simulated plant (sensors, servos, truth)."""
+    sc = sim.scenario
+    dev = SimulatedTawe(
+        sim.plant,
+        sim.excitation,
+        plant_steps_per_cycle=round(sc.run.plant_rate_hz / sc.run.control_rate_hz),
+        rng=sim.noise_rng,
+        encoder_sigma_rad=sim.encoder_sigma,
+        gyro_sigma_rad_s=sim.gyro_sigma,
+        accel_sigma_m_s2=sim.accel_sigma,
+    )
+    pipe = Pipeline(config or pipeline_config(sc, sim.plant.params))
+    return Engine(pipe, dev.sensors, dev.servos, plant=dev)
+
+
+def schedule_for(sc: Scenario) -> dict[int, list[tuple[str, object]]]:
+    """Arm after the first cycle, start at exo_on_s (controller kinds other than off)."""
+    if sc.controller.kind == "off":
+        return {}
+    fs = sc.run.control_rate_hz
+    k_on = max(2, round(sc.controller.exo_on_s * fs))
+    return {1: [("command", "arm")], k_on: [("command", "start")]}
+
+
 @dataclass
 class SimResult:
-    """Per-cycle arrays (n samples at the control rate) and the JSON summary."""
+    """Per-cycle telemetry (n rows at the control rate), events and the JSON summary."""
 
-    arrays: dict[str, Array]
+    run: HeadlessResult
     summary: dict[str, object]
+    baseline: HeadlessResult | None = None
+
+    @property
+    def arrays(self) -> dict[str, Array]:
+        return self.run.channels()
 
     def save_samples(self, path: str | Path) -> None:
-        np.savez_compressed(Path(path), **self.arrays)  # type: ignore[arg-type]
+        arrs: dict[str, Any] = dict(self.run.channels())
+        if self.baseline is not None:
+            arrs["baseline_sim_rho_true_rad"] = self.baseline.channels()["sim_rho_true_rad"]
+        np.savez_compressed(Path(path), **arrs)
 
 
-def run_simulation(sim: Simulation, *, progress: object | None = None) -> SimResult:
-    """Run to the scenario's duration; ``progress(done_s, total_s)`` is called each 0.5 s."""
-    sc = sim.scenario
-    pl = sim.plant
+def _run_once(sc: Scenario, progress: Any, *, offset: float, total: float) -> tuple[HeadlessResult, float]:
+    sim = build_simulation(sc)
+    eng = build_engine(sim)
+    n = math.floor(sc.run.duration_s * sc.run.control_rate_hz + 1e-9)
+
+    def prog(done: float, tot: float) -> None:
+        if progress is not None:
+            progress(offset + done, total)
+
+    res = run_headless(eng, n, schedule=schedule_for(sc), progress=prog)
+    return res, float(np.max(np.abs(sim.plant.constraint_residual))) if n else 0.0
+
+
+def run_simulation(sim_or_scenario: Simulation | Scenario, *, progress: Any = None) -> SimResult:
+    """Run to the scenario's duration (and the exo-off baseline when a controller is on);
+    ``progress(done_s, total_s)`` is called as it goes."""
+    sc = sim_or_scenario.scenario if isinstance(sim_or_scenario, Simulation) else sim_or_scenario
+    with_baseline = sc.controller.kind != "off"
+    total = sc.run.duration_s * (2 if with_baseline else 1)
+    res, _ = _run_once(sc, progress, offset=0.0, total=total)
+    base = None
+    if with_baseline:
+        off = sc.model_copy(update={"controller": sc.controller.model_copy(update={"kind": "off", "active": False})})
+        base, _ = _run_once(off, progress, offset=sc.run.duration_s, total=total)
+    return SimResult(run=res, summary=summarize(sc, res, base), baseline=base)
+
+
+def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) -> dict[str, object]:
     fs = sc.run.control_rate_hz
-    sub = round(sc.run.plant_rate_hz / fs)
-    n = math.floor(sc.run.duration_s * fs + 1e-9)
-    t = np.zeros(n)
-    rho = np.zeros((n, 2))
-    rho_ref = np.zeros((n, 2))
-    q_exo = np.zeros((n, 6))
-    enc = np.zeros((n, 6))
-    gyro = np.zeros((n, 3))
-    accel = np.zeros((n, 3))
-    u_user = np.zeros((n, 2))
-    u_tremor = np.zeros((n, 2))
-    u_exo = np.zeros((n, 2))
-    psi = np.zeros(n)
-    i_imu = pl.tree.index["arm_imu2"]
-    gvec = np.array([0.0, 0.0, -pl.params.g])
-    rng = sim.noise_rng
-    every = max(1, int(0.5 * fs))
-    wall0 = time.perf_counter()
-    for k in range(n):
-        pl.evaluate()  # fills user/tremor torques and kinematics at the sample instant
-        t[k] = pl.t
-        rho[k] = pl.q[:2]
-        rho_ref[k] = sim.excitation.reference(pl.t)[0]
-        q_exo[k] = pl.q[2:8]
-        u_user[k] = pl.user_torque
-        u_tremor[k] = pl.tremor_torque
-        psi[k] = float(np.max(np.abs(pl.constraint_residual)))
-        R = pl.data.R[i_imu]
-        gyro[k] = R.T @ pl.data.w[i_imu]
-        accel[k] = R.T @ (pl.data.av[i_imu] - gvec)  # quasi-static specific force (q̈ = 0 part)
-        u = np.zeros(2)  # controller "off": the servos are unpowered
-        u_exo[k] = u
-        pl.set_inputs(u_act=u)
-        pl.step(sub)
-        if progress is not None and (k + 1) % every == 0:
-            progress((k + 1) / fs, n / fs)  # type: ignore[operator]
-    wall = time.perf_counter() - wall0
-    if sim.encoder_sigma > 0.0:
-        enc = q_exo + rng.normal(0.0, sim.encoder_sigma, q_exo.shape)
-    else:
-        enc = q_exo.copy()
-    enc = np.round(enc / ENCODER_LSB_RAD) * ENCODER_LSB_RAD
-    if sim.gyro_sigma > 0.0:
-        gyro = gyro + rng.normal(0.0, sim.gyro_sigma, gyro.shape)
-    if sim.accel_sigma > 0.0:
-        accel = accel + rng.normal(0.0, sim.accel_sigma, accel.shape)
-    arrays = {
-        "t_s": t,
-        "rho_rad": rho,
-        "rho_voluntary_rad": rho_ref,
-        "q_exo_rad": q_exo,
-        "encoder_rad": enc,
-        "gyro_rad_s": gyro,
-        "accel_m_s2": accel,
-        "u_user_nm": u_user,
-        "u_tremor_nm": u_tremor,
-        "u_exo_nm": u_exo,
-        "constraint_residual": psi,
-    }
-    seg = t >= sc.controller.exo_on_s
-    if np.sum(seg) < 8:
-        raise ConfigError("the analysis segment after exo_on_s is too short (need ≥ 8 samples)", field="controller.exo_on_s")
+    ch = res.channels()
+    t = ch["t_s"]
+    n = t.size
+    t0 = sc.controller.exo_on_s + ANALYSIS_DELAY_S
+    seg = t >= t0 - 1e-9
+    if int(np.sum(seg)) < 8:
+        raise ConfigError("the analysis segment after exo_on_s + 2 s is too short (need ≥ 8 samples)", field="controller.exo_on_s")
+    rho = ch["sim_rho_true_rad"]
+    intended = ch["sim_rho_intended_rad"]
+    est = ch["rho_rad"]
+    u = ch["u_out_nm"]
+    comp = ch["compute_s"]
+    p_on = {d: band_power(rho[seg, j], fs) for j, d in enumerate(DOFS)}
     summary: dict[str, object] = {
-        "scenario": {"wrist_model": sc.subject.wrist_model, "controller": sc.controller.kind, "seed": sc.run.seed},
+        "scenario": {
+            "wrist_model": sc.subject.wrist_model,
+            "controller": sc.controller.kind,
+            "active": sc.controller.active,
+            "seed": sc.run.seed,
+        },
         "duration_s": n / fs,
         "samples": n,
         "plant_rate_hz": sc.run.plant_rate_hz,
         "control_rate_hz": fs,
-        "analysis_window_s": [float(sc.controller.exo_on_s), n / fs],
+        "analysis_window_s": [float(t0), n / fs],
         "tremor_band_hz": list(TREMOR_BAND_HZ),
-        "tremor_band_power_rad2": {d: band_power(rho[seg, j], fs) for j, d in enumerate(DOFS)},
+        "tremor_band_power_rad2": p_on,
         "rms_rad": {d: float(np.sqrt(np.mean(rho[seg, j] ** 2))) for j, d in enumerate(DOFS)},
         "voluntary_tracking_rms_rad": {
-            d: float(np.sqrt(np.mean((rho[seg, j] - rho_ref[seg, j]) ** 2))) for j, d in enumerate(DOFS)
+            d: float(np.sqrt(np.mean((rho[seg, j] - intended[seg, j]) ** 2))) for j, d in enumerate(DOFS)
         },
-        "max_abs_u_exo_nm": float(np.max(np.abs(u_exo))),
-        "max_abs_u_user_nm": float(np.max(np.abs(u_user))),
-        "max_constraint_residual": float(np.max(psi)),
-        "realtime_factor": (n / fs) / wall if wall > 0 else float("inf"),
-        "wall_time_s": wall,
+        "wki_rho_error_rms_rad": {d: float(np.sqrt(np.mean((est[seg, j] - rho[seg, j]) ** 2))) for j, d in enumerate(DOFS)},
+        "max_abs_u_exo_nm": float(np.max(np.abs(u))),
+        "cycle_us_p50": float(np.percentile(comp, 50) * 1e6),
+        "cycle_us_p99": float(np.percentile(comp, 99) * 1e6),
+        "final_engine_state": _state_name(ch["engine_state"][-1]),
+        "trips": [e for e in res.events if e["kind"] == "trip"],
+        "events": len(res.events),
+        "realtime_factor": (n / fs) / res.wall_s if res.wall_s > 0 else float("inf"),
+        "wall_time_s": res.wall_s,
     }
-    return SimResult(arrays=arrays, summary=summary)
+    if base is not None:
+        rb = base.channels()["sim_rho_true_rad"]
+        p_off = {d: band_power(rb[seg, j], fs) for j, d in enumerate(DOFS)}
+        summary["baseline_tremor_band_power_rad2"] = p_off
+        summary["tremor_power_reduction"] = {d: (1.0 - p_on[d] / p_off[d]) if p_off[d] > 0 else None for d in DOFS}
+        summary["baseline_voluntary_tracking_rms_rad"] = {
+            d: float(np.sqrt(np.mean((rb[seg, j] - base.channels()["sim_rho_intended_rad"][seg, j]) ** 2)))
+            for j, d in enumerate(DOFS)
+        }
+    return summary
+
+
+def _state_name(v: float) -> str:
+    from tawe_engine.states import EngineState
+
+    return EngineState(int(v)).name.lower()

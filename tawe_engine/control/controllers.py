@@ -155,18 +155,39 @@ class TrackingController:
             raise ConfigError(f"p_hat0 needs {n_p} entries", field="controller.p_hat0")
         self.p_hat = np.concatenate([p0, np.zeros(n_g)])
         self.last: dict[str, Array] = {}
-        self._phase: Array | None = None
-        if self.tremor is not None and config.bmflc_phase_inertia:
-            m = np.asarray(config.bmflc_phase_inertia, dtype=float)
-            if m.size != n or np.any(m <= 0):
-                raise ConfigError("needs one positive inertia per DOF", field="controller.bmflc_phase_inertia")
-            if config.kind == "iorac":
-                k_fb = config.c_r1 * (1.0 + np.asarray(config.k_chi))  # ≈ c_R1 (J_wᵀJ_w + K_χ), J_w ~ I
-            else:
-                k_fb = np.asarray(config.k_chi)
-            w = 2.0 * np.pi * self.tremor.freqs_hz
-            # phase of the force → χ response of m χ̇ = f − k χ, plus the ZOH and one-cycle update delay
-            self._phase = -np.arctan2(np.outer(m, w), k_fb[:, None]) - 1.5 * config.dt * w[None, :]
+        self._phase: Array | None = self._update_phase(config)
+
+    def _update_phase(self, config: ControllerConfig) -> Array | None:
+        if self.tremor is None or not config.bmflc_phase_inertia:
+            return None
+        m = np.asarray(config.bmflc_phase_inertia, dtype=float)
+        if m.size != config.n_q or np.any(m <= 0):
+            raise ConfigError("needs one positive inertia per DOF", field="controller.bmflc_phase_inertia")
+        if config.kind == "iorac":
+            k_fb = config.c_r1 * (1.0 + np.asarray(config.k_chi))  # ≈ c_R1 (J_wᵀJ_w + K_χ), J_w ~ I
+        else:
+            k_fb = np.asarray(config.k_chi)
+        w = 2.0 * np.pi * self.tremor.freqs_hz
+        # phase of the force → χ response of m χ̇ = f − k χ, plus the ZOH and one-cycle update delay
+        return np.asarray(-np.arctan2(np.outer(m, w), k_fb[:, None]) - 1.5 * config.dt * w[None, :])
+
+    def set_config(self, config: ControllerConfig) -> None:
+        """Swap gains at a cycle boundary; the structure (kind, DOFs, BMFLC band, phase
+        compensation) must stay, so p̂ keeps its meaning."""
+        old = self.config
+        for name in ("kind", "n_q", "bmflc_freqs_hz", "bmflc_phase_inertia"):
+            if getattr(config, name) != getattr(old, name):
+                raise ConfigError("cannot change while the controller exists (it changes p̂)", field=f"controller.{name}")
+        if len(config.gamma_inv or ()) not in (0, self.n_p_model):
+            raise ConfigError(f"gamma_inv needs {self.n_p_model} entries", field="controller.gamma_inv")
+        self.config = config
+        self.K_eps = np.diag(config.k_eps)
+        self.K_chi = np.diag(config.k_chi)
+        self.K_smc = np.asarray(config.k_smc)
+        gi = np.asarray(config.gamma_inv, dtype=float) if config.gamma_inv else np.ones(self.n_p_model)
+        self.gamma_inv[: self.n_p_model] = gi
+        self.gamma_inv[self.n_p_model :] = config.gamma_inv_bmflc
+        self._phase = self._update_phase(config)
 
     def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
         c = self.config

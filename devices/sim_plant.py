@@ -1,0 +1,161 @@
+"""The simulated human + TAWE plant as a device: a sensor source and a servo sink sharing one
+constrained multibody plant (tawe_engine.dynamics.plant), for the sim and headless modes.
+
+Sensors, sampled at the start of each cycle from the plant state:
+- six 12-bit absolute encoders on the exoskeleton joints: q_exo + N(0, σ_enc), quantized to
+  2π/4096 rad;
+- one IMU on the exoskeleton base (E1, on the forearm; sec. 6.1.1): gyro = Rᵀω + N(0, σ_g),
+  accelerometer = Rᵀ(a − g) + N(0, σ_a) (the quasi-static specific force of the base);
+- servo current = τ / k_t of the commanded torque (XM430-W350 torque constant, see
+  docs/architecture.md), NaN while torque is off.
+
+Servos: torque commands are held over the next cycle (zero-order hold); with torque off the
+exoskeleton is worn but unpowered (zero torque). :meth:`SimulatedTawe.advance` steps the plant
+``plant_steps_per_cycle`` times (1 kHz under a 250 Hz cycle). Noise is drawn from a seeded
+generator in a fixed order, so runs are reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tawe_engine.dynamics.plant import Excitation, TawePlant
+from tawe_engine.io import DeviceState, Lifecycle, SensorFrame
+
+__all__ = ["ENCODER_LSB_RAD", "XM430_TORQUE_CONSTANT_NM_A", "SimServos", "SimSensors", "SimulatedTawe"]
+
+Array = NDArray[np.float64]
+ENCODER_LSB_RAD = 2.0 * math.pi / 4096.0
+# XM430-W350 at 12 V: stall torque 4.1 N·m at 2.3 A (ROBOTIS e-manual) -> ≈ 1.78 N·m/A, linear model
+XM430_TORQUE_CONSTANT_NM_A = 4.1 / 2.3
+
+
+class SimulatedTawe:
+    """Owns the plant; ``sensors`` and ``servos`` are its two device faces."""
+
+    def __init__(
+        self,
+        plant: TawePlant,
+        excitation: Excitation,
+        *,
+        plant_steps_per_cycle: int,
+        rng: np.random.Generator,
+        encoder_sigma_rad: float = ENCODER_LSB_RAD,
+        gyro_sigma_rad_s: float = 0.01,
+        accel_sigma_m_s2: float = 0.05,
+    ) -> None:
+        self.plant = plant
+        self.excitation = excitation
+        self.sub = plant_steps_per_cycle
+        self.rng = rng
+        self.encoder_sigma = encoder_sigma_rad
+        self.gyro_sigma = gyro_sigma_rad_s
+        self.accel_sigma = accel_sigma_m_s2
+        self.sensors = SimSensors(self)
+        self.servos = SimServos(self)
+        self._i_imu = plant.tree.index["exo_imu1"]
+        self._g = np.array([0.0, 0.0, -plant.params.g])
+        self._seq = 0
+        self._noise6 = np.zeros(6)
+        self._noise3 = np.zeros(3)
+
+    def advance(self) -> None:
+        """One cycle of plant time with the held servo command."""
+        u = self.servos.torque if self.servos.state is DeviceState.ACTIVE else np.zeros(2)
+        self.plant.set_inputs(u_act=u)
+        self.plant.step(self.sub)
+
+    def truth(self, out: dict[str, Array]) -> None:
+        """Fill the simulation-only telemetry: true ρ, the intended voluntary ρ, tremor torque."""
+        pl = self.plant
+        out["sim_rho_true_rad"][:] = pl.q[:2]
+        out["sim_rho_intended_rad"][:] = self.excitation.reference(pl.t)[0]
+        out["sim_u_tremor_nm"][:] = pl.tremor_torque
+
+    def _sample(self, frame: SensorFrame) -> None:
+        pl = self.plant
+        pl.evaluate()
+        d = pl.data
+        q_exo = pl.q[2:8]
+        if self.encoder_sigma > 0:
+            self._noise6[:] = self.rng.standard_normal(6)
+            enc = q_exo + self.encoder_sigma * self._noise6
+        else:
+            enc = q_exo
+        np.round(enc / ENCODER_LSB_RAD, out=frame.encoders_rad)
+        frame.encoders_rad *= ENCODER_LSB_RAD
+        R = d.R[self._i_imu]
+        frame.gyro_rad_s[:] = R.T @ d.w[self._i_imu]
+        frame.accel_m_s2[:] = R.T @ (d.av[self._i_imu] - self._g)
+        if self.gyro_sigma > 0:
+            self._noise3[:] = self.rng.standard_normal(3)
+            frame.gyro_rad_s += self.gyro_sigma * self._noise3
+        if self.accel_sigma > 0:
+            self._noise3[:] = self.rng.standard_normal(3)
+            frame.accel_m_s2 += self.accel_sigma * self._noise3
+        if self.servos.state is DeviceState.ACTIVE:
+            frame.servo_current_a[:] = self.servos.torque / XM430_TORQUE_CONSTANT_NM_A
+        else:
+            frame.servo_current_a[:] = np.nan
+        frame.seq = self._seq
+        frame.t_s = pl.t
+        frame.hw_error = 0
+        frame.valid = True
+        self._seq += 1
+
+
+class SimSensors(Lifecycle):
+    """The sensor board face of the simulated plant (read-only device)."""
+
+    def __init__(self, owner: SimulatedTawe) -> None:
+        super().__init__("sim sensors")
+        self._owner = owner
+
+    def configure(self) -> None:
+        self._to(DeviceState.INACTIVE)
+
+    def activate(self) -> None:
+        self._to(DeviceState.ACTIVE)
+
+    def deactivate(self) -> None:
+        self._to(DeviceState.INACTIVE)
+
+    def close(self) -> None:
+        self._to(DeviceState.UNCONFIGURED)
+
+    def read(self, frame: SensorFrame) -> bool:
+        if self.state is DeviceState.UNCONFIGURED:
+            return False
+        self._owner._sample(frame)
+        return True
+
+
+class SimServos(Lifecycle):
+    """The two servos of the simulated plant: torque only while ACTIVE."""
+
+    def __init__(self, owner: SimulatedTawe) -> None:
+        super().__init__("sim servos")
+        self._owner = owner
+        self.torque = np.zeros(2)
+
+    def configure(self) -> None:
+        self._to(DeviceState.INACTIVE)
+
+    def activate(self) -> None:
+        self.torque[:] = 0.0
+        self._to(DeviceState.ACTIVE)
+
+    def deactivate(self) -> None:
+        self.torque[:] = 0.0
+        self._to(DeviceState.INACTIVE)
+
+    def close(self) -> None:
+        self.torque[:] = 0.0
+        self._to(DeviceState.UNCONFIGURED)
+
+    def write(self, torque_nm: Array) -> None:
+        self.require_active("torque write")
+        self.torque[:] = torque_nm

@@ -1,0 +1,112 @@
+"""Reference planning r_y = f_r,y(t, y_vol) (eq. 5.3): the controller's goal trajectory from
+the estimated voluntary motion, kept C² (r, ṙ, r̈ all continuous, bounded jerk) and inside the
+range-of-motion limits.
+
+Per DOF, the target y* = sat(y_vol) is y_vol smoothly saturated into [lo + margin, hi − margin]
+(a tanh knee of width ``margin``), and r follows y* through a critically damped
+constant-acceleration tracker (an α-β-γ filter, a type-3 loop: zero steady-state lag for
+targets up to quadratic in t, so the planner adds no delay to slow voluntary motion)::
+
+    predict  r ← r + dt ṙ + dt²/2 r̈,  ṙ ← ṙ + dt r̈
+    e = y* − r
+    correct  r ← r + α e,  ṙ ← ṙ + β e / dt,  r̈ ← r̈ + 2γ e / dt²
+    α = 1 − θ³,  β = 1.5 (1 − θ)² (1 + θ),  γ = 0.5 (1 − θ)³,  θ = exp(−2π f_c dt)
+
+(the three closed-loop poles at z = θ; ``tests/tawe_engine/control/test_reference.py`` checks
+them). ṙ and r̈ change by bounded steps proportional to e, so r is a C² spline in the limit
+dt → 0. Shapes: y_vol, r, ṙ, r̈ (n,).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tawe_engine.errors import ConfigError
+
+__all__ = ["ReferenceConfig", "ReferencePlanner"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """lower/upper (n,) rad: the range the reference may use; cutoff_hz: tracker bandwidth."""
+
+    rate_hz: float = 250.0
+    cutoff_hz: float = 2.0
+    lower_rad: tuple[float, ...] = (math.radians(-70.0), math.radians(-35.0))
+    upper_rad: tuple[float, ...] = (math.radians(70.0), math.radians(25.0))
+    margin_rad: float = math.radians(5.0)
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and 0 < self.cutoff_hz < self.rate_hz / 4):
+            raise ConfigError("need 0 < cutoff_hz < rate_hz / 4", field="reference.cutoff_hz")
+        if len(self.lower_rad) != len(self.upper_rad) or not self.lower_rad:
+            raise ConfigError("lower_rad and upper_rad need one value per DOF", field="reference.lower_rad")
+        if self.margin_rad <= 0:
+            raise ConfigError("must be positive", field="reference.margin_rad")
+        for lo, hi in zip(self.lower_rad, self.upper_rad):
+            if not hi - lo > 4.0 * self.margin_rad:
+                raise ConfigError("each range must exceed four margins", field="reference.upper_rad")
+
+    def gains(self) -> tuple[float, float, float]:
+        th = math.exp(-2.0 * math.pi * self.cutoff_hz / self.rate_hz)
+        return 1.0 - th**3, 1.5 * (1.0 - th) ** 2 * (1.0 + th), 0.5 * (1.0 - th) ** 3
+
+
+class ReferencePlanner:
+    """``reset(y)`` starts at rest at y; ``step(y_vol)`` advances one cycle; r, r_dot, r_ddot."""
+
+    def __init__(self, config: ReferenceConfig | None = None) -> None:
+        self.config = c = config or ReferenceConfig()
+        n = len(c.lower_rad)
+        self.n = n
+        self.dt = 1.0 / c.rate_hz
+        self.alpha, self.beta, self.gamma = c.gains()
+        m = c.margin_rad
+        self._lo = np.asarray(c.lower_rad) + m
+        self._hi = np.asarray(c.upper_rad) - m
+        self._m = m
+        self.r = np.zeros(n)
+        self.r_dot = np.zeros(n)
+        self.r_ddot = np.zeros(n)
+        self._target = np.zeros(n)
+
+    def saturate(self, y: Array) -> Array:
+        """Smooth saturation into [lo, hi] (identity well inside, C^∞, never outside)."""
+        lo, hi, m = self._lo, self._hi, self._m
+        out = self._target
+        for j in range(self.n):
+            v = float(y[j])
+            if v > hi[j] - m:
+                v = hi[j] - m + m * math.tanh((v - hi[j] + m) / m)
+            elif v < lo[j] + m:
+                v = lo[j] + m - m * math.tanh((lo[j] + m - v) / m)
+            out[j] = v
+        return out
+
+    def reset(self, y: Array) -> None:
+        self.r[:] = self.saturate(y)
+        self.r_dot[:] = 0.0
+        self.r_ddot[:] = 0.0
+
+    def step(self, y_vol: Array) -> None:
+        dt = self.dt
+        r, rd, rdd = self.r, self.r_dot, self.r_ddot
+        r += dt * rd + 0.5 * dt * dt * rdd
+        rd += dt * rdd
+        e = self.saturate(y_vol) - r
+        r += self.alpha * e
+        rd += (self.beta / dt) * e
+        rdd += (2.0 * self.gamma / (dt * dt)) * e
+        # the tracker can overshoot a saturated target by a little: hold the hard ROM bound
+        lo, hi = self._lo - self._m, self._hi + self._m
+        for j in range(self.n):
+            if r[j] > hi[j]:
+                r[j], rd[j], rdd[j] = hi[j], min(rd[j], 0.0), min(rdd[j], 0.0)
+            elif r[j] < lo[j]:
+                r[j], rd[j], rdd[j] = lo[j], max(rd[j], 0.0), max(rdd[j], 0.0)

@@ -1,0 +1,401 @@
+"""One 250 Hz cycle of the full control framework (Fig. 6.5), the same in every mode.
+
+    encoders q_exo (6,) --exo forward kinematics (eq. 3.29)--> ξ_a,end (4,), d_a,end (3,)
+    gyro, accel (3,)    --tilt fusion--> gravity direction ĝ (3,)
+    ξ_a,end, d_a,end    --WKI (ch. 3)--> y = ρ̂ (2,)    --dirty derivative--> ẏ (2,)
+    y                   --VME per DOF (ch. 5)--> y_vol (2,)
+    y_vol               --reference planner (eq. 5.3)--> r, ṙ, r̈ (2,)
+    y, ẏ, r, ṙ, r̈      --controller (ch. 4)--> u_cmd (2,)  --safety supervisor--> u_out (2,)
+
+Stages are gated on their upstream (sec. 6.2.2): when the WKI rejects its step or the VME
+flags its input for more than ``upstream_stale_cycles`` cycles the controller *pauses* — zero
+output, adaptation frozen — and resumes when both are healthy again (events
+``controller_paused`` / ``controller_resumed``). Safety trips (see :mod:`tawe_engine.safety`)
+latch the engine in ESTOP.
+
+The engine state machine (:mod:`tawe_engine.states`) changes only through :meth:`Pipeline.command`,
+and parameters only through :meth:`Pipeline.update_parameters`; the runtime calls both between
+cycles, so every change applies atomically at a cycle boundary. Engine time is
+``cycle × nominal period`` (deterministic); the *measured* period is passed in and used where
+wall time matters (ẏ, the ramp-in).
+
+Controller model: the controller uses the kinematics and known inertias given in
+:class:`PipelineConfig` (the subject's nominal geometry, hand unknown) while its output y comes
+from the WKI; ``model_divisor`` > 1 refreshes the model terms (M_ct, C_ct, g_ct, Λ, Λ̇, the hand
+regressor's kinematics) every that many cycles and reuses them in between (DESIGN.md §8).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tawe_engine.control.controllers import ControllerConfig, TrackingController
+from tawe_engine.control.reference import ReferenceConfig, ReferencePlanner
+from tawe_engine.control.tawe_model import N_HAND_PARAMS, TaweControlModel
+from tawe_engine.errors import ConfigError
+from tawe_engine.estimation.lowpass import CausalLowPass, LowPassConfig
+from tawe_engine.estimation.tilt import TiltConfig, TiltEstimator
+from tawe_engine.estimation.vme import make_vme
+from tawe_engine.estimation.wki import WKIConfig, WristKinematicsIdentifier
+from tawe_engine.io import SensorFrame
+from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics, build_tawe_tree
+from tawe_engine.kinematics.wrist import WristModel
+from tawe_engine.params import TaweParams
+from tawe_engine.safety import Event, SafetyLimits, SafetySupervisor
+from tawe_engine.states import ENGINE_TRANSITIONS, EngineState, IllegalTransition, StateMachine
+from tawe_engine.telemetry import TELEMETRY
+
+__all__ = ["DEFAULT_IORAC", "Pipeline", "PipelineConfig"]
+
+Array = NDArray[np.float64]
+
+# The TAWE IO-RAC of the closed-loop tests (docs/control.md): hand unknown, p̂ = 0 at start.
+DEFAULT_IORAC = ControllerConfig(
+    kind="iorac",
+    k_eps=(4.0, 4.0),
+    k_chi=(0.25, 0.25),
+    c_r1=2.0,
+    gamma_inv=(1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0),
+)
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Everything one cycle needs; validated once (each part validates its own fields)."""
+
+    rate_hz: float = 250.0
+    controller: Literal["off", "pd", "smc", "iorac"] = "off"
+    control: ControllerConfig = DEFAULT_IORAC
+    params: TaweParams = field(default_factory=TaweParams)
+    wrist_model: str = "frtw"
+    wki: WKIConfig = field(default_factory=WKIConfig)
+    vme: str = "default"
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    tilt: TiltConfig = field(default_factory=TiltConfig)
+    upstream_stale_cycles: int = 2
+    rho_dot_cutoff_hz: float = 20.0
+    model_divisor: int = 1
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("off", "pd", "smc", "iorac"):
+            raise ConfigError("must be off, pd, smc or iorac", field="controller.kind")
+        if not self.rate_hz > 0:
+            raise ConfigError("must be positive", field="pipeline.rate_hz")
+        for name, sub in (("wki", self.wki.rate_hz), ("reference", self.reference.rate_hz), ("tilt", self.tilt.rate_hz)):
+            if abs(sub - self.rate_hz) > 1e-9:
+                raise ConfigError(f"must equal the cycle rate {self.rate_hz} Hz", field=f"{name}.rate_hz")
+        if abs(self.control.dt * self.rate_hz - 1.0) > 1e-9:
+            raise ConfigError("must be one cycle period", field="controller.dt")
+        if self.upstream_stale_cycles < 0 or self.model_divisor < 1:
+            raise ConfigError("upstream_stale_cycles ≥ 0 and model_divisor ≥ 1", field="pipeline.model_divisor")
+        if not 0 < self.rho_dot_cutoff_hz < self.rate_hz / 2:
+            raise ConfigError("must be below the Nyquist rate", field="pipeline.rho_dot_cutoff_hz")
+
+
+# Parameters that may change while torque is enabled, and those that may not (with why).
+_LIVE_CONTROLLER = {"k_eps", "k_chi", "k_smc", "c_smc", "c_r1", "gamma_inv", "gamma_inv_bmflc", "adapt"}
+_LIVE_REFERENCE = {"cutoff_hz"}
+
+
+class Pipeline:
+    """The engine's cycle. ``cycle(frame, new_frame, period_s, heartbeat_age_s, overrun_streak)``
+    returns u_out (2,) (a view, N·m) and fills :attr:`row` (the telemetry frame)."""
+
+    def __init__(self, config: PipelineConfig | None = None) -> None:
+        self.config = c = config or PipelineConfig()
+        self.dt = 1.0 / c.rate_hz
+        self.sm: StateMachine[EngineState] = StateMachine(EngineState.IDLE, ENGINE_TRANSITIONS, "engine")
+        tree = build_tawe_tree(c.params, WristModel(c.wrist_model))
+        self.fk = ExoForwardKinematics(tree)
+        self.tilt = TiltEstimator(c.tilt)
+        self.supervisor = SafetySupervisor(c.safety)
+        self.events: list[Event] = []
+        self.row = TELEMETRY.row()
+        self._sl = TELEMETRY.slices
+        self.u_cmd = np.zeros(2)
+        self.u_out = np.zeros(2)
+        self.rho_dot = np.zeros(2)
+        self._rho_prev = np.zeros(2)
+        self.rho = self._rho_prev
+        self._a_rd = 0.0
+        self.cycle_index = 0
+        self.t = 0.0
+        self.t_start = math.nan
+        self.paused = True
+        self._bad_upstream = 0
+        self.model: TaweControlModel | None = None
+        self.controller: TrackingController | None = None
+        self._J_u = np.eye(2)
+        self._build_estimators()
+        self._build_controller()
+        self._set_derivative_filter()
+
+    # ------------------------------------------------------------------ construction
+    def _build_estimators(self) -> None:
+        c = self.config
+        self.wki = WristKinematicsIdentifier(c.wki)
+        self.vme = make_vme(c.vme, fs=c.rate_hz, n_channels=2)
+        self.planner = ReferencePlanner(c.reference)
+        self._have_rho = False
+
+    def _build_controller(self) -> None:
+        c = self.config
+        if c.controller == "off":
+            self.model, self.controller = None, None
+            return
+        self.model = TaweControlModel(c.params, WristModel(c.wrist_model))
+        self.controller = TrackingController(replace(c.control, kind=c.controller), n_p=N_HAND_PARAMS)
+        self._J_u = self.model._terms.J_u_exo.copy()
+
+    def _set_derivative_filter(self) -> None:
+        c = self.config
+        self._rd_filter = CausalLowPass(LowPassConfig(fs=c.rate_hz, cutoff_hz=c.rho_dot_cutoff_hz, order=2), 2)
+        self._rd_raw = np.zeros(2)
+
+    @property
+    def state(self) -> EngineState:
+        return self.sm.state
+
+    # ------------------------------------------------------------------ commands (between cycles)
+    def command(self, name: str, *, cause: str = "operator") -> EngineState:
+        """arm | disarm | start | stop | estop | clear_estop; raises IllegalTransition with the reason."""
+        if name == "arm" and self.controller is None:
+            raise IllegalTransition('the controller is "off": there is nothing to arm')
+        if name == "start" and not self._have_rho:
+            raise IllegalTransition("no wrist estimate yet (the WKI has not run): cannot start")
+        before = self.sm.state
+        after = self.sm.fire(name)
+        if name == "start":
+            self.t_start = self.t
+        if name == "clear_estop":
+            self.supervisor.reset_watchdogs()
+        self.events.append(Event(self.t, "command", name, {"from": before.name.lower(), "to": after.name.lower(), "by": cause}))
+        return after
+
+    def trip(self, cause: str, values: dict[str, float | str]) -> None:
+        """Latch ESTOP with a cause (the supervisor's trips and the operator's e-stop)."""
+        before = self.sm.state
+        if before is not EngineState.ESTOP:
+            self.sm.fire("estop")
+        v: dict[str, float | str] = {"from": before.name.lower()}
+        v.update(values)
+        self.events.append(Event(self.t, "trip", cause, v))
+        self.u_out[:] = 0.0
+
+    def marker(self, label: str) -> None:
+        self.events.append(Event(self.t, "marker", label))
+
+    def update_parameters(self, changes: dict[str, Any]) -> None:
+        """Apply ``{"controller.k_chi": [..], "safety.torque_max_nm": 1.5, ...}`` atomically.
+
+        Everything is validated before anything changes. While torque is enabled, only controller
+        gains, the reference bandwidth and *tighter* safety limits are accepted; anything else is
+        refused with the reason (ConfigError naming the field)."""
+        c = self.config
+        armed = self.sm.state.torque_enabled
+        groups: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            sec, _, name = key.partition(".")
+            if not name:
+                raise ConfigError("parameter names are section.field", field=key)
+            groups.setdefault(sec, {})[name] = tuple(value) if isinstance(value, list) else value
+        new_cfg = c
+        for sec, kv in groups.items():
+            if sec == "controller":
+                if armed and not set(kv) <= _LIVE_CONTROLLER:
+                    bad = sorted(set(kv) - _LIVE_CONTROLLER)
+                    raise ConfigError(f"cannot change {', '.join(bad)} while torque is enabled (disarm first)", field=key)
+                if "kind" in kv:
+                    new_cfg = replace(new_cfg, controller=kv.pop("kind"))
+                new_cfg = replace(new_cfg, control=_replace_checked(new_cfg.control, kv, "controller"))
+            elif sec == "safety":
+                lim = _replace_checked(new_cfg.safety, kv, "safety")
+                if armed:
+                    looser = lim.is_at_most_as_permissive_as(new_cfg.safety)
+                    if looser:
+                        raise ConfigError(f"cannot relax {', '.join(looser)} while torque is enabled", field="safety")
+                new_cfg = replace(new_cfg, safety=lim)
+            elif sec == "reference":
+                if armed and not set(kv) <= _LIVE_REFERENCE:
+                    raise ConfigError("only cutoff_hz may change while torque is enabled", field="reference")
+                new_cfg = replace(new_cfg, reference=_replace_checked(new_cfg.reference, kv, "reference"))
+            elif sec in ("wki", "vme", "pipeline"):
+                if armed:
+                    raise ConfigError(f"cannot change the {sec} stage while torque is enabled (disarm first)", field=sec)
+                if sec == "wki":
+                    new_cfg = replace(new_cfg, wki=_replace_checked(new_cfg.wki, kv, "wki"))
+                elif sec == "vme":
+                    if set(kv) != {"kind"}:
+                        raise ConfigError("only vme.kind exists", field="vme")
+                    make_vme(str(kv["kind"]), fs=c.rate_hz)  # validates the name
+                    new_cfg = replace(new_cfg, vme=str(kv["kind"]))
+                else:
+                    new_cfg = _replace_checked(new_cfg, kv, "pipeline")
+            else:
+                raise ConfigError("unknown section (controller, safety, reference, wki, vme, pipeline)", field=key)
+        new_cfg = replace(new_cfg)  # re-run the whole-config validation
+        # validated: apply
+        old = self.config
+        self.config = new_cfg
+        if new_cfg.controller != old.controller or (
+            self.controller is not None and new_cfg.control.bmflc_freqs_hz != old.control.bmflc_freqs_hz
+        ):
+            self._build_controller()
+        elif self.controller is not None and new_cfg.control != old.control:
+            self.controller.set_config(replace(new_cfg.control, kind=new_cfg.controller))
+        if new_cfg.safety != old.safety:
+            self.supervisor.set_limits(new_cfg.safety)
+        if new_cfg.reference != old.reference:
+            st = (self.planner.r.copy(), self.planner.r_dot.copy(), self.planner.r_ddot.copy())
+            self.planner = ReferencePlanner(new_cfg.reference)
+            self.planner.r[:], self.planner.r_dot[:], self.planner.r_ddot[:] = st
+        if new_cfg.wki != old.wki or new_cfg.vme != old.vme:
+            self._build_estimators()
+        if new_cfg.rho_dot_cutoff_hz != old.rho_dot_cutoff_hz:
+            self._set_derivative_filter()
+        self.events.append(Event(self.t, "parameters", "update", {k: str(v) for k, v in changes.items()}))
+
+    # ------------------------------------------------------------------ the cycle
+    def cycle(
+        self,
+        frame: SensorFrame,
+        new_frame: bool,
+        period_s: float,
+        heartbeat_age_s: float = 0.0,
+        overrun_streak: int = 0,
+    ) -> Array:
+        row, sl = self.row, self._sl
+        self.t = self.cycle_index * self.dt
+        row[sl["t_s"]] = self.t
+        row[sl["cycle"]] = self.cycle_index
+        row[sl["trip"]] = 0.0
+        self.cycle_index += 1
+        self.u_cmd[:] = 0.0
+        self.u_out[:] = 0.0
+        tripped = self.sm.state is EngineState.ESTOP
+
+        trip = self.supervisor.check_frame(new_frame, frame.valid)
+        if trip is None and new_frame and frame.valid:
+            trip = self._estimate(frame, period_s)
+        if trip is None and self._have_rho:
+            trip = self.supervisor.check(
+                self.rho, self.rho_dot, frame.servo_current_a, frame.hw_error, heartbeat_age_s, overrun_streak
+            )
+        if trip is None and self.sm.state is EngineState.RUNNING and self.controller is not None and not self.paused:
+            trip = self._control()
+        if trip is not None and not tripped:
+            self.trip(*trip)
+            row[sl["trip"]] = 1.0
+        state = self.sm.state
+        ramp = 0.0
+        if state is EngineState.RUNNING and not self.paused:
+            ramp = self.supervisor.ramp_factor(self.t - self.t_start)
+            if not self.supervisor.limit(self.u_cmd, self._J_u, self.rho, ramp, self.u_out):
+                self.trip("nonfinite", {"stage": "controller"})
+                row[sl["trip"]] = 1.0
+        state = self.sm.state
+        row[sl["engine_state"]] = state.value
+        row[sl["frame_seq"]] = frame.seq
+        row[sl["u_cmd_nm"]] = self.u_cmd
+        row[sl["u_out_nm"]] = self.u_out
+        row[sl["torque_enabled"]] = 1.0 if state.torque_enabled else 0.0
+        row[sl["ramp"]] = ramp
+        row[sl["controller_paused"]] = 1.0 if self.paused else 0.0
+        if self.controller is not None:
+            row[sl["p_hat_hand_mass_kg"]] = self.controller.p_hat[0]
+        return self.u_out
+
+    @property
+    def torque_enabled(self) -> bool:
+        return self.sm.state.torque_enabled
+
+    def _estimate(self, frame: SensorFrame, period_s: float) -> tuple[str, dict[str, float | str]] | None:
+        row, sl = self.row, self._sl
+        enc, gyro, acc = frame.encoders_rad, frame.gyro_rad_s, frame.accel_m_s2
+        row[sl["encoders_rad"]] = enc
+        row[sl["gyro_rad_s"]] = gyro
+        row[sl["accel_m_s2"]] = acc
+        if not (np.all(np.isfinite(enc)) and np.all(np.isfinite(gyro)) and np.all(np.isfinite(acc))):
+            return "nonfinite", {"stage": "sensors"}
+        xi, d = self.fk.measure(enc)
+        if not (np.all(np.isfinite(xi)) and np.all(np.isfinite(d))):
+            return "nonfinite", {"stage": "forward_kinematics"}
+        row[sl["g_dir"]] = self.tilt.step(gyro, acc)
+        est = self.wki.step(xi, d)
+        rho = est.rho
+        if not np.all(np.isfinite(rho)):
+            return "nonfinite", {"stage": "wki"}
+        row[sl["wki_ok"]] = 1.0 if est.ok else 0.0
+        row[sl["wki_c_xi"]] = est.c_xi
+        row[sl["wki_d_a1_m"]] = est.d_a1
+        row[sl["wki_d_a2_m"]] = est.d_a2
+        row[sl["wki_xi_a1"]] = est.xi_a1
+        # ẏ: difference over the measured period, 2nd-order Butterworth at rho_dot_cutoff_hz
+        dt = period_s if period_s > 0.0 and math.isfinite(period_s) else self.dt
+        if self._have_rho:
+            np.subtract(rho, self._rho_prev, out=self._rd_raw)
+            self._rd_raw /= dt
+            self.rho_dot[:] = self._rd_filter.step(self._rd_raw)
+        self._rho_prev[:] = rho
+        self.rho = self._rho_prev
+        y_vol = np.asarray(self.vme.step(rho))
+        vme_ok = not self.vme.flag
+        if not np.all(np.isfinite(self.rho_dot)):
+            return "nonfinite", {"stage": "rho_dot"}
+        if vme_ok and not np.all(np.isfinite(y_vol)):
+            return "nonfinite", {"stage": "vme"}
+        row[sl["rho_rad"]] = rho
+        row[sl["rho_dot_rad_s"]] = self.rho_dot
+        row[sl["y_vol_rad"]] = y_vol
+        row[sl["vme_ok"]] = 1.0 if vme_ok else 0.0
+        healthy = est.ok and vme_ok
+        if not self._have_rho:
+            self.planner.reset(y_vol)
+            self._have_rho = True
+        elif healthy:
+            self.planner.step(y_vol)
+        p = self.planner
+        if not (np.all(np.isfinite(p.r)) and np.all(np.isfinite(p.r_dot)) and np.all(np.isfinite(p.r_ddot))):
+            return "nonfinite", {"stage": "reference"}
+        row[sl["r_rad"]] = p.r
+        row[sl["r_dot_rad_s"]] = p.r_dot
+        row[sl["r_ddot_rad_s2"]] = p.r_ddot
+        self._bad_upstream = 0 if healthy else self._bad_upstream + 1
+        paused = self._bad_upstream > self.config.upstream_stale_cycles
+        if paused != self.paused and self.controller is not None:
+            self.events.append(
+                Event(self.t, "controller", "paused" if paused else "resumed", {"wki": est.status, "vme_ok": float(vme_ok)})
+            )
+        self.paused = paused
+        return None
+
+    def _control(self) -> tuple[str, dict[str, float | str]] | None:
+        assert self.model is not None and self.controller is not None
+        if (self.cycle_index - 1) % self.config.model_divisor == 0:
+            self.model.update(self.rho, self.rho_dot)
+            self._J_u = self.model._terms.J_u_exo
+        p = self.planner
+        u = self.controller.step(self.t, self.rho, self.rho_dot, p.r, p.r_dot, p.r_ddot, self.model)
+        if not np.all(np.isfinite(u)):
+            return "nonfinite", {"stage": "controller"}
+        self.u_cmd[:] = u
+        return None
+
+
+def _replace_checked(obj: Any, kv: dict[str, Any], section: str) -> Any:
+    known = {f for f in obj.__dataclass_fields__ if obj.__dataclass_fields__[f].init}
+    for k in kv:
+        if k not in known:
+            raise ConfigError(f"unknown parameter (known: {', '.join(sorted(known))})", field=f"{section}.{k}")
+    try:
+        return replace(obj, **kv)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(str(err), field=section) from None

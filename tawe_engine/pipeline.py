@@ -50,17 +50,25 @@ from tawe_engine.safety import Event, SafetyLimits, SafetySupervisor
 from tawe_engine.states import ENGINE_TRANSITIONS, EngineState, IllegalTransition, StateMachine
 from tawe_engine.telemetry import TELEMETRY
 
-__all__ = ["DEFAULT_IORAC", "Pipeline", "PipelineConfig"]
+__all__ = ["DEFAULT_IORAC", "HAND_P_LOWER", "HAND_P_UPPER", "Pipeline", "PipelineConfig"]
 
 Array = NDArray[np.float64]
 
-# The TAWE IO-RAC of the closed-loop tests (docs/control.md): hand unknown, p̂ = 0 at start.
+# The published TAWE IO-RAC gains (parameter sheet §C.2): hand unknown, p̂ = 0 at start; the
+# parameter box keeps the hand estimate physical under sensor noise (docs/control.md): mass and
+# tetrahedron vertex masses 0…1.5 kg, inertia about the hand frame ≤ 0.01 kg·m² on the diagonal
+# (the published hand: 0.656 kg, 0.9-2.2·10⁻³ kg·m² about its COM), |off-diagonal| ≤ 0.005.
+HAND_P_LOWER = (0.0, 0.0, -0.005, -0.005, 0.0, -0.005, 0.0, 0.0, 0.0, 0.0)
+HAND_P_UPPER = (1.5, 0.01, 0.005, 0.005, 0.01, 0.005, 0.01, 1.5, 1.5, 1.5)
 DEFAULT_IORAC = ControllerConfig(
     kind="iorac",
     k_eps=(4.0, 4.0),
     k_chi=(0.25, 0.25),
     c_r1=2.0,
     gamma_inv=(1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0),
+    p_lower=HAND_P_LOWER,
+    p_upper=HAND_P_UPPER,
+    bmflc_amplitude_max=0.5,
 )
 
 

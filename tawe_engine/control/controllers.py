@@ -19,6 +19,10 @@ With ε = y − r, χ = ε̇ + K_ε ε, ζ = ṙ − K_ε ε, ζ̇ = r̈ − K_�
 
 The parameter update is integrated with the control period (explicit Euler on the held
 χ and J_p: p̂ ← p̂ − dt Γ⁻¹ J_p χ), evaluated once per control cycle like the feedback.
+Two standard robustness modifications, off by default, guard the update against measurement
+noise (which makes J_p and χ correlated, so the plain gradient law drifts — found in the
+engine's closed loop, docs/control.md): projection of p̂ onto a box of physically plausible
+values (``p_lower``/``p_upper``, ``bmflc_amplitude_max``) and σ-leakage towards p̂₀.
 The actuator command is the minimum-norm solution of J_u,exo,yᵀ u_exo = u_exo,y, i.e.
 u_exo = (J_u,exo,yᵀ)⁺ u_exo,y. (Eq. 4.8 as printed, (J Jᵀ)⁻¹ J, needs J Jᵀ invertible, which an
 over-actuated n_u > n_q system does not have; the two agree when n_u = n_q.)
@@ -110,6 +114,11 @@ class ControllerConfig:
     bmflc_phase_inertia: tuple[float, ...] = ()  # per-DOF nominal M_y diagonal for phase compensation
     p_hat0: tuple[float, ...] = ()
     adapt: bool = True
+    # robustness of the update under measurement noise (not in the text; docs/control.md):
+    p_lower: tuple[float, ...] = ()  # box projection of the model parameters, one per parameter
+    p_upper: tuple[float, ...] = ()
+    bmflc_amplitude_max: float = math.inf  # box on each BMFLC amplitude
+    leakage: float = 0.0  # σ-modification: dp̂/dt −= σ (p̂ − p̂₀), 1/s
     n_q: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
@@ -128,6 +137,10 @@ class ControllerConfig:
             raise ConfigError("IO-RAC needs c_R1 ≥ 2 for its stability proof (eq. 4.32)", field="controller.c_r1")
         if any(g < 0 for g in self.gamma_inv) or self.gamma_inv_bmflc < 0:
             raise ConfigError("Γ⁻¹ must be non-negative", field="controller.gamma_inv")
+        if len(self.p_lower) != len(self.p_upper) or any(lo > hi for lo, hi in zip(self.p_lower, self.p_upper)):
+            raise ConfigError("p_lower and p_upper need equal lengths and lower ≤ upper", field="controller.p_lower")
+        if not (self.bmflc_amplitude_max > 0) or not (math.isfinite(self.leakage) and self.leakage >= 0):
+            raise ConfigError("bmflc_amplitude_max > 0 and leakage ≥ 0", field="controller.leakage")
 
 
 class TrackingController:
@@ -154,8 +167,22 @@ class TrackingController:
         if p0.size != n_p:
             raise ConfigError(f"p_hat0 needs {n_p} entries", field="controller.p_hat0")
         self.p_hat = np.concatenate([p0, np.zeros(n_g)])
+        self.p_hat0 = self.p_hat.copy()
+        self._set_bounds(config)
         self.last: dict[str, Array] = {}
         self._phase: Array | None = self._update_phase(config)
+
+    def _set_bounds(self, config: ControllerConfig) -> None:
+        n_p, n_all = self.n_p_model, self.p_hat.size
+        lo, hi = np.full(n_all, -np.inf), np.full(n_all, np.inf)
+        if config.p_lower:
+            if len(config.p_lower) != n_p:
+                raise ConfigError(f"p_lower/p_upper need {n_p} entries", field="controller.p_lower")
+            lo[:n_p], hi[:n_p] = config.p_lower, config.p_upper
+        lo[n_p:], hi[n_p:] = -config.bmflc_amplitude_max, config.bmflc_amplitude_max
+        self._lo, self._hi = lo, hi
+        self._bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
+        np.clip(self.p_hat, lo, hi, out=self.p_hat)
 
     def _update_phase(self, config: ControllerConfig) -> Array | None:
         if self.tremor is None or not config.bmflc_phase_inertia:
@@ -188,6 +215,7 @@ class TrackingController:
         self.gamma_inv[: self.n_p_model] = gi
         self.gamma_inv[self.n_p_model :] = config.gamma_inv_bmflc
         self._phase = self._update_phase(config)
+        self._set_bounds(config)
 
     def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
         c = self.config
@@ -212,6 +240,10 @@ class TrackingController:
         u_y = u_ff + u_fb  # eq. 4.36a
         if c.adapt:
             self.p_hat -= c.dt * self.gamma_inv * (J_upd @ chi)  # eq. 4.25 / 4.36b, explicit Euler
+            if c.leakage > 0.0:
+                self.p_hat -= (c.dt * c.leakage) * (self.p_hat - self.p_hat0)
+            if self._bounded:
+                np.clip(self.p_hat, self._lo, self._hi, out=self.p_hat)  # projection onto the box
         u_exo = np.linalg.pinv(mt.J_u.T) @ u_y  # eq. 4.8 (minimum-norm)
         self.last = {"chi": chi, "u_ff": u_ff, "u_fb": u_fb, "u_y": u_y}
         return np.asarray(u_exo, dtype=np.float64)

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from tawe_engine.dynamics.plant import Excitation, TawePlant
 from tawe_engine.io import DeviceState, Lifecycle, SensorFrame
 
-__all__ = ["ENCODER_LSB_RAD", "XM430_TORQUE_CONSTANT_NM_A", "SimServos", "SimSensors", "SimulatedTawe"]
+__all__ = ["ENCODER_LSB_RAD", "XM430_TORQUE_CONSTANT_NM_A", "SimSensors", "SimServos", "SimulatedTawe"]
 
 Array = NDArray[np.float64]
 ENCODER_LSB_RAD = 2.0 * math.pi / 4096.0
@@ -74,6 +74,9 @@ class SimulatedTawe:
         out["sim_rho_true_rad"][:] = pl.q[:2]
         out["sim_rho_intended_rad"][:] = self.excitation.reference(pl.t)[0]
         out["sim_u_tremor_nm"][:] = pl.tremor_torque
+        out["sim_u_user_nm"][:] = pl.user_torque
+        out["sim_q_exo_rad"][:] = pl.q[2:8]
+        out["sim_constraint_residual"][:] = float(np.max(np.abs(pl.constraint_residual)))
 
     def _sample(self, frame: SensorFrame) -> None:
         pl = self.plant

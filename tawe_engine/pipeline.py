@@ -2,7 +2,7 @@
 
     encoders q_exo (6,) --exo forward kinematics (eq. 3.29)--> ξ_a,end (4,), d_a,end (3,)
     gyro, accel (3,)    --tilt fusion--> gravity direction ĝ (3,)
-    ξ_a,end, d_a,end    --WKI (ch. 3)--> y = ρ̂ (2,)    --dirty derivative--> ẏ (2,)
+    ξ_a,end, d_a,end    --WKI (ch. 3)--> y = ρ̂ (2,)    --filtered difference--> ẏ (2,)
     y                   --VME per DOF (ch. 5)--> y_vol (2,)
     y_vol               --reference planner (eq. 5.3)--> r, ṙ, r̈ (2,)
     y, ẏ, r, ṙ, r̈      --controller (ch. 4)--> u_cmd (2,)  --safety supervisor--> u_out (2,)
@@ -18,6 +18,12 @@ and parameters only through :meth:`Pipeline.update_parameters`; the runtime call
 cycles, so every change applies atomically at a cycle boundary. Engine time is
 ``cycle × nominal period`` (deterministic); the *measured* period is passed in and used where
 wall time matters (ẏ, the ramp-in).
+
+WKI: the EKF updates the kinematic parameters every ``wki_divisor`` cycles; the output
+y = [κ_1, κ_3] with κ = κ(ξ*_a,1 ⊗ ξ_a,end) (eq. 3.11) is computed every cycle from the
+measured rotation and the current ξ_a,1 (measured on the sim plant: as accurate as the filter's
+own κ state, docs/engine.md). ẏ is the difference of y over the measured period through a
+2nd-order Butterworth at ``rho_dot_cutoff_hz``.
 
 Controller model: the controller uses the kinematics and known inertias given in
 :class:`PipelineConfig` (the subject's nominal geometry, hand unknown) while its output y comes
@@ -37,7 +43,7 @@ from numpy.typing import NDArray
 from tawe_engine.control.controllers import ControllerConfig, TrackingController
 from tawe_engine.control.reference import ReferenceConfig, ReferencePlanner
 from tawe_engine.control.tawe_model import N_HAND_PARAMS, TaweControlModel
-from tawe_engine.errors import ConfigError
+from tawe_engine.errors import ClosureError, ConfigError
 from tawe_engine.estimation.lowpass import CausalLowPass, LowPassConfig
 from tawe_engine.estimation.tilt import TiltConfig, TiltEstimator
 from tawe_engine.estimation.vme import make_vme
@@ -89,6 +95,7 @@ class PipelineConfig:
     upstream_stale_cycles: int = 2
     rho_dot_cutoff_hz: float = 20.0
     model_divisor: int = 1
+    wki_divisor: int = 1
 
     def __post_init__(self) -> None:
         if self.controller not in ("off", "pd", "smc", "iorac"):
@@ -100,8 +107,8 @@ class PipelineConfig:
                 raise ConfigError(f"must equal the cycle rate {self.rate_hz} Hz", field=f"{name}.rate_hz")
         if abs(self.control.dt * self.rate_hz - 1.0) > 1e-9:
             raise ConfigError("must be one cycle period", field="controller.dt")
-        if self.upstream_stale_cycles < 0 or self.model_divisor < 1:
-            raise ConfigError("upstream_stale_cycles ≥ 0 and model_divisor ≥ 1", field="pipeline.model_divisor")
+        if self.upstream_stale_cycles < 0 or self.model_divisor < 1 or self.wki_divisor < 1:
+            raise ConfigError("upstream_stale_cycles ≥ 0, model_divisor ≥ 1, wki_divisor ≥ 1", field="pipeline.model_divisor")
         if not 0 < self.rho_dot_cutoff_hz < self.rate_hz / 2:
             raise ConfigError("must be below the Nyquist rate", field="pipeline.rho_dot_cutoff_hz")
 
@@ -136,6 +143,7 @@ class Pipeline:
         self.t = 0.0
         self.t_start = math.nan
         self.paused = True
+        self.fault: str | None = None  # a failing safety check while idle (blocks arming)
         self._bad_upstream = 0
         self.model: TaweControlModel | None = None
         self.controller: TrackingController | None = None
@@ -151,6 +159,8 @@ class Pipeline:
         self.vme = make_vme(c.vme, fs=c.rate_hz, n_channels=2)
         self.planner = ReferencePlanner(c.reference)
         self._have_rho = False
+        self._wki_ok = False
+        self._wki_status = "not run"
 
     def _build_controller(self) -> None:
         c = self.config
@@ -158,8 +168,8 @@ class Pipeline:
             self.model, self.controller = None, None
             return
         self.model = TaweControlModel(c.params, WristModel(c.wrist_model))
-        self.controller = TrackingController(replace(c.control, kind=c.controller), n_p=N_HAND_PARAMS)
-        self._J_u = self.model._terms.J_u_exo.copy()
+        self.controller = TrackingController(replace(c.control, kind=_kind(c.controller)), n_p=N_HAND_PARAMS)
+        self._J_u = self.model.J_u.copy()
 
     def _set_derivative_filter(self) -> None:
         c = self.config
@@ -175,6 +185,8 @@ class Pipeline:
         """arm | disarm | start | stop | estop | clear_estop; raises IllegalTransition with the reason."""
         if name == "arm" and self.controller is None:
             raise IllegalTransition('the controller is "off": there is nothing to arm')
+        if name == "arm" and self.fault is not None:
+            raise IllegalTransition(f"cannot arm while a safety check fails ({self.fault})")
         if name == "start" and not self._have_rho:
             raise IllegalTransition("no wrist estimate yet (the WKI has not run): cannot start")
         before = self.sm.state
@@ -256,7 +268,7 @@ class Pipeline:
         ):
             self._build_controller()
         elif self.controller is not None and new_cfg.control != old.control:
-            self.controller.set_config(replace(new_cfg.control, kind=new_cfg.controller))
+            self.controller.set_config(replace(new_cfg.control, kind=_kind(new_cfg.controller)))
         if new_cfg.safety != old.safety:
             self.supervisor.set_limits(new_cfg.safety)
         if new_cfg.reference != old.reference:
@@ -298,8 +310,15 @@ class Pipeline:
         if trip is None and self.sm.state is EngineState.RUNNING and self.controller is not None and not self.paused:
             trip = self._control()
         if trip is not None and not tripped:
-            self.trip(*trip)
-            row[sl["trip"]] = 1.0
+            if self.sm.state.torque_enabled:
+                self.trip(*trip)
+                row[sl["trip"]] = 1.0
+            elif trip[0] != self.fault:  # idle, torque already off: a fault blocks arming, no latch
+                self.events.append(Event(self.t, "fault", trip[0], dict(trip[1])))
+        if (trip[0] if trip is not None else None) != self.fault:
+            if trip is None and self.fault is not None:
+                self.events.append(Event(self.t, "fault", "cleared", {"was": self.fault}))
+            self.fault = trip[0] if trip is not None else None
         state = self.sm.state
         ramp = 0.0
         if state is EngineState.RUNNING and not self.paused:
@@ -329,21 +348,25 @@ class Pipeline:
         row[sl["encoders_rad"]] = enc
         row[sl["gyro_rad_s"]] = gyro
         row[sl["accel_m_s2"]] = acc
-        if not (np.all(np.isfinite(enc)) and np.all(np.isfinite(gyro)) and np.all(np.isfinite(acc))):
+        if not _finite(enc, gyro, acc):
             return "nonfinite", {"stage": "sensors"}
+        c = self.config
         xi, d = self.fk.measure(enc)
-        if not (np.all(np.isfinite(xi)) and np.all(np.isfinite(d))):
+        if not _finite(xi, d):
             return "nonfinite", {"stage": "forward_kinematics"}
         row[sl["g_dir"]] = self.tilt.step(gyro, acc)
-        est = self.wki.step(xi, d)
-        rho = est.rho
-        if not np.all(np.isfinite(rho)):
+        if (self.cycle_index - 1) % c.wki_divisor == 0:  # EKF parameter update (ch. 3)
+            est = self.wki.step(xi, d)
+            self._wki_ok = est.ok
+            self._wki_status = est.status
+            row[sl["wki_c_xi"]] = est.c_xi
+            row[sl["wki_d_a1_m"]] = est.d_a1
+            row[sl["wki_d_a2_m"]] = est.d_a2
+            row[sl["wki_xi_a1"]] = est.xi_a1
+        rho = self.wki.rho_from(xi)  # y = κ(ξ*_a,1 ⊗ ξ_a,end) (eq. 3.11), every cycle
+        if not _finite(rho):
             return "nonfinite", {"stage": "wki"}
-        row[sl["wki_ok"]] = 1.0 if est.ok else 0.0
-        row[sl["wki_c_xi"]] = est.c_xi
-        row[sl["wki_d_a1_m"]] = est.d_a1
-        row[sl["wki_d_a2_m"]] = est.d_a2
-        row[sl["wki_xi_a1"]] = est.xi_a1
+        row[sl["wki_ok"]] = 1.0 if self._wki_ok else 0.0
         # ẏ: difference over the measured period, 2nd-order Butterworth at rho_dot_cutoff_hz
         dt = period_s if period_s > 0.0 and math.isfinite(period_s) else self.dt
         if self._have_rho:
@@ -354,22 +377,22 @@ class Pipeline:
         self.rho = self._rho_prev
         y_vol = np.asarray(self.vme.step(rho))
         vme_ok = not self.vme.flag
-        if not np.all(np.isfinite(self.rho_dot)):
+        if not _finite(self.rho_dot):
             return "nonfinite", {"stage": "rho_dot"}
-        if vme_ok and not np.all(np.isfinite(y_vol)):
+        if vme_ok and not _finite(y_vol):
             return "nonfinite", {"stage": "vme"}
         row[sl["rho_rad"]] = rho
         row[sl["rho_dot_rad_s"]] = self.rho_dot
         row[sl["y_vol_rad"]] = y_vol
         row[sl["vme_ok"]] = 1.0 if vme_ok else 0.0
-        healthy = est.ok and vme_ok
+        healthy = self._wki_ok and vme_ok
         if not self._have_rho:
             self.planner.reset(y_vol)
             self._have_rho = True
         elif healthy:
             self.planner.step(y_vol)
         p = self.planner
-        if not (np.all(np.isfinite(p.r)) and np.all(np.isfinite(p.r_dot)) and np.all(np.isfinite(p.r_ddot))):
+        if not _finite(p.r, p.r_dot, p.r_ddot):
             return "nonfinite", {"stage": "reference"}
         row[sl["r_rad"]] = p.r
         row[sl["r_dot_rad_s"]] = p.r_dot
@@ -378,7 +401,7 @@ class Pipeline:
         paused = self._bad_upstream > self.config.upstream_stale_cycles
         if paused != self.paused and self.controller is not None:
             self.events.append(
-                Event(self.t, "controller", "paused" if paused else "resumed", {"wki": est.status, "vme_ok": float(vme_ok)})
+                Event(self.t, "controller", "paused" if paused else "resumed", {"wki": self._wki_status, "vme_ok": float(vme_ok)})
             )
         self.paused = paused
         return None
@@ -386,14 +409,36 @@ class Pipeline:
     def _control(self) -> tuple[str, dict[str, float | str]] | None:
         assert self.model is not None and self.controller is not None
         if (self.cycle_index - 1) % self.config.model_divisor == 0:
-            self.model.update(self.rho, self.rho_dot)
-            self._J_u = self.model._terms.J_u_exo
+            try:
+                self.model.update(self.rho, self.rho_dot)
+            except ClosureError as err:
+                return "model", {"error": str(err)}
+            self._J_u = self.model.J_u
         p = self.planner
         u = self.controller.step(self.t, self.rho, self.rho_dot, p.r, p.r_dot, p.r_ddot, self.model)
-        if not np.all(np.isfinite(u)):
+        if not _finite(u):
             return "nonfinite", {"stage": "controller"}
         self.u_cmd[:] = u
         return None
+
+
+def _kind(k: str) -> Literal["pd", "smc", "iorac"]:
+    if k == "pd":
+        return "pd"
+    if k == "smc":
+        return "smc"
+    if k == "iorac":
+        return "iorac"
+    raise ConfigError("no controller to build for kind 'off'", field="controller.kind")
+
+
+def _finite(*arrays: Array) -> bool:
+    """True if every element is finite: NaN and ±Inf propagate into the sum (an overflow to Inf
+    of absurdly large finite values also counts as not finite, which is the safe side)."""
+    total = 0.0
+    for a in arrays:
+        total += float(a.sum())
+    return math.isfinite(total)
 
 
 def _replace_checked(obj: Any, kv: dict[str, Any], section: str) -> Any:

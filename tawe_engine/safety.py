@@ -175,7 +175,7 @@ class SafetySupervisor:
     def limit(self, u_exo: Array, J_u: Array, y: Array, ramp: float, out: Array) -> bool:
         """Shape u_exo (n_u,) into ``out``: soft ROM, ramp, torque ceiling. J_u (n_u, n_q) maps
         ρ̇ to servo rates (u_y = J_uᵀ u_exo). Returns False (and zeros) if u_exo is not finite."""
-        if not np.all(np.isfinite(u_exo)):
+        if not math.isfinite(float(u_exo.sum())):  # NaN/Inf anywhere
             out[:] = 0.0
             return False
         out[:] = u_exo
@@ -191,7 +191,7 @@ class SafetySupervisor:
                     u_y[j] = 0.0
         if clipped:
             out[:] = np.linalg.pinv(J_u.T) @ u_y
-            if not np.all(np.isfinite(out)):
+            if not math.isfinite(float(out.sum())):
                 out[:] = 0.0
         if ramp < 1.0:
             out *= max(ramp, 0.0)

@@ -67,8 +67,6 @@ class StateMachine(Generic[S]):
             raise IllegalTransition(f"unknown {self.name} command {event!r}; known: {', '.join(self.table)}")
         if self.state not in moves:
             ok = [e for e, m in self.table.items() if self.state in m]
-            raise IllegalTransition(
-                f"cannot {event} while {self.state.name.lower()}; allowed now: {', '.join(ok) or 'nothing'}"
-            )
+            raise IllegalTransition(f"cannot {event} while {self.state.name.lower()}; allowed now: {', '.join(ok) or 'nothing'}")
         self.state = moves[self.state]
         return self.state

@@ -95,5 +95,8 @@ TELEMETRY = TelemetryLayout(
         Channel("sim_rho_true_rad", "rad", 2, "simulation only: true wrist angles"),
         Channel("sim_rho_intended_rad", "rad", 2, "simulation only: the user's intended voluntary motion"),
         Channel("sim_u_tremor_nm", "N·m", 2, "simulation only: tremor torque"),
+        Channel("sim_u_user_nm", "N·m", 2, "simulation only: the user's (PID) wrist torque"),
+        Channel("sim_q_exo_rad", "rad", 6, "simulation only: true exoskeleton joint angles"),
+        Channel("sim_constraint_residual", "1", 1, "simulation only: ‖ψ‖∞ of the attachment constraint"),
     )
 )

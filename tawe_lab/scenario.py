@@ -169,6 +169,9 @@ class EstimationSection(_Strict):
         default="nominal", description="start the WKI at the published subject's kinematics or at the text's zeros"
     )
     vme: Literal["default", "svr", "bmflc", "iir"] = "default"
+    wki_divisor: Annotated[int, Field(ge=1, le=25)] = Field(
+        default=1, description="run the WKI parameter update every N cycles (the output y is computed every cycle)"
+    )
 
 
 class BaseExcitationSection(_Strict):

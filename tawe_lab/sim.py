@@ -137,7 +137,7 @@ def pipeline_config(sc: Scenario, params: TaweParams | None = None) -> PipelineC
     phase: tuple[float, ...] = ()
     if c.active:
         lo, hi = c.bmflc_band_hz
-        n = int(math.floor((hi - lo) / c.bmflc_step_hz + 1e-9)) + 1
+        n = math.floor((hi - lo) / c.bmflc_step_hz + 1e-9) + 1
         freqs = tuple(float(lo + k * c.bmflc_step_hz) for k in range(n))
         if c.phase_compensation:
             phase = _nominal_wrist_inertia(p, c.wrist_model or sc.subject.wrist_model)
@@ -176,6 +176,7 @@ def pipeline_config(sc: Scenario, params: TaweParams | None = None) -> PipelineC
         safety=SafetyLimits(torque_max_nm=s.torque_max_nm, velocity_max_rad_s=s.velocity_max_rad_s, ramp_s=s.ramp_s),
         tilt=replace(PipelineConfig().tilt, rate_hz=fs),
         model_divisor=c.model_divisor,
+        wki_divisor=e.wki_divisor,
     )
 
 
@@ -201,6 +202,13 @@ def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engin
     )
     pipe = Pipeline(config or pipeline_config(sc, sim.plant.params))
     return Engine(pipe, dev.sensors, dev.servos, plant=dev)
+
+
+def engine_for_scenario(data: dict[str, Any]) -> Engine:
+    """Picklable set-up for the engine worker: scenario mapping -> engine on the simulated plant."""
+    from tawe_lab.scenario import parse_scenario
+
+    return build_engine(build_simulation(parse_scenario(data)))
 
 
 def schedule_for(sc: Scenario) -> dict[int, list[tuple[str, object]]]:
@@ -266,7 +274,9 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
     t0 = sc.controller.exo_on_s + ANALYSIS_DELAY_S
     seg = t >= t0 - 1e-9
     if int(np.sum(seg)) < 8:
-        raise ConfigError("the analysis segment after exo_on_s + 2 s is too short (need ≥ 8 samples)", field="controller.exo_on_s")
+        raise ConfigError(
+            "the analysis segment after exo_on_s + 2 s is too short (need ≥ 8 samples)", field="controller.exo_on_s"
+        )
     rho = ch["sim_rho_true_rad"]
     intended = ch["sim_rho_intended_rad"]
     est = ch["rho_rad"]
@@ -293,6 +303,8 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
         },
         "wki_rho_error_rms_rad": {d: float(np.sqrt(np.mean((est[seg, j] - rho[seg, j]) ** 2))) for j, d in enumerate(DOFS)},
         "max_abs_u_exo_nm": float(np.max(np.abs(u))),
+        "max_abs_u_user_nm": float(np.max(np.abs(ch["sim_u_user_nm"]))),
+        "max_constraint_residual": float(np.max(ch["sim_constraint_residual"])),
         "cycle_us_p50": float(np.percentile(comp, 50) * 1e6),
         "cycle_us_p99": float(np.percentile(comp, 99) * 1e6),
         "final_engine_state": _state_name(ch["engine_state"][-1]),

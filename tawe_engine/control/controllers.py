@@ -244,6 +244,10 @@ class TrackingController:
                 self.p_hat -= (c.dt * c.leakage) * (self.p_hat - self.p_hat0)
             if self._bounded:
                 np.clip(self.p_hat, self._lo, self._hi, out=self.p_hat)  # projection onto the box
-        u_exo = np.linalg.pinv(mt.J_u.T) @ u_y  # eq. 4.8 (minimum-norm)
+        Jt = mt.J_u.T
+        if Jt.shape[0] == Jt.shape[1]:  # square: the minimum-norm solution is the solution
+            u_exo = np.linalg.solve(Jt, u_y)
+        else:
+            u_exo = np.linalg.pinv(Jt) @ u_y  # eq. 4.8 (minimum-norm)
         self.last = {"chi": chi, "u_ff": u_ff, "u_fb": u_fb, "u_y": u_y}
         return np.asarray(u_exo, dtype=np.float64)

@@ -23,9 +23,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tawe_engine.control.controllers import ModelTerms
+from tawe_engine.control.tawe_model_kernel import terms_kernel, update_kernel
 from tawe_engine.dynamics.arm4d import tetrahedron_vertices
 from tawe_engine.dynamics.reduced import ControlTargetingModel
-from tawe_engine.kinematics.tawe_chain import N_Q
+from tawe_engine.errors import ClosureError
+from tawe_engine.kinematics.tawe_chain import ACTUATED_Q, EXO_Q, N_Q, WRIST_Q
 from tawe_engine.kinematics.tree import TreeData, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
@@ -47,7 +49,13 @@ class TaweControlModel:
     n_p = N_HAND_PARAMS
 
     def __init__(
-        self, params: TaweParams | None = None, wrist: WristModel | None = None, *, j_w_scale: float = 0.5, eps: float = 1e-6
+        self,
+        params: TaweParams | None = None,
+        wrist: WristModel | None = None,
+        *,
+        j_w_scale: float = 0.5,
+        eps: float = 1e-6,
+        fast: bool = True,
     ) -> None:
         p = params or TaweParams()
         self.params_known = p.with_hand(mass=0.0)
@@ -58,10 +66,70 @@ class TaweControlModel:
         self.verts = tetrahedron_vertices(R_TETRA)
         self.j_w_scale = j_w_scale
         self.eps = eps
+        self.fast = fast
         self._d = [TreeData(self.tree) for _ in range(3)]
         self._terms = self.model.evaluate(np.zeros(2))
+        # fast form: preallocated state of the numba kernels (tawe_model_kernel)
+        T = self._terms
+        self._q, self._qd = T.q.copy(), T.qd.copy()
+        self._L, self._Ld = T.Lambda.copy(), T.Lambda_dot.copy()
+        self._M, self._C, self._g_ct, self._J_u = T.M_ct.copy(), T.C_ct.copy(), T.g_ct.copy(), T.J_u_exo.copy()
+        cm = self.model
+        self._bodies = (
+            np.array([b[0] for b in cm._bodies], dtype=np.int64),
+            np.array([b[1] for b in cm._bodies]),
+            np.array([b[2] for b in cm._bodies]),
+            np.array([b[3] for b in cm._bodies]),
+        )
+        self._idx = (
+            cm.closure.iA,
+            cm.closure.iE,
+            np.array(EXO_Q, dtype=np.int64),
+            np.array(WRIST_Q, dtype=np.int64),
+            np.array(ACTUATED_Q, dtype=np.int64),
+        )
+        self._tree_arrays = self.tree.arrays()
+        self._darr = tuple(d.arrays() for d in self._d)
+        self._known = np.zeros(2)
+        self._J_p = np.zeros((N_HAND_PARAMS, 2))
+        self._rho = np.zeros(2)
+        self._rho_dot = np.zeros(2)
+        self.update(np.zeros(2), np.zeros(2))
+
+    @property
+    def J_u(self) -> Array:
+        """J_u,exo,y (2, 2) at the last update (rows: servo joints 1, 2)."""
+        return self._J_u if self.fast else self._terms.J_u_exo
 
     def update(self, rho: Array, rho_dot: Array) -> None:
+        if not self.fast:
+            self._update_reference(rho, rho_dot)
+            return
+        self._rho[:] = rho
+        self._rho_dot[:] = rho_dot
+        code = self._run_kernel()
+        if code != 0:  # a large jump: close the chain by continuation (reference path), retry
+            res = self.model.closure.solve(self._rho, guess=None)
+            self._q[:] = res.q
+            code = self._run_kernel()
+            if code != 0:
+                raise ClosureError(
+                    "the control model cannot close the chain", state={"rho_wfe": float(rho[0]), "rho_rud": float(rho[1])}
+                )
+
+    def _run_kernel(self) -> int:
+        iA, iE, dep, ind, act = self._idx
+        b = self._bodies
+        d0, dp, dm = self._darr
+        return int(
+            update_kernel(
+                self._tree_arrays, self._rho, self._rho_dot, self._q, self._qd, iA, iE, dep, ind, act,
+                b[0], b[1], b[2], b[3], self.model._b, self.eps, self.model.closure.tol, self.model.closure.max_iter,
+                d0, dp, dm, self._L, self._Ld, self._M, self._C, self._g_ct, self._J_u,
+            )
+        )  # fmt: skip
+
+    def _update_reference(self, rho: Array, rho_dot: Array) -> None:
         T = self.model.evaluate(np.asarray(rho, float), np.asarray(rho_dot, float))
         self._terms = T
         q, qd, e = T.q, T.qd, self.eps
@@ -76,6 +144,16 @@ class TaweControlModel:
         return np.asarray(d.Jv[i] - S @ d.Jw[i])
 
     def terms(self, t: float, zeta: Array, zeta_dot: Array) -> ModelTerms:
+        if not self.fast:
+            return self._terms_reference(zeta, zeta_dot)
+        d0, dp, dm = self._darr
+        terms_kernel(
+            np.asarray(zeta, dtype=np.float64), np.asarray(zeta_dot, dtype=np.float64), self.i_hand, self.g, self.verts,
+            self.eps, d0, dp, dm, self._qd, self._L, self._Ld, self._M, self._C, self._g_ct, self._known, self._J_p,
+        )  # fmt: skip
+        return ModelTerms(known=self._known, J_p=self._J_p, J_u=self._J_u, J_w=self.j_w_scale * self._J_u)
+
+    def _terms_reference(self, zeta: Array, zeta_dot: Array) -> ModelTerms:
         T = self._terms
         L, Ld = T.Lambda, T.Lambda_dot
         known = T.M_ct @ zeta_dot + T.C_ct @ zeta + T.g_ct

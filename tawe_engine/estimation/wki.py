@@ -378,6 +378,9 @@ class WristKinematicsIdentifier:
         self._K = np.zeros((n, my))
         self.steps = 0
         self.rejected = 0
+        self._kap = np.zeros(3)
+        self._G1 = np.zeros((3, 4))
+        self._G2 = np.zeros((3, 4))
         self._schedule = _Schedule(self.config)
         self._schedule.start(self.P, self._qp)
 
@@ -421,6 +424,14 @@ class WristKinematicsIdentifier:
             ok=ok,
             status=status,
         )
+
+    def rho_from(self, xi_a_end: Array) -> Array:
+        """ρ (2,) [ρ_WFE, ρ_RUD] = κ(ξ*_a,1 ⊗ ξ_a,end) (eq. 3.11) with the current ξ_a,1: the
+        cheap output between parameter updates when the filter runs at a divisor of the cycle
+        rate (DESIGN.md §8). Equals ``step(...).rho`` when evaluated right after a step."""
+        kap = self._kap
+        wki_predict_kappa(self.x[0:4], np.asarray(xi_a_end, dtype=np.float64), kap, self._G1, self._G2)
+        return np.array([kap[0], kap[2]])
 
     # -- model queries with the current parameters
     def _observe_at(self, xi_a_end: Array, d_a_end: Array) -> Array:

@@ -17,6 +17,7 @@ closed to within 0.01 mm (checked in the tests).
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -107,14 +108,25 @@ class ExoForwardKinematics:
         self.i_end = tree.index["exo_imu2"]
 
     def measure(self, q_exo: Array) -> tuple[Array, Array]:
-        from tawe_engine import geometry as geo
         from tawe_engine.kinematics.tree import tree_kinematics
 
         self._q[2:] = q_exo
         d = self.data
         tree_kinematics(*self.tree.arrays(), self._q, self._qd, *d.arrays())
+        xi = np.empty(4)
+        _relative_quat(d.quat[self.i_base], d.quat[self.i_end], xi)  # ξ_base* ⊗ ξ_end
         Rb = d.R[self.i_base]
-        xi = geo.quat_mul(geo.quat_conj(d.quat[self.i_base]), d.quat[self.i_end])
-        if xi[0] < 0.0:
-            xi = -xi
         return xi, Rb.T @ (d.p[self.i_end] - d.p[self.i_base])
+
+
+@nb.njit(cache=True)
+def _relative_quat(a: Array, b: Array, out: Array) -> None:
+    """out <- a* ⊗ b with w ≥ 0 (Hamilton, [w, x, y, z])."""
+    aw, ax, ay, az = a[0], -a[1], -a[2], -a[3]
+    out[0] = aw * b[0] - ax * b[1] - ay * b[2] - az * b[3]
+    out[1] = aw * b[1] + ax * b[0] + ay * b[3] - az * b[2]
+    out[2] = aw * b[2] - ax * b[3] + ay * b[0] + az * b[1]
+    out[3] = aw * b[3] + ax * b[2] - ay * b[1] + az * b[0]
+    if out[0] < 0.0:
+        for k in range(4):
+            out[k] = -out[k]

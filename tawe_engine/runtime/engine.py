@@ -14,7 +14,7 @@ of the loop (DESIGN.md §4).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from tawe_engine.errors import TaweError
 from tawe_engine.io import ActuatorSink, DeviceState, SensorFrame, SensorSource, TelemetrySink
 from tawe_engine.pipeline import Pipeline
+from tawe_engine.safety import Event
 from tawe_engine.telemetry import TELEMETRY
 
 __all__ = ["Engine", "HeadlessResult", "SimulatedPlant", "run_headless"]
@@ -56,7 +57,7 @@ class Engine:
         self.frame = SensorFrame()
         self.row = pipeline.row
         sl = TELEMETRY.slices
-        self._truth = {k: self.row[sl[k]] for k in ("sim_rho_true_rad", "sim_rho_intended_rad", "sim_u_tremor_nm")}
+        self._truth = {k: self.row[sl[k]] for k in sl if k.startswith("sim_")}
         self._sl = sl
         self.started = False
 
@@ -116,9 +117,7 @@ class Engine:
         return row
 
 
-def _device_event(t: float, device: str, err: Exception) -> object:
-    from tawe_engine.safety import Event
-
+def _device_event(t: float, device: str, err: Exception) -> Event:
     return Event(t, "device", "read_error", {"device": device, "error": str(err)})
 
 
@@ -136,7 +135,7 @@ def run_headless(
     engine: Engine,
     n_cycles: int,
     *,
-    schedule: dict[int, Iterable[tuple[str, object]]] | None = None,
+    schedule: Mapping[int, Iterable[tuple[str, object]]] | None = None,
     progress: Callable[[float, float], None] | None = None,
 ) -> HeadlessResult:
     """Lock-step, no sleeping: every cycle sees exactly the nominal period. ``schedule`` maps a

@@ -54,9 +54,11 @@ def test_sim_writes_summary_and_samples(tmp_path: Path, model: str) -> None:
     assert doc["tremor_band_power_rad2"]["wfe"] > 10 * doc["tremor_band_power_rad2"]["rud"]  # tremor only on WFE
     assert doc["max_constraint_residual"] < 1e-8
     arr = np.load(npz)
-    assert arr["rho_rad"].shape == (1000, 2)
+    assert arr["sim_rho_true_rad"].shape == (1000, 2)
+    assert arr["rho_rad"].shape == (1000, 2)  # the WKI's estimate
     lsb = 2 * np.pi / 4096
-    np.testing.assert_allclose(arr["encoder_rad"] / lsb, np.round(arr["encoder_rad"] / lsb), atol=1e-6)
+    np.testing.assert_allclose(arr["encoders_rad"] / lsb, np.round(arr["encoders_rad"] / lsb), atol=1e-6)
+    assert np.max(np.abs(arr["encoders_rad"] - arr["sim_q_exo_rad"])) < 6 * lsb
     # same seed, same result
     r2 = tawe("sim", str(sc))
     d2 = json.loads(r2.stdout)
@@ -76,7 +78,7 @@ def test_bad_input_gives_a_message_not_a_traceback(tmp_path: Path) -> None:
     assert r.returncode == 2 and "cannot close the chain" in r.stderr and "rho_wfe" in r.stderr
     assert "Traceback" not in r.stderr
     ctl = tmp_path / "ctl.toml"
-    ctl.write_text('[controller]\nkind = "iorac"\n', encoding="utf-8")
+    ctl.write_text('[controller]\nkind = "mpc"\n', encoding="utf-8")
     r = tawe("sim", str(ctl))
     assert r.returncode == 2 and "controller.kind" in r.stderr
 

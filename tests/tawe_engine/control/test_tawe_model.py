@@ -56,3 +56,30 @@ def test_iorac_tracks_on_the_constrained_plant() -> None:
     e = np.array(errs)
     assert np.degrees(np.max(np.abs(e[500:]))) < 0.2
     assert u_max < 2.0
+
+
+def test_fast_form_equals_the_reference_step_by_step() -> None:
+    """The numba kernels (tawe_model_kernel) against the numpy reference along a tremorous
+    trajectory: every term of every cycle to 1e-9 relative."""
+    from tawe_engine.kinematics.wrist import WristModel
+
+    rng = np.random.default_rng(11)
+    for kind in ("frtw", "ellipsoidal"):
+        fast = TaweControlModel(wrist=WristModel(kind))
+        ref = TaweControlModel(wrist=WristModel(kind), fast=False)
+        for k in range(60):
+            t = k / 250.0
+            rho = np.array([0.5 * np.sin(1.3 * t) + 0.02 * np.sin(31 * t), 0.25 * np.sin(0.9 * t + 1) + 0.01 * np.sin(27 * t)])
+            rho_dot = np.array(
+                [0.65 * np.cos(1.3 * t) + 0.62 * np.cos(31 * t), 0.225 * np.cos(0.9 * t + 1) + 0.27 * np.cos(27 * t)]
+            )
+            fast.update(rho, rho_dot)
+            ref.update(rho, rho_dot)
+            zeta, zeta_dot = rng.normal(size=2), rng.normal(size=2) * 10
+            a, b = fast.terms(t, zeta, zeta_dot), ref.terms(t, zeta, zeta_dot)
+            for name in ("known", "J_p", "J_u", "J_w"):
+                x, y = getattr(a, name), getattr(b, name)
+                np.testing.assert_allclose(
+                    x, y, rtol=1e-9, atol=1e-9 * (1.0 + float(np.max(np.abs(y)))), err_msg=f"{kind} {name} k={k}"
+                )
+        np.testing.assert_allclose(fast._q, ref._terms.q, atol=1e-10)

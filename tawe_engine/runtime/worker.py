@@ -1,0 +1,463 @@
+"""The engine worker: a spawned process running the 250 Hz cycle on an asyncio loop with
+absolute deadlines (DESIGN.md §2, §8).
+
+Parent side, :class:`EngineWorker`::
+
+    w = EngineWorker(setup, WorkerConfig(mode="realtime"))   # setup: picklable () -> Engine
+    w.start()                      # spawns; returns when the worker's engine is ready
+    w.command("arm"); w.command("start"); w.estop("why")
+    w.update_parameters({"controller.k_chi": [0.3, 0.3]}); w.marker("block 1")
+    reader = w.ring.reader()       # telemetry rows (tawe_engine.telemetry.TELEMETRY layout)
+    w.events(), w.stats()          # events so far, timing statistics
+    w.stop()
+
+Messages on one duplex pipe, tuples ``(kind, id, payload)``: parent → worker ``command``,
+``parameters``, ``marker``, ``heartbeat``, ``stats``, ``shutdown``; worker → parent ``ready``,
+``reply`` (id, ok, state or error text), ``events``, ``stats``, ``heartbeat``, ``fatal``. The parent's
+handle sends a heartbeat every ``heartbeat_interval_s`` from a background thread and receives on
+another, so a busy caller never starves the watchdog. Telemetry never goes through the pipe:
+one fixed-layout row per cycle into the shared-memory ring (:mod:`tawe_engine.runtime.ring`).
+
+Worker loop, per cycle k with deadline t_k = t_0 + k·T (absolute, so errors do not accumulate):
+sleep with asyncio until ``spin_s`` before t_k (the event loop's timer is ~1 ms coarse), spin
+the rest; apply every command that arrived (so an e-stop acts on the next cycle after it
+arrives); run :meth:`Engine.step` with the measured period, the heartbeat age and the run of
+missed deadlines; publish the row. A cycle that ends after the next deadline is a *miss*; the
+deadlines it overran are skipped (counted), never run late in a burst. ``mode="headless"`` runs
+lock-step without sleeping (the period passed in is the nominal one).
+
+Failing safe: the engine's supervisor trips on heartbeat loss (no message from the parent for
+SafetyLimits.heartbeat_timeout_s) and on repeated misses; the worker also checks that its
+parent still exists (a SIGKILLed parent is noticed within one cycle through ``os.getppid``),
+then trips, writes a last frame with torque off, shuts the devices down and exits. BLAS/OpenMP
+threads are limited to one in the worker (set in its environment before numpy loads).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import multiprocessing as mp
+import os
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any, Literal
+
+import numpy as np
+
+from tawe_engine.errors import TaweError
+from tawe_engine.runtime.engine import Engine
+from tawe_engine.runtime.ring import TelemetryRing
+from tawe_engine.telemetry import TELEMETRY
+
+__all__ = ["EngineWorker", "TimingStats", "WorkerConfig", "WorkerError"]
+
+THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+class WorkerError(TaweError, RuntimeError):
+    """The worker refused a request, died, or did not answer in time."""
+
+
+@dataclass(frozen=True)
+class WorkerConfig:
+    rate_hz: float = 250.0
+    mode: Literal["realtime", "headless"] = "realtime"
+    spin_s: float = 0.0015
+    ring_capacity: int = 250 * 60  # one minute of rows
+    heartbeat_interval_s: float = 0.02
+    check_heartbeat: bool = True
+    stats_interval_s: float = 0.5
+    cpu: int | None = None  # pin the worker to this core
+    max_cycles: int | None = None  # stop by itself after this many cycles (benchmarks, tests)
+    exit_grace_s: float = 1.0  # after the parent died: keep the ring mapped this long, then exit
+
+
+class TimingStats:
+    """Period, compute time and start jitter of the last ``window`` cycles, and totals."""
+
+    def __init__(self, window: int = 250 * 60) -> None:
+        self.window = window
+        self.period = np.zeros(window)
+        self.compute = np.zeros(window)
+        self.jitter = np.zeros(window)
+        self.n = 0
+        self.misses = 0
+        self.skipped = 0
+
+    def add(self, period: float, compute: float, jitter: float) -> None:
+        i = self.n % self.window
+        self.period[i], self.compute[i], self.jitter[i] = period, compute, jitter
+        self.n += 1
+
+    def summary(self) -> dict[str, float | int]:
+        m = min(self.n, self.window)
+        out: dict[str, float | int] = {"cycles": self.n, "deadline_misses": self.misses, "skipped_deadlines": self.skipped}
+        out["deadline_miss_fraction"] = self.misses / self.n if self.n else 0.0
+        if m > 1:
+            per, comp, jit = self.period[1:m] if self.n <= self.window else self.period[:m], self.compute[:m], self.jitter[:m]
+            out.update(
+                period_us_mean=float(np.mean(per) * 1e6),
+                period_us_p99=float(np.percentile(per, 99) * 1e6),
+                compute_us_p50=float(np.percentile(comp, 50) * 1e6),
+                compute_us_p99=float(np.percentile(comp, 99) * 1e6),
+                compute_us_max=float(np.max(comp) * 1e6),
+                start_jitter_us_p50=float(np.percentile(jit, 50) * 1e6),
+                start_jitter_us_p99=float(np.percentile(jit, 99) * 1e6),
+                start_jitter_us_max=float(np.max(jit) * 1e6),
+            )
+        return out
+
+
+# --------------------------------------------------------------------------- worker process
+
+
+class _Worker:
+    def __init__(self, engine: Engine, conn: Connection, ring: TelemetryRing, cfg: WorkerConfig) -> None:
+        self.engine = engine
+        self.conn = conn
+        self.ring = ring
+        self.cfg = cfg
+        self.inbox: deque[tuple[str, int, Any]] = deque()
+        self.last_hb = time.perf_counter()
+        self.stats = TimingStats()
+        self.running = True
+        self.ppid = os.getppid()
+        self.parent_gone = False
+        self.miss_streak = 0
+
+    def _on_readable(self) -> None:
+        try:
+            while self.conn.poll():
+                msg = self.conn.recv()
+                self.last_hb = time.perf_counter()  # any message proves the parent is alive
+                if msg[0] != "heartbeat":
+                    self.inbox.append(msg)
+        except (EOFError, OSError):
+            self.parent_gone = True
+
+    def _send(self, *msg: Any) -> None:
+        if self.parent_gone:
+            return
+        try:
+            self.conn.send(msg)
+        except (BrokenPipeError, OSError):
+            self.parent_gone = True
+
+    def _apply(self) -> None:
+        pl = self.engine.pipeline
+        while self.inbox:
+            kind, mid, payload = self.inbox.popleft()
+            try:
+                if kind == "command":
+                    if payload["name"] == "estop":
+                        pl.trip("estop", {"reason": str(payload.get("reason", "operator"))})
+                    else:
+                        pl.command(payload["name"], cause=str(payload.get("by", "operator")))
+                elif kind == "parameters":
+                    pl.update_parameters(payload)
+                elif kind == "marker":
+                    pl.marker(str(payload))
+                elif kind == "stats":
+                    self._send("stats", mid, self.stats.summary())
+                    continue
+                elif kind == "shutdown":
+                    self.running = False
+                self._send("reply", mid, True, pl.state.name.lower())
+            except TaweError as err:  # refused: the reason goes back, the loop goes on
+                self._send("reply", mid, False, str(err))
+
+    def _flush_events(self) -> None:
+        ev = self.engine.pipeline.events
+        if ev:
+            self._send("events", 0, [e.as_dict() for e in ev])
+            ev.clear()
+
+    def _check_parent(self) -> None:
+        if not self.parent_gone and os.getppid() != self.ppid:
+            self.parent_gone = True
+        if self.parent_gone and self.engine.pipeline.state.torque_enabled:
+            self.engine.pipeline.trip("heartbeat", {"reason": "parent process gone"})
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        loop.add_reader(self.conn.fileno(), self._on_readable)
+        cfg = self.cfg
+        T = 1.0 / cfg.rate_hz
+        realtime = cfg.mode == "realtime"
+        pc = time.perf_counter
+        t_next = pc() + T
+        last_start = t_next - T
+        next_stats = pc() + cfg.stats_interval_s
+        gone_at: float | None = None
+        self._send("ready", 0, {"ring": self.ring.name, "signature": TELEMETRY.signature})
+        while self.running:
+            if realtime:
+                wait = t_next - pc() - cfg.spin_s
+                if wait > 0:
+                    await asyncio.sleep(wait)
+                while pc() < t_next:
+                    pass
+                start = pc()
+                jitter = start - t_next
+                period = start - last_start
+            else:
+                if self.stats.n % 25 == 0:
+                    await asyncio.sleep(0)
+                start = pc()
+                jitter, period = 0.0, T
+            last_start = start
+            self._on_readable()  # also when overruns left no time to sleep (heartbeats, commands)
+            self._check_parent()
+            self._apply()
+            hb_age = (start - self.last_hb) if (cfg.check_heartbeat and realtime) else 0.0
+            row = self.engine.step(period if realtime else T, hb_age, self.miss_streak, jitter)
+            self.ring.push(row)
+            end = pc()
+            self.stats.add(period, end - start, jitter)
+            self._flush_events()
+            if realtime:
+                t_next += T
+                if end > t_next:
+                    self.stats.misses += 1
+                    self.miss_streak += 1
+                    while t_next < end:  # skip the overrun deadlines, do not run them late
+                        t_next += T
+                        self.stats.skipped += 1
+                else:
+                    self.miss_streak = 0
+            if end >= next_stats:
+                next_stats = end + cfg.stats_interval_s
+                self._send("stats", 0, self.stats.summary())
+                self._send("heartbeat", 0, end)
+            if cfg.max_cycles is not None and self.stats.n >= cfg.max_cycles:
+                self.running = False
+            if self.parent_gone:
+                gone_at = end if gone_at is None else gone_at
+                if not self.engine.pipeline.state.torque_enabled and end - gone_at >= cfg.exit_grace_s:
+                    self.running = False
+        loop.remove_reader(self.conn.fileno())
+
+
+def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfig) -> None:
+    if cfg.cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {cfg.cpu})
+        except OSError:
+            pass
+    ring: TelemetryRing | None = None
+    engine: Engine | None = None
+    try:
+        engine = setup()
+        engine.start()
+        ring = TelemetryRing(TELEMETRY.width, cfg.ring_capacity, tag=int(TELEMETRY.signature[:8], 16))
+        w = _Worker(engine, conn, ring, cfg)
+        asyncio.run(w.run())
+        w._send("stats", 0, w.stats.summary())
+        w._flush_events()
+        w._send("stopped", 0, w.stats.summary())
+    except BaseException:  # the parent must learn why; the devices must end safe
+        try:
+            conn.send(("fatal", 0, traceback.format_exc()))
+        except (BrokenPipeError, OSError):
+            pass
+    finally:
+        if engine is not None:
+            engine.shutdown()
+        if ring is not None:
+            ring.close()  # the worker owns and unlinks the segment
+        conn.close()
+
+
+# --------------------------------------------------------------------------- parent handle
+
+
+class EngineWorker:
+    """Parent-side handle of one worker process (see the module docstring)."""
+
+    def __init__(self, setup: Callable[[], Engine], config: WorkerConfig | None = None) -> None:
+        self.setup = setup
+        self.config = config or WorkerConfig()
+        self.process: mp.process.BaseProcess | None = None
+        self.ring: TelemetryRing | None = None
+        self._conn: Connection | None = None
+        self._send_lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._replies: dict[int, tuple[bool, Any]] = {}
+        self._cond = threading.Condition()
+        self._events: list[dict[str, Any]] = []
+        self._stats: dict[str, Any] = {}
+        self.fatal: str | None = None
+        self.stopped = threading.Event()
+        self._ready = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._closing = False
+        self.last_worker_message = 0.0
+
+    # lifecycle
+    def start(self, timeout_s: float = 120.0) -> None:
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=True)
+        saved = {k: os.environ.get(k) for k in THREAD_ENV}
+        for k in THREAD_ENV:
+            os.environ[k] = "1"
+        try:
+            self.process = ctx.Process(
+                target=_worker_main, args=(self.setup, child, self.config), daemon=True, name="tawe-engine"
+            )
+            self.process.start()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        child.close()
+        self._conn = parent
+        rx = threading.Thread(target=self._receive, name="tawe-engine-rx", daemon=True)
+        hb = threading.Thread(target=self._heartbeat, name="tawe-engine-hb", daemon=True)
+        self._threads = [rx, hb]
+        rx.start()
+        if not self._ready.wait(timeout_s):
+            self.kill()
+            raise WorkerError(
+                f"the engine worker did not start within {timeout_s} s" + (f":\n{self.fatal}" if self.fatal else "")
+            )
+        if self.fatal:
+            raise WorkerError(f"the engine worker failed to start:\n{self.fatal}")
+        hb.start()
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, Any]:
+        """Ask the worker to finish (torque off, devices closed) and wait for it."""
+        if self.process is None:
+            return {}
+        if self.process.is_alive() and not self.stopped.is_set():
+            try:
+                self._request("shutdown", None, timeout_s)
+            except WorkerError:
+                pass
+        self.process.join(timeout_s)
+        if self.process.is_alive():
+            self.kill()
+        self._closing = True
+        self._close_ring()
+        return dict(self._stats)
+
+    def kill(self) -> None:
+        if self.process is not None and self.process.is_alive():
+            self.process.kill()
+            self.process.join(5.0)
+        self._closing = True
+        self._close_ring()
+
+    def _close_ring(self) -> None:
+        if self.ring is not None:
+            self.ring.close()
+            self.ring = None
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.is_alive() and self.fatal is None
+
+    # requests
+    def command(self, name: str, *, by: str = "operator", timeout_s: float = 5.0) -> str:
+        """arm | disarm | start | stop | clear_estop -> the new engine state; raises WorkerError
+        with the engine's reason when refused."""
+        return str(self._request("command", {"name": name, "by": by}, timeout_s))
+
+    def estop(self, reason: str = "operator", timeout_s: float = 5.0) -> str:
+        return str(self._request("command", {"name": "estop", "reason": reason}, timeout_s))
+
+    def update_parameters(self, changes: dict[str, Any], timeout_s: float = 5.0) -> str:
+        return str(self._request("parameters", changes, timeout_s))
+
+    def marker(self, label: str, timeout_s: float = 5.0) -> str:
+        return str(self._request("marker", label, timeout_s))
+
+    def stats(self, timeout_s: float = 5.0) -> dict[str, Any]:
+        return dict(self._request("stats", None, timeout_s))
+
+    def events(self, *, clear: bool = False) -> list[dict[str, Any]]:
+        with self._cond:
+            out = list(self._events)
+            if clear:
+                self._events.clear()
+        return out
+
+    def latest_stats(self) -> dict[str, Any]:
+        with self._cond:
+            return dict(self._stats)
+
+    def _request(self, kind: str, payload: Any, timeout_s: float) -> Any:
+        if self._conn is None or not self.alive:
+            raise WorkerError("the engine worker is not running" + (f": {self.fatal.splitlines()[-1]}" if self.fatal else ""))
+        mid = next(self._ids)
+        with self._send_lock:
+            try:
+                self._conn.send((kind, mid, payload))
+            except (BrokenPipeError, OSError) as err:
+                raise WorkerError(f"the engine worker is gone ({err})") from None
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while mid not in self._replies:
+                left = deadline - time.monotonic()
+                if left <= 0 or self.stopped.is_set():
+                    raise WorkerError(f"no answer from the engine worker to {kind} within {timeout_s} s")
+                self._cond.wait(min(left, 0.05))
+            ok, value = self._replies.pop(mid)
+        if not ok:
+            raise WorkerError(str(value))
+        return value
+
+    # threads
+    def _receive(self) -> None:
+        conn = self._conn
+        assert conn is not None
+        while True:
+            try:
+                kind, mid, payload, *rest = conn.recv()
+            except (EOFError, OSError):
+                break
+            self.last_worker_message = time.monotonic()
+            with self._cond:
+                if kind == "ready":
+                    self.ring = TelemetryRing(TELEMETRY.width, name=payload["ring"])
+                    self._ready.set()
+                elif kind == "reply":
+                    self._replies[mid] = (bool(payload), rest[0] if rest else None)
+                elif kind == "events":
+                    self._events.extend(payload)
+                elif kind == "stats":
+                    self._stats = payload
+                    if mid:
+                        self._replies[mid] = (True, payload)
+                elif kind == "fatal":
+                    self.fatal = str(payload)
+                    self._ready.set()
+                elif kind == "stopped":
+                    self._stats = payload
+                    self.stopped.set()
+                self._cond.notify_all()
+        self.stopped.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def _heartbeat(self) -> None:
+        conn = self._conn
+        assert conn is not None
+        while not self.stopped.is_set() and not self._closing:
+            with self._send_lock:
+                try:
+                    conn.send(("heartbeat", 0, None))
+                except (BrokenPipeError, OSError):
+                    return
+            time.sleep(self.config.heartbeat_interval_s)
+
+    def suspend_heartbeat(self) -> None:
+        """Stop sending heartbeats (fault injection: the worker's watchdog must trip)."""
+        self._closing = True

@@ -60,8 +60,10 @@ __all__ = ["DEFAULT_IORAC", "HAND_P_LOWER", "HAND_P_UPPER", "Pipeline", "Pipelin
 
 Array = NDArray[np.float64]
 
-# The published TAWE IO-RAC gains (parameter sheet §C.2): hand unknown, p̂ = 0 at start; the
-# parameter box keeps the hand estimate physical under sensor noise (docs/control.md): mass and
+# The published TAWE IO-RAC gains (parameter sheet §C.2) with Γ₁ one tenth of the published one:
+# at the published rate the update learns the user's own voluntary torque as "hand model error"
+# and resists voluntary motion (3.2° vs 0.5° tracking RMS on the same closed loop, docs/engine.md).
+# Hand unknown, p̂ = 0 at start; the parameter box keeps the hand estimate physical under sensor noise (docs/control.md): mass and
 # tetrahedron vertex masses 0…1.5 kg, inertia about the hand frame ≤ 0.01 kg·m² on the diagonal
 # (the published hand: 0.656 kg, 0.9-2.2·10⁻³ kg·m² about its COM), |off-diagonal| ≤ 0.005.
 HAND_P_LOWER = (0.0, 0.0, -0.005, -0.005, 0.0, -0.005, 0.0, 0.0, 0.0, 0.0)
@@ -71,7 +73,7 @@ DEFAULT_IORAC = ControllerConfig(
     k_eps=(4.0, 4.0),
     k_chi=(0.25, 0.25),
     c_r1=2.0,
-    gamma_inv=(1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0),
+    gamma_inv=(0.1, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.1, 0.1, 0.1),
     p_lower=HAND_P_LOWER,
     p_upper=HAND_P_UPPER,
     bmflc_amplitude_max=0.5,
@@ -225,6 +227,10 @@ class Pipeline:
             if not name:
                 raise ConfigError("parameter names are section.field", field=key)
             groups.setdefault(sec, {})[name] = tuple(value) if isinstance(value, list) else value
+        sections: dict[str, Any] = {"controller": c.control, "safety": c.safety, "reference": c.reference, "wki": c.wki, "pipeline": c}
+        for sec, kv in groups.items():
+            if sec in sections:
+                _check_names(sections[sec], kv, sec, extra={"kind"} if sec == "controller" else set())
         new_cfg = c
         for sec, kv in groups.items():
             if sec == "controller":
@@ -441,11 +447,15 @@ def _finite(*arrays: Array) -> bool:
     return math.isfinite(total)
 
 
-def _replace_checked(obj: Any, kv: dict[str, Any], section: str) -> Any:
-    known = {f for f in obj.__dataclass_fields__ if obj.__dataclass_fields__[f].init}
+def _check_names(obj: Any, kv: dict[str, Any], section: str, extra: set[str] | None = None) -> None:
+    known = {f for f in obj.__dataclass_fields__ if obj.__dataclass_fields__[f].init} | (extra or set())
     for k in kv:
         if k not in known:
             raise ConfigError(f"unknown parameter (known: {', '.join(sorted(known))})", field=f"{section}.{k}")
+
+
+def _replace_checked(obj: Any, kv: dict[str, Any], section: str) -> Any:
+    _check_names(obj, kv, section)
     try:
         return replace(obj, **kv)
     except ConfigError:

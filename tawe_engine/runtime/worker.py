@@ -168,7 +168,7 @@ class _Worker:
                     continue
                 elif kind == "shutdown":
                     self.running = False
-                self._send("reply", mid, True, pl.state.name.lower())
+                self._send("reply", mid, True, {"state": pl.state.name.lower(), "cycle": pl.cycle_index})
             except TaweError as err:  # refused: the reason goes back, the loop goes on
                 self._send("reply", mid, False, str(err))
 
@@ -365,19 +365,20 @@ class EngineWorker:
         return self.process is not None and self.process.is_alive() and self.fatal is None
 
     # requests
-    def command(self, name: str, *, by: str = "operator", timeout_s: float = 5.0) -> str:
-        """arm | disarm | start | stop | clear_estop -> the new engine state; raises WorkerError
-        with the engine's reason when refused."""
-        return str(self._request("command", {"name": name, "by": by}, timeout_s))
+    def command(self, name: str, *, by: str = "operator", timeout_s: float = 5.0) -> dict[str, Any]:
+        """arm | disarm | start | stop | clear_estop -> {"state", "cycle"}: the engine state after
+        it, and the index of the cycle that acts on it; raises WorkerError with the engine's
+        reason when refused."""
+        return dict(self._request("command", {"name": name, "by": by}, timeout_s))
 
-    def estop(self, reason: str = "operator", timeout_s: float = 5.0) -> str:
-        return str(self._request("command", {"name": "estop", "reason": reason}, timeout_s))
+    def estop(self, reason: str = "operator", timeout_s: float = 5.0) -> dict[str, Any]:
+        return dict(self._request("command", {"name": "estop", "reason": reason}, timeout_s))
 
-    def update_parameters(self, changes: dict[str, Any], timeout_s: float = 5.0) -> str:
-        return str(self._request("parameters", changes, timeout_s))
+    def update_parameters(self, changes: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+        return dict(self._request("parameters", changes, timeout_s))
 
-    def marker(self, label: str, timeout_s: float = 5.0) -> str:
-        return str(self._request("marker", label, timeout_s))
+    def marker(self, label: str, timeout_s: float = 5.0) -> dict[str, Any]:
+        return dict(self._request("marker", label, timeout_s))
 
     def stats(self, timeout_s: float = 5.0) -> dict[str, Any]:
         return dict(self._request("stats", None, timeout_s))

@@ -1,0 +1,149 @@
+"""The engine worker process on the wall clock: commands, e-stop timing, watchdogs, failing
+safe when the parent dies (tawe_engine.runtime.worker)."""
+
+from __future__ import annotations
+
+import functools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tawe_engine.runtime.ring import TelemetryRing
+from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
+from tawe_engine.states import EngineState
+from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.sim import engine_for_scenario
+
+ROOT = Path(__file__).resolve().parents[3]
+SL = TELEMETRY.slices
+SCENARIO: dict[str, Any] = {
+    "run": {"duration_s": 600.0, "seed": 1},
+    "tremor": [{"dof": "wfe", "freq_hz": 5.0, "amplitude_nm": 0.1}],
+    "controller": {"kind": "iorac", "exo_on_s": 0.5},
+}
+
+
+def worker(**cfg: Any) -> EngineWorker:
+    w = EngineWorker(functools.partial(engine_for_scenario, SCENARIO), WorkerConfig(**cfg))
+    w.start()
+    return w
+
+
+def rows_until(reader: Any, pred: Any, timeout_s: float) -> np.ndarray:
+    t_end = time.monotonic() + timeout_s
+    out = []
+    while time.monotonic() < t_end:
+        rows, _ = reader.read()
+        if rows.size:
+            out.append(rows)
+            if pred(rows):
+                break
+        time.sleep(0.005)
+    return np.vstack(out) if out else np.empty((0, TELEMETRY.width))
+
+
+def test_commands_and_estop_act_on_the_next_cycle() -> None:
+    w = worker()
+    try:
+        assert w.ring is not None
+        rd = w.ring.reader(from_start=True)
+        time.sleep(0.2)
+        assert w.command("arm")["state"] == "armed"
+        assert w.command("start")["state"] == "running"
+        time.sleep(0.5)
+        rep = w.estop("test")
+        assert rep["state"] == "estop"
+        rows = rows_until(rd, lambda r: r[-1, SL["cycle"]][0] > rep["cycle"] + 3, 2.0)
+        cyc = rows[:, SL["cycle"]][:, 0]
+        acting = rows[cyc == rep["cycle"]][0]  # the first cycle after the e-stop arrived
+        before = rows[cyc == rep["cycle"] - 1][0]
+        assert before[SL["engine_state"]][0] == EngineState.RUNNING.value
+        assert acting[SL["engine_state"]][0] == EngineState.ESTOP.value and acting[SL["torque_enabled"]][0] == 0.0
+        assert np.all(rows[cyc >= rep["cycle"]][:, SL["u_out_nm"]] == 0.0)
+        with pytest.raises(WorkerError, match="cannot start while estop"):
+            w.command("start")
+        ev = w.events()
+        assert any(e["kind"] == "trip" and e["cause"] == "estop" and e["values"]["reason"] == "test" for e in ev)
+        assert w.update_parameters({"controller.k_chi": [0.3, 0.3]})["state"] == "estop"
+        with pytest.raises(WorkerError, match="unknown parameter"):
+            w.update_parameters({"controller.nope": 1})
+        st = w.stats()
+        assert st["cycles"] > 100 and np.isfinite(st["compute_us_p50"])
+    finally:
+        w.stop()
+    assert not w.alive
+
+
+def test_heartbeat_loss_reaches_the_safe_state_within_100_ms() -> None:
+    w = worker()
+    try:
+        assert w.ring is not None
+        time.sleep(0.2)
+        w.command("arm")
+        w.command("start")
+        rd = w.ring.reader()
+        time.sleep(0.3)
+        w.suspend_heartbeat()
+        rows = rows_until(rd, lambda r: np.any(r[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value), 3.0)
+        assert np.any(rows[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value)
+        trip = next(e for e in w.events() if e["kind"] == "trip")
+        assert trip["cause"] == "heartbeat"
+        limit = 0.1
+        # tripped on the first cycle whose heartbeat age exceeded the 100 ms limit
+        assert limit < trip["values"]["age_s"] <= limit + 2 * 0.004 + 0.01
+    finally:
+        w.stop()
+
+
+def test_engine_goes_safe_when_its_parent_is_killed() -> None:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    parent = subprocess.Popen(
+        [sys.executable, "-m", "tests.tawe_engine.runtime._parent"], cwd=ROOT, stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert parent.stdout is not None
+        name, pid = parent.stdout.readline().split()
+        ring = TelemetryRing(TELEMETRY.width, name=name)
+        rd = ring.reader()
+        rows = rows_until(rd, lambda r: r[-1, SL["engine_state"]][0] == EngineState.RUNNING.value, 3.0)
+        assert rows[-1, SL["engine_state"]][0] == EngineState.RUNNING.value
+        t_kill = time.monotonic()
+        parent.send_signal(signal.SIGKILL)
+        rows = rows_until(rd, lambda r: np.any(r[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value), 3.0)
+        t_safe = time.monotonic() - t_kill
+        st = rows[:, SL["engine_state"]][:, 0]
+        assert np.any(st == EngineState.ESTOP.value), "the worker did not go safe"
+        first = int(np.argmax(st == EngineState.ESTOP.value))
+        assert rows[first, SL["torque_enabled"]][0] == 0.0
+        print(f"safe {t_safe * 1e3:.1f} ms after SIGKILL")
+        assert t_safe < 0.5
+        ring.close()
+        # and the orphaned worker ends by itself (after its grace period)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            try:
+                os.kill(int(pid), 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            os.kill(int(pid), signal.SIGKILL)
+            pytest.fail("the orphaned worker did not exit")
+    finally:
+        parent.kill()
+        parent.wait()
+
+
+def test_a_failing_setup_is_reported_not_hung() -> None:
+    bad = dict(SCENARIO, subject={"d_a1_m": [0.0, 0.45, 0.0]})  # the chain cannot close
+    w = EngineWorker(functools.partial(engine_for_scenario, bad), WorkerConfig())
+    with pytest.raises(WorkerError, match="cannot close the chain"):
+        w.start(timeout_s=60)
+    w.kill()

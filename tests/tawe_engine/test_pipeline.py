@@ -1,0 +1,212 @@
+"""The 250 Hz pipeline on the simulated plant, lock-step: gating, trips, parameter updates,
+determinism (tawe_engine.pipeline, tawe_engine.runtime.engine)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tawe_engine.errors import ConfigError
+from tawe_engine.runtime.engine import Engine, run_headless
+from tawe_engine.states import EngineState, IllegalTransition
+from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.scenario import parse_scenario
+from tawe_lab.sim import build_engine, build_simulation
+
+SL = TELEMETRY.slices
+
+
+def scenario(**controller: Any) -> dict[str, Any]:
+    return {
+        "run": {"duration_s": 6.0, "seed": 3},
+        "voluntary": {"amplitude_rad": [0.4, 0.2], "freq_hz": [[0.3, 0.4], [0.25, 0.35]]},
+        "tremor": [{"dof": "wfe", "freq_hz": 5.0, "amplitude_nm": 0.12}, {"dof": "rud", "freq_hz": 4.2, "amplitude_nm": 0.06}],
+        "controller": {"kind": "iorac", "exo_on_s": 0.5, **controller},
+        "noise": {"encoder": True, "imu": True},
+    }
+
+
+def engine(start: bool = True, **controller: Any) -> Engine:
+    eng = build_engine(build_simulation(parse_scenario(scenario(**controller))))
+    if start:
+        eng.start()  # devices configured (run_headless does this itself)
+    return eng
+
+
+def running(eng: Engine, n_warm: int = 5) -> None:
+    """Step until the WKI has run, then arm and start."""
+    for _ in range(n_warm):
+        eng.step(eng.pipeline.dt)
+    eng.pipeline.command("arm")
+    eng.pipeline.command("start")
+
+
+def test_determinism_same_seed_same_telemetry() -> None:
+    sched = {1: [("command", "arm")], 100: [("command", "start")], 600: [("marker", "m")]}
+    a = run_headless(engine(False, active=True), 900, schedule=sched)
+    b = run_headless(engine(False, active=True), 900, schedule=sched)
+    keep = np.ones(TELEMETRY.width, bool)
+    keep[SL["compute_s"]] = False  # wall-clock time, the one channel that may differ
+    np.testing.assert_array_equal(a.rows[:, keep], b.rows[:, keep])
+    assert a.events == b.events
+    assert np.max(np.abs(a.channels()["u_out_nm"])) > 0.05  # the controller did act
+
+
+def test_hard_rom_breach_disables_torque_within_one_cycle() -> None:
+    """Narrow hard limits (±0.2 rad WFE) that the 0.4 rad voluntary motion crosses."""
+    eng = engine()
+    eng.pipeline.update_parameters(
+        {"safety.rom_soft_rad": [[-0.15, 0.15], [-0.6, 0.4]], "safety.rom_hard_rad": [[-0.2, 0.2], [-0.78, 0.52]]}
+    )
+    for _ in range(2500):  # wait until the wrist is inside the narrow limits, then arm
+        if abs(eng.step(eng.pipeline.dt)[SL["rho_rad"]][0]) < 0.1:
+            break
+    eng.pipeline.command("arm")
+    eng.pipeline.command("start")
+    for _ in range(2500):
+        row = eng.step(eng.pipeline.dt).copy()
+        y = row[SL["rho_rad"]]
+        if abs(y[0]) > 0.2:
+            break
+    else:
+        pytest.fail("the motion never crossed the hard limit")
+    assert row[SL["engine_state"]][0] == EngineState.ESTOP.value
+    assert row[SL["torque_enabled"]][0] == 0.0 and np.all(row[SL["u_out_nm"]] == 0.0)
+    assert eng.servos.state.value == "inactive"  # the device followed in the same cycle
+    trip = [e for e in eng.pipeline.events if e.kind == "trip"][0]
+    assert trip.cause == "rom_hard" and abs(float(trip.values["y_rad"])) > 0.2
+
+
+def test_stale_frames_trip_after_the_documented_count() -> None:
+    eng = engine()
+    running(eng)
+    for _ in range(20):
+        eng.step(eng.pipeline.dt)
+    real_read = eng.sensors.read
+    eng.sensors.read = lambda frame: False  # type: ignore[method-assign]  # the board stops sending
+    n = eng.pipeline.config.safety.stale_frame_cycles
+    states = [eng.step(eng.pipeline.dt)[SL["engine_state"]][0] for _ in range(n)]
+    assert states[:-1] == [EngineState.RUNNING.value] * (n - 1)
+    assert states[-1] == EngineState.ESTOP.value  # n cycles = 12 ms at 250 Hz
+    eng.sensors.read = real_read  # type: ignore[method-assign]
+
+
+@pytest.mark.parametrize("stage", ["sensors", "forward_kinematics", "wki", "vme", "reference", "controller"])
+def test_nan_at_any_stage_reaches_the_safe_state_in_that_cycle(stage: str) -> None:
+    eng = engine()
+    pl = eng.pipeline
+    running(eng)
+    for _ in range(30):
+        eng.step(pl.dt)
+    nan = np.full(2, np.nan)
+    if stage == "sensors":
+        real = eng.sensors.read
+
+        def read(frame: Any) -> bool:
+            ok = real(frame)
+            frame.encoders_rad[3] = np.nan
+            return ok
+
+        eng.sensors.read = read  # type: ignore[method-assign]
+    elif stage == "forward_kinematics":
+        pl.fk.measure = lambda q: (np.full(4, np.nan), np.zeros(3))  # type: ignore[method-assign]
+    elif stage == "wki":
+        pl.wki.rho_from = lambda xi: nan.copy()  # type: ignore[method-assign]
+    elif stage == "vme":
+        pl.vme.step = lambda mu: nan.copy()  # type: ignore[method-assign]
+    elif stage == "reference":
+        pl.planner.step = lambda y: pl.planner.r.__setitem__(0, np.nan)  # type: ignore[method-assign]
+    else:
+        assert pl.controller is not None
+        pl.controller.step = lambda *a, **k: nan.copy()  # type: ignore[method-assign]
+    row = eng.step(pl.dt)
+    assert row[SL["engine_state"]][0] == EngineState.ESTOP.value
+    assert np.all(row[SL["u_out_nm"]] == 0.0) and row[SL["torque_enabled"]][0] == 0.0
+    trip = [e for e in pl.events if e.kind == "trip"][-1]
+    assert (trip.cause, trip.values["stage"]) == ("nonfinite", stage)
+
+
+def test_estop_latches_and_needs_an_explicit_clear() -> None:
+    eng = engine()
+    pl = eng.pipeline
+    running(eng)
+    for _ in range(300):
+        eng.step(pl.dt)
+    assert np.max(np.abs(pl.u_out)) > 0.0
+    pl.trip("estop", {"reason": "test"})
+    row = eng.step(pl.dt)
+    assert row[SL["torque_enabled"]][0] == 0.0 and np.all(row[SL["u_out_nm"]] == 0.0)
+    with pytest.raises(IllegalTransition, match="allowed now: estop, clear_estop"):
+        pl.command("arm")
+    pl.command("clear_estop")
+    pl.command("arm")
+    pl.command("start")
+    ramp = [eng.step(pl.dt)[SL["ramp"]][0] for _ in range(5)]
+    assert ramp[0] < 0.01 and all(b > a for a, b in zip(ramp, ramp[1:]))  # output ramps in again
+
+
+def test_gating_pauses_the_controller_when_the_wki_stalls() -> None:
+    eng = engine()
+    pl = eng.pipeline
+    running(eng)
+    for _ in range(300):
+        eng.step(pl.dt)
+    real = pl.wki.step
+
+    def rejected(xi: Any, d: Any) -> Any:
+        return pl.wki.estimate(ok=False, status="rejected")
+
+    pl.wki.step = rejected  # type: ignore[method-assign]
+    rows = [eng.step(pl.dt).copy() for _ in range(6)]
+    paused = [r[SL["controller_paused"]][0] for r in rows]
+    n = pl.config.upstream_stale_cycles
+    assert paused[:n] == [0.0] * n and paused[n] == 1.0
+    assert np.all(rows[-1][SL["u_out_nm"]] == 0.0) and rows[-1][SL["engine_state"]][0] == EngineState.RUNNING.value
+    pl.wki.step = real  # type: ignore[method-assign]
+    rows = [eng.step(pl.dt).copy() for _ in range(3)]
+    assert rows[-1][SL["controller_paused"]][0] == 0.0
+    assert [e.cause for e in pl.events if e.kind == "controller"][-2:] == ["paused", "resumed"]
+
+
+def test_parameter_updates_apply_atomically_and_unsafe_ones_are_refused() -> None:
+    eng = engine(active=True)
+    pl = eng.pipeline
+    running(eng)
+    assert pl.controller is not None
+    p_before = pl.controller.p_hat.copy()
+    pl.update_parameters({"controller.k_chi": [0.3, 0.3], "safety.torque_max_nm": 1.5})
+    assert pl.controller.config.k_chi == (0.3, 0.3) and pl.supervisor.limits.torque_max_nm == 1.5
+    np.testing.assert_array_equal(pl.controller.p_hat, p_before)  # adaptive state kept
+    refused = [
+        ({"safety.torque_max_nm": 1.8}, "cannot relax torque_max_nm while torque is enabled"),
+        ({"controller.kind": "pd"}, "cannot change kind while torque is enabled"),
+        ({"wki.flc_order": 3}, "cannot change the wki stage while torque is enabled"),
+        ({"controller.k_chi": [0.3, -1.0]}, "gains must be positive"),
+        ({"controller.k_chii": [0.3]}, "controller.k_chii: unknown parameter"),
+        ({"safety.torque_max_nm": 3.0}, "safety.torque_max_nm"),
+    ]
+    for change, msg in refused:
+        with pytest.raises(ConfigError, match=msg):
+            pl.update_parameters({"controller.k_eps": [5.0, 5.0], **change})  # a valid change in the same batch
+        assert pl.controller.config.k_eps == (4.0, 4.0)  # nothing of a refused batch applied
+    assert sum(e.kind == "parameters" for e in pl.events) == 1
+    pl.command("stop")
+    pl.update_parameters({"safety.torque_max_nm": 2.0, "wki.flc_order": 1})  # fine when disarmed
+    assert pl.wki.config.flc_order == 1
+
+
+def test_arming_needs_a_controller_and_healthy_checks() -> None:
+    off = engine(kind="off")
+    off.step(off.pipeline.dt)
+    with pytest.raises(IllegalTransition, match="nothing to arm"):
+        off.pipeline.command("arm")
+    eng = engine()
+    eng.step(eng.pipeline.dt)
+    eng.step(eng.pipeline.dt, heartbeat_age_s=1.0)  # idle: a fault, not a latch
+    assert eng.pipeline.state is EngineState.IDLE and eng.pipeline.fault == "heartbeat"
+    with pytest.raises(IllegalTransition, match="heartbeat"):
+        eng.pipeline.command("arm")
+    eng.step(eng.pipeline.dt)
+    eng.pipeline.command("arm")

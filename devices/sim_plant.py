@@ -59,8 +59,7 @@ class SimulatedTawe:
         self._i_imu = plant.tree.index["exo_imu1"]
         self._g = np.array([0.0, 0.0, -plant.params.g])
         self._seq = 0
-        self._noise6 = np.zeros(6)
-        self._noise3 = np.zeros(3)
+        self._noise = np.zeros(12)  # encoders (6), gyro (3), accelerometer (3), drawn in one call
 
     def advance(self) -> None:
         """One cycle of plant time with the held servo command."""
@@ -72,33 +71,30 @@ class SimulatedTawe:
         """Fill the simulation-only telemetry: true ρ, the intended voluntary ρ, tremor torque."""
         pl = self.plant
         out["sim_rho_true_rad"][:] = pl.q[:2]
-        out["sim_rho_intended_rad"][:] = self.excitation.reference(pl.t)[0]
+        out["sim_rho_intended_rad"][:] = pl.user_reference  # from the last evaluation (this cycle's sample)
         out["sim_u_tremor_nm"][:] = pl.tremor_torque
         out["sim_u_user_nm"][:] = pl.user_torque
         out["sim_q_exo_rad"][:] = pl.q[2:8]
-        out["sim_constraint_residual"][:] = float(np.max(np.abs(pl.constraint_residual)))
+        out["sim_constraint_residual"][:] = np.abs(pl.constraint_residual).max()
 
     def _sample(self, frame: SensorFrame) -> None:
         pl = self.plant
         pl.evaluate()
         d = pl.data
-        q_exo = pl.q[2:8]
-        if self.encoder_sigma > 0:
-            self._noise6[:] = self.rng.standard_normal(6)
-            enc = q_exo + self.encoder_sigma * self._noise6
-        else:
-            enc = q_exo
-        np.round(enc / ENCODER_LSB_RAD, out=frame.encoders_rad)
-        frame.encoders_rad *= ENCODER_LSB_RAD
+        nz = self._noise
+        self.rng.standard_normal(out=nz)
+        enc = frame.encoders_rad
+        np.multiply(nz[0:6], self.encoder_sigma, out=enc)
+        enc += pl.q[2:8]
+        enc *= 1.0 / ENCODER_LSB_RAD
+        np.round(enc, out=enc)
+        enc *= ENCODER_LSB_RAD
         R = d.R[self._i_imu]
-        frame.gyro_rad_s[:] = R.T @ d.w[self._i_imu]
-        frame.accel_m_s2[:] = R.T @ (d.av[self._i_imu] - self._g)
-        if self.gyro_sigma > 0:
-            self._noise3[:] = self.rng.standard_normal(3)
-            frame.gyro_rad_s += self.gyro_sigma * self._noise3
-        if self.accel_sigma > 0:
-            self._noise3[:] = self.rng.standard_normal(3)
-            frame.accel_m_s2 += self.accel_sigma * self._noise3
+        i = self._i_imu
+        np.dot(R.T, d.w[i], out=frame.gyro_rad_s)
+        np.dot(R.T, d.av[i] - self._g, out=frame.accel_m_s2)
+        frame.gyro_rad_s += self.gyro_sigma * nz[6:9]
+        frame.accel_m_s2 += self.accel_sigma * nz[9:12]
         if self.servos.state is DeviceState.ACTIVE:
             frame.servo_current_a[:] = self.servos.torque / XM430_TORQUE_CONSTANT_NM_A
         else:

@@ -97,7 +97,7 @@ class PipelineConfig:
     upstream_stale_cycles: int = 2
     rho_dot_cutoff_hz: float = 20.0
     model_divisor: int = 1
-    wki_divisor: int = 1
+    wki_divisor: int = 4  # measured: cheaper and more accurate than every cycle (docs/engine.md)
 
     def __post_init__(self) -> None:
         if self.controller not in ("off", "pd", "smc", "iorac"):
@@ -227,7 +227,13 @@ class Pipeline:
             if not name:
                 raise ConfigError("parameter names are section.field", field=key)
             groups.setdefault(sec, {})[name] = tuple(value) if isinstance(value, list) else value
-        sections: dict[str, Any] = {"controller": c.control, "safety": c.safety, "reference": c.reference, "wki": c.wki, "pipeline": c}
+        sections: dict[str, Any] = {
+            "controller": c.control,
+            "safety": c.safety,
+            "reference": c.reference,
+            "wki": c.wki,
+            "pipeline": c,
+        }
         for sec, kv in groups.items():
             if sec in sections:
                 _check_names(sections[sec], kv, sec, extra={"kind"} if sec == "controller" else set())

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -12,17 +11,9 @@ import numpy as np
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent
 from tawe_engine.dynamics.reduced import ControlTargetingModel
 from tawe_engine.signals import quasi_periodic
-from tawe_lab.machine import machine_info
+from tawe_lab.machine import machine_info, pin_one_core
 
 __all__ = ["BENCHES", "bench_sim"]
-
-
-def _pin_one_core() -> int | None:
-    if hasattr(os, "sched_setaffinity"):
-        core = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {core})
-        return core
-    return None
 
 
 def _baseline_reduced_numpy(exc: Excitation, seconds: float) -> float:
@@ -60,7 +51,7 @@ def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Real-time factor of the constrained plant alone: 1 kHz RK4, user PID on, exoskeleton
     unpowered, voluntary motion plus 4-5 Hz tremor, stepped 4 plant steps per 250 Hz cycle.
     The median of three 20 s runs (one with ``quick``) is reported."""
-    core = _pin_one_core()
+    core = pin_one_core()
     seconds = 5.0 if quick else 20.0
     rng = np.random.default_rng(0)
     f = np.linspace(0.2, 0.4, 5)
@@ -144,7 +135,7 @@ def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     from tawe_engine.estimation.wki import WKIConfig, WKIReference, WristKinematicsIdentifier
     from tawe_engine.estimation.wki_model import wki_observe, wki_predict_kappa
 
-    core = _pin_one_core()
+    core = pin_one_core()
     prog = progress or (lambda d, t: None)
     n_long = 20000 if quick else 1_000_000
     xi, d = _wki_data(n_long, 0)
@@ -252,7 +243,7 @@ def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     from tawe_engine.estimation.vme import DEFAULT_SVR, IIRVME, KFBMFLC, BMFLCConfig
     from tawe_engine.signals import synth_tremor_signal
 
-    core = _pin_one_core()
+    core = pin_one_core()
     prog = progress or (lambda d, t: None)
     mu, _, _ = synth_tremor_signal(np.random.default_rng(0), duration_s=30.0)
     n_warm = 800
@@ -323,12 +314,12 @@ BENCHES["vme"] = bench_vme
 
 def bench_control(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Per-cycle cost of the TAWE controller: the control model update (closure, Λ, M_ct, C_ct,
-    g_ct and the hand regressor, numpy) and the IO-RAC step with 121 BMFLC components per DOF
+    g_ct and the hand regressor; numba, and its numpy reference as the baseline) and the IO-RAC step with 121 BMFLC components per DOF
     (3-6 Hz, sec. 6.2.3), timed separately on one core."""
     from tawe_engine.control.controllers import ControllerConfig, TrackingController
     from tawe_engine.control.tawe_model import TaweControlModel
 
-    core = _pin_one_core()
+    core = pin_one_core()
     prog = progress or (lambda d, t: None)
     model = TaweControlModel()
     freqs = tuple(np.linspace(3.0, 6.0, 121))
@@ -356,10 +347,18 @@ def bench_control(*, quick: bool = False, progress: Any = None) -> dict[str, Any
         t_ctl += t2 - t1
         if (k + 1) % 100 == 0:
             prog(k + 1, n)
+    ref = TaweControlModel(fast=False)
+    m = max(20, n // 10)
+    t0 = time.perf_counter()
+    for k in range(m):
+        ref.update(rho + 0.01 * np.sin(0.1 * k), rd)
+    t_ref = (time.perf_counter() - t0) / m
     return {
         "bench": "control",
         "what": "TAWE IO-RAC cycle: control-model update + controller step with 2 x 121 BMFLC components",
         "model_update_us": t_upd / n * 1e6,
+        "model_update_reference_us": t_ref * 1e6,
+        "model_update_speedup": t_ref / (t_upd / n),
         "controller_step_us": t_ctl / n * 1e6,
         "cycle_us": (t_upd + t_ctl) / n * 1e6,
         "n_adaptive_parameters": int(ctl.p_hat.size),
@@ -370,3 +369,13 @@ def bench_control(*, quick: bool = False, progress: Any = None) -> dict[str, Any
 
 
 BENCHES["control"] = bench_control
+
+
+def _register_runtime_benches() -> None:
+    from tawe_lab.bench_runtime import bench_loop, bench_rt
+
+    BENCHES["loop"] = bench_loop
+    BENCHES["rt"] = bench_rt
+
+
+_register_runtime_benches()

@@ -111,8 +111,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.name not in BENCHES:
         print(f"tawe bench: unknown benchmark {args.name!r}; available: {', '.join(sorted(BENCHES))}", file=sys.stderr)
         return EXIT_INPUT
+    kw: dict[str, float] = {}
+    if args.seconds is not None:
+        if args.name != "rt":
+            print("tawe bench: --seconds applies to `tawe bench rt` only", file=sys.stderr)
+            return EXIT_INPUT
+        if not args.seconds > 0:
+            print("tawe bench: --seconds must be positive", file=sys.stderr)
+            return EXIT_INPUT
+        kw["seconds"] = args.seconds
     with progress_bar(f"bench {args.name}", 1.0) as update:
-        doc = BENCHES[args.name](quick=args.quick, progress=update)
+        doc = BENCHES[args.name](quick=args.quick, progress=update, **kw)
     _emit(doc, args.json)
     return EXIT_OK
 
@@ -141,6 +150,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("name")
     b.add_argument("--quick", action="store_true")
     b.add_argument("--json", metavar="OUT")
+    b.add_argument("--seconds", type=float, default=None, metavar="S", help="duration of each wall-clock run (bench rt)")
     b.set_defaults(func=_cmd_bench)
     for name, what in PLANNED.items():
         q = sub.add_parser(name, help=f"{what} — not available yet")

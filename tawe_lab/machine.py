@@ -7,7 +7,7 @@ import platform
 import sys
 from importlib import metadata
 
-__all__ = ["machine_info"]
+__all__ = ["machine_info", "pin_one_core"]
 
 
 def _cpu_model() -> str:
@@ -38,3 +38,13 @@ def machine_info() -> dict[str, object]:
         "platform": platform.platform(),
         "packages": versions,
     }
+
+
+def pin_one_core(core: int | None = None) -> int | None:
+    """Pin this process to one core (the lowest allowed one by default); returns it."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = os.sched_getaffinity(0)
+    c = min(allowed) if core is None or core not in allowed else core
+    os.sched_setaffinity(0, {c})
+    return c

@@ -170,7 +170,7 @@ class EstimationSection(_Strict):
     )
     vme: Literal["default", "svr", "bmflc", "iir"] = "default"
     wki_divisor: Annotated[int, Field(ge=1, le=25)] = Field(
-        default=1, description="run the WKI parameter update every N cycles (the output y is computed every cycle)"
+        default=4, description="run the WKI parameter update every N cycles (the output y is computed every cycle)"
     )
 
 

@@ -34,10 +34,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
+from tawe_engine.linalg import solve_square
 
 __all__ = ["BMFLCTremorRegressor", "ControlModel", "ControllerConfig", "ModelTerms", "TrackingController", "f_smc"]
 
@@ -150,8 +152,9 @@ class TrackingController:
     state (model parameters followed by the BMFLC amplitudes when active).
     """
 
-    def __init__(self, config: ControllerConfig, n_p: int) -> None:
+    def __init__(self, config: ControllerConfig, n_p: int, *, fast: bool = True) -> None:
         self.config = config
+        self.fast = fast
         n = config.n_q
         self.K_eps = np.diag(config.k_eps)
         self.K_chi = np.diag(config.k_chi)
@@ -218,6 +221,46 @@ class TrackingController:
         self._set_bounds(config)
 
     def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
+        if self.fast:
+            return self._step_fast(t, y, y_dot, r, r_dot, r_ddot, model)
+        return self._step_reference(t, y, y_dot, r, r_dot, r_ddot, model)
+
+    def _ensure_buffers(self) -> None:
+        if hasattr(self, "_buf"):
+            return
+        n = self.config.n_q
+        self._buf = {k: np.zeros(n) for k in ("eps", "eps_dot", "chi", "zeta", "zeta_dot", "u_ff", "u_fb", "u_y")}
+        self._w = 2.0 * np.pi * self.tremor.freqs_hz if self.tremor is not None else np.zeros(0)
+        self._kind_code = {"pd": 0, "smc": 1, "iorac": 2}[self.config.kind]
+
+    def _step_fast(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
+        """The same law as :meth:`_step_reference` with the arithmetic in numba kernels."""
+        self._ensure_buffers()
+        c, b = self.config, self._buf
+        _errors_kernel(
+            np.asarray(y, np.float64), np.asarray(y_dot, np.float64), np.asarray(r, np.float64),
+            np.asarray(r_dot, np.float64), np.asarray(r_ddot, np.float64), self.K_eps,
+            b["eps"], b["eps_dot"], b["chi"], b["zeta"], b["zeta_dot"],
+        )  # fmt: skip
+        mt = model.terms(t, b["zeta"], b["zeta_dot"])
+        if mt.J_u.shape[0] != mt.J_u.shape[1]:
+            return self._step_reference(t, y, y_dot, r, r_dot, r_ddot, model)
+        u_exo = np.zeros(mt.J_u.shape[0])
+        phase = self._phase if self._phase is not None else np.zeros((0, 0))
+        ok = _law_kernel(
+            self._kind_code, t, b["chi"], mt.known, mt.J_p, mt.J_u, mt.J_w, self.K_chi, self.K_smc, c.c_smc, c.c_r1,
+            self._w, phase, self.p_hat, self.gamma_inv, c.dt, c.adapt, c.leakage, self.p_hat0, self._lo, self._hi,
+            self._bounded, b["u_ff"], b["u_fb"], b["u_y"], u_exo,
+        )  # fmt: skip
+        if not ok:
+            u_exo[:] = np.nan  # singular input map: the supervisor trips on it
+        self.last = {"chi": b["chi"], "u_ff": b["u_ff"], "u_fb": b["u_fb"], "u_y": b["u_y"]}
+        return u_exo
+
+    def _step_reference(
+        self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel
+    ) -> Array:
+        """Plain numpy form of the control law (the reference the fast form is tested against)."""
         c = self.config
         eps = np.asarray(y) - np.asarray(r)  # eq. 4.9
         eps_dot = np.asarray(y_dot) - np.asarray(r_dot)
@@ -251,3 +294,97 @@ class TrackingController:
             u_exo = np.linalg.pinv(Jt) @ u_y  # eq. 4.8 (minimum-norm)
         self.last = {"chi": chi, "u_ff": u_ff, "u_fb": u_fb, "u_y": u_y}
         return np.asarray(u_exo, dtype=np.float64)
+
+
+@nb.njit(cache=True)
+def _errors_kernel(
+    y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, K_eps: Array,
+    eps: Array, eps_dot: Array, chi: Array, zeta: Array, zeta_dot: Array,
+) -> None:  # fmt: skip
+    """ε, ε̇, χ, ζ, ζ̇ of eq. 4.9 and 4.19."""
+    n = y.shape[0]
+    for i in range(n):
+        eps[i] = y[i] - r[i]
+        eps_dot[i] = y_dot[i] - r_dot[i]
+    for i in range(n):
+        ke = 0.0
+        ked = 0.0
+        for j in range(n):
+            ke += K_eps[i, j] * eps[j]
+            ked += K_eps[i, j] * eps_dot[j]
+        chi[i] = eps_dot[i] + ke
+        zeta[i] = r_dot[i] - ke
+        zeta_dot[i] = r_ddot[i] - ked
+
+
+@nb.njit(cache=True)
+def _law_kernel(
+    kind: int, t: float, chi: Array, known: Array, J_p: Array, J_u: Array, J_w: Array, K_chi: Array, K_smc: Array,
+    c_smc: float, c_r1: float, w: Array, phase: Array, p_hat: Array, gamma: Array, dt: float, adapt: bool,
+    leakage: float, p_hat0: Array, lo: Array, hi: Array, bounded: bool,
+    u_ff: Array, u_fb: Array, u_y: Array, u_exo: Array,
+) -> bool:  # fmt: skip
+    """u_ff (eq. 4.24, with the BMFLC term of eq. 4.40-4.41), u_fb (eq. 4.20-4.23, 4.34-4.35),
+    the parameter update (eq. 4.25, 4.36b; explicit Euler, leakage, box projection) and
+    u_exo = J_uᵀ⁻¹ u_y (eq. 4.8, square J_u). False if J_u is singular."""
+    n = chi.shape[0]
+    n_p = J_p.shape[0]
+    N = w.shape[0]
+    has_phase = phase.shape[0] > 0
+    for i in range(n):
+        s = known[i]
+        for k in range(n_p):
+            s += J_p[k, i] * p_hat[k]
+        base = n_p + 2 * N * i
+        for k in range(N):
+            a = w[k] * t
+            s += np.sin(a) * p_hat[base + k] + np.cos(a) * p_hat[base + N + k]
+        u_ff[i] = s
+    for i in range(n):
+        kc = 0.0
+        for j in range(n):
+            kc += K_chi[i, j] * chi[j]
+        if kind == 0:
+            u_fb[i] = -kc
+        elif kind == 1:
+            u_fb[i] = -K_smc[i] * np.tanh(0.5 * c_smc * chi[i]) - kc
+        else:
+            s = kc
+            for j in range(n):
+                g = 0.0
+                for m in range(J_w.shape[0]):
+                    g += J_w[m, i] * J_w[m, j]
+                s += g * chi[j]
+            u_fb[i] = -c_r1 * s
+        u_y[i] = u_ff[i] + u_fb[i]
+    if adapt:
+        for k in range(n_p):
+            s = 0.0
+            for i in range(n):
+                s += J_p[k, i] * chi[i]
+            p_hat[k] -= dt * gamma[k] * s
+        for i in range(n):
+            base = n_p + 2 * N * i
+            for k in range(N):
+                a = w[k] * t + (phase[i, k] if has_phase else 0.0)
+                p_hat[base + k] -= dt * gamma[base + k] * np.sin(a) * chi[i]
+                p_hat[base + N + k] -= dt * gamma[base + N + k] * np.cos(a) * chi[i]
+        if leakage > 0.0:
+            for k in range(p_hat.shape[0]):
+                p_hat[k] -= dt * leakage * (p_hat[k] - p_hat0[k])
+        if bounded:
+            for k in range(p_hat.shape[0]):
+                p_hat[k] = min(max(p_hat[k], lo[k]), hi[k])
+    A = np.empty((n, n))
+    B = np.empty((n, 1))
+    for i in range(n):
+        B[i, 0] = u_y[i]
+        for j in range(n):
+            A[i, j] = J_u[j, i]
+    LU = np.empty((n, n))
+    X = np.empty((n, 1))
+    if not solve_square(A, B, LU, X):
+        return False
+    for i in range(n):
+        u_exo[i] = X[i, 0]
+    return True

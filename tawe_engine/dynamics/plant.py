@@ -393,6 +393,11 @@ class MultibodyPlant:
         return self._ws[12]
 
     @property
+    def user_reference(self) -> Array:
+        """The user's intended wrist trajectory r_user (2,) at the last evaluation."""
+        return self._ws[10]
+
+    @property
     def constraint_residual(self) -> Array:
         """ψ (6,) at the last evaluation (zeros without a constraint)."""
         return self._ws[4]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import butter, filtfilt, lfilter_zi
@@ -62,15 +63,20 @@ class CausalLowPass:
         if not self._started:
             self.z[:] = xv[:, None] * self._zi_unit[None, :]
             self._started = True
-        b, a, z, out = self.b, self.a, self.z, self._out
-        n = self.config.order
-        for c in range(self.n_channels):
-            y = b[0] * xv[c] + z[c, 0]
-            for i in range(n - 1):
-                z[c, i] = b[i + 1] * xv[c] + z[c, i + 1] - a[i + 1] * y
-            z[c, n - 1] = b[n] * xv[c] - a[n] * y
-            out[c] = y
-        return out
+        _lfilter_step(self.b, self.a, self.z, xv, self._out)
+        return self._out
+
+
+@nb.njit(cache=True)
+def _lfilter_step(b: Array, a: Array, z: Array, x: Array, out: Array) -> None:
+    """One sample of the transposed direct form II (as scipy.signal.lfilter) per channel."""
+    n = b.shape[0] - 1
+    for c in range(z.shape[0]):
+        y = b[0] * x[c] + z[c, 0]
+        for i in range(n - 1):
+            z[c, i] = b[i + 1] * x[c] + z[c, i + 1] - a[i + 1] * y
+        z[c, n - 1] = b[n] * x[c] - a[n] * y
+        out[c] = y
 
 
 def zero_phase_lowpass(x: Array, config: LowPassConfig | None = None) -> Array:

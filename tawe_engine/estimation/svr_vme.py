@@ -235,6 +235,7 @@ class SVRVME:
         self.flag = False
         self.refreshes = 0
         self._out = np.zeros(n_channels)
+        self._stagger = max(1, self.config.update_every // max(1, n_channels)) if self.config.update_every > 1 else 0
 
     def _refresh(self, ch: _Channel) -> None:
         A = self._matrix(ch)
@@ -270,7 +271,9 @@ class SVRVME:
             ch.hist[1:] = ch.hist[:-1]
             ch.hist[0] = x[c]
             ch.valid_run += 1
-            if ch.valid_run >= need and self.k % cfg.update_every == 0:
+            # channels take their training pairs on staggered samples (same rate), so that the
+            # costly recursive updates of several channels never land in the same cycle
+            if ch.valid_run >= need and (self.k + c * self._stagger) % cfg.update_every == 0:
                 feat = ch.hist[cfg.m_future : cfg.m_future + cfg.m_lag + 1]  # ℓ(μ_{k−m_future})
                 ok = _insert(
                     ch.feats,

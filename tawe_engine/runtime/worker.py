@@ -36,6 +36,7 @@ threads are limited to one in the worker (set in its environment before numpy lo
 from __future__ import annotations
 
 import asyncio
+import gc
 import itertools
 import multiprocessing as mp
 import os
@@ -76,6 +77,8 @@ class WorkerConfig:
     cpu: int | None = None  # pin the worker to this core
     max_cycles: int | None = None  # stop by itself after this many cycles (benchmarks, tests)
     exit_grace_s: float = 1.0  # after the parent died: keep the ring mapped this long, then exit
+    stats_window: int = 250 * 60  # cycles the timing percentiles are taken over
+    gc_slack_s: float = 0.002  # collect garbage (generation 0) only with this much time to the next deadline
 
 
 class TimingStats:
@@ -125,7 +128,7 @@ class _Worker:
         self.cfg = cfg
         self.inbox: deque[tuple[str, int, Any]] = deque()
         self.last_hb = time.perf_counter()
-        self.stats = TimingStats()
+        self.stats = TimingStats(cfg.stats_window)
         self.running = True
         self.ppid = os.getppid()
         self.parent_gone = False
@@ -164,7 +167,7 @@ class _Worker:
                 elif kind == "marker":
                     pl.marker(str(payload))
                 elif kind == "stats":
-                    self._send("stats", mid, self.stats.summary())
+                    self._send("stats", mid, {**self.stats.summary(), "state": pl.state.name.lower(), "fault": pl.fault})
                     continue
                 elif kind == "shutdown":
                     self.running = False
@@ -185,6 +188,12 @@ class _Worker:
             self.engine.pipeline.trip("heartbeat", {"reason": "parent process gone"})
 
     async def run(self) -> None:
+        # the cycle allocates little; keep the collector out of it: everything built so far is
+        # frozen, automatic collection is off, and generation 0 is collected in the slack
+        # before a deadline when there is time for it
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         loop = asyncio.get_running_loop()
         loop.add_reader(self.conn.fileno(), self._on_readable)
         cfg = self.cfg
@@ -199,6 +208,9 @@ class _Worker:
         while self.running:
             if realtime:
                 wait = t_next - pc() - cfg.spin_s
+                if wait > cfg.gc_slack_s and self.stats.n % 50 == 0:
+                    gc.collect(0)
+                    wait = t_next - pc() - cfg.spin_s
                 if wait > 0:
                     await asyncio.sleep(wait)
                 while pc() < t_next:
@@ -209,6 +221,7 @@ class _Worker:
             else:
                 if self.stats.n % 25 == 0:
                     await asyncio.sleep(0)
+                    gc.collect(0)
                 start = pc()
                 jitter, period = 0.0, T
             last_start = start
@@ -242,6 +255,7 @@ class _Worker:
                 if not self.engine.pipeline.state.torque_enabled and end - gone_at >= cfg.exit_grace_s:
                     self.running = False
         loop.remove_reader(self.conn.fileno())
+        gc.enable()
 
 
 def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfig) -> None:
@@ -382,6 +396,17 @@ class EngineWorker:
 
     def stats(self, timeout_s: float = 5.0) -> dict[str, Any]:
         return dict(self._request("stats", None, timeout_s))
+
+    def wait_until_healthy(self, timeout_s: float = 5.0) -> None:
+        """Wait until no safety check fails (arming is refused while one does)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = self.stats()
+            if st.get("fault") is None:
+                return
+            if time.monotonic() > deadline:
+                raise WorkerError(f"the engine stayed unhealthy for {timeout_s} s: {st.get('fault')}")
+            time.sleep(0.02)
 
     def events(self, *, clear: bool = False) -> list[dict[str, Any]]:
         with self._cond:

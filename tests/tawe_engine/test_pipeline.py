@@ -3,6 +3,7 @@ determinism (tawe_engine.pipeline, tawe_engine.runtime.engine)."""
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
@@ -75,7 +76,7 @@ def test_hard_rom_breach_disables_torque_within_one_cycle() -> None:
     assert row[SL["engine_state"]][0] == EngineState.ESTOP.value
     assert row[SL["torque_enabled"]][0] == 0.0 and np.all(row[SL["u_out_nm"]] == 0.0)
     assert eng.servos.state.value == "inactive"  # the device followed in the same cycle
-    trip = [e for e in eng.pipeline.events if e.kind == "trip"][0]
+    trip = next(e for e in eng.pipeline.events if e.kind == "trip")
     assert trip.cause == "rom_hard" and abs(float(trip.values["y_rad"])) > 0.2
 
 
@@ -144,12 +145,13 @@ def test_estop_latches_and_needs_an_explicit_clear() -> None:
     pl.command("arm")
     pl.command("start")
     ramp = [eng.step(pl.dt)[SL["ramp"]][0] for _ in range(5)]
-    assert ramp[0] < 0.01 and all(b > a for a, b in zip(ramp, ramp[1:]))  # output ramps in again
+    assert ramp[0] < 0.01 and all(b > a for a, b in itertools.pairwise(ramp))  # output ramps in again
 
 
 def test_gating_pauses_the_controller_when_the_wki_stalls() -> None:
     eng = engine()
     pl = eng.pipeline
+    pl.update_parameters({"pipeline.wki_divisor": 1})  # a filter step every cycle: exact counts below
     running(eng)
     for _ in range(300):
         eng.step(pl.dt)

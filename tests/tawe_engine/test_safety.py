@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -44,7 +45,7 @@ def test_ceiling_keeps_the_direction_and_ramp_scales() -> None:
     sup.limit(np.array([0.4, 0.2]), np.eye(2), np.zeros(2), 0.5, out)
     np.testing.assert_allclose(out, [0.2, 0.1])
     r = [sup.ramp_factor(t) for t in np.linspace(-0.1, 1.2, 50)]
-    assert r[0] == 0.0 and r[-1] == 1.0 and all(b >= a for a, b in zip(r, r[1:]))
+    assert r[0] == 0.0 and r[-1] == 1.0 and all(b >= a for a, b in itertools.pairwise(r))
 
 
 def test_soft_rom_removes_only_the_outward_push() -> None:

@@ -147,3 +147,42 @@ def test_bmflc_needs_the_phase_compensated_update() -> None:
     )
     assert band_power(plain["err"][-2500:, 0], 250.0) > passive
     assert band_power(comp["err"][-2500:, 0], 250.0) < 0.1 * passive
+
+
+@pytest.mark.parametrize("kind", ["pd", "smc", "iorac"])
+@pytest.mark.parametrize("bmflc", ["none", "plain", "phase"])
+def test_fast_law_equals_the_reference_step_by_step(kind: str, bmflc: str) -> None:
+    """The numba control law against the numpy reference: u_exo, χ, u_ff, u_fb and p̂ after
+    every one of 300 steps, with box projection and leakage on."""
+    from tawe_engine.control.tawe_model import TaweControlModel
+
+    freqs = (3.0, 4.0, 5.0, 6.0) if bmflc != "none" else ()
+    cfg = ControllerConfig(
+        kind=kind,  # type: ignore[arg-type]
+        gamma_inv=(1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0),
+        bmflc_freqs_hz=freqs,
+        bmflc_phase_inertia=(0.0064, 0.0072) if bmflc == "phase" else (),
+        gamma_inv_bmflc=2.0,
+        p_lower=(-0.02,) * 10,
+        p_upper=(0.03,) * 10,
+        bmflc_amplitude_max=0.05,
+        leakage=0.3,
+    )
+    fast, ref = TrackingController(cfg, 10), TrackingController(cfg, 10, fast=False)
+    model = TaweControlModel()
+    rng = np.random.default_rng(4)
+    box_hits = 0
+    for k in range(300):
+        t = k / 250.0
+        y = np.array([0.3 * np.sin(t), 0.1 * np.cos(2 * t)]) + rng.normal(0, 0.01, 2)
+        yd = rng.normal(0, 0.5, 2)
+        r, rd, rdd = np.array([0.3 * np.sin(t), 0.1 * np.cos(2 * t)]), rng.normal(0, 0.3, 2), rng.normal(0, 1, 2)
+        model.update(y, yd)
+        u1 = fast.step(t, y, yd, r, rd, rdd, model)
+        u2 = ref.step(t, y, yd, r, rd, rdd, model)
+        np.testing.assert_allclose(u1, u2, rtol=1e-10, atol=1e-12, err_msg=f"step {k}")
+        for key in ("chi", "u_ff", "u_fb", "u_y"):
+            np.testing.assert_allclose(fast.last[key], ref.last[key], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(fast.p_hat, ref.p_hat, rtol=1e-10, atol=1e-13)
+        box_hits += int(np.any(fast.p_hat[:10] == 0.03) or np.any(fast.p_hat[:10] == -0.02))
+    assert box_hits > 0  # the projection was exercised

@@ -14,7 +14,7 @@ from tests.tawe_engine.runtime.test_worker import SCENARIO
 if __name__ == "__main__":
     w = EngineWorker(functools.partial(engine_for_scenario, SCENARIO), WorkerConfig())
     w.start()
-    time.sleep(0.3)
+    w.wait_until_healthy()
     w.command("arm")
     w.command("start")
     assert w.ring is not None and w.process is not None

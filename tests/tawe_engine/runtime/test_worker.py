@@ -54,7 +54,7 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
     try:
         assert w.ring is not None
         rd = w.ring.reader(from_start=True)
-        time.sleep(0.2)
+        w.wait_until_healthy()  # a busy machine can overrun the first cycles (a fault while idle)
         assert w.command("arm")["state"] == "armed"
         assert w.command("start")["state"] == "running"
         time.sleep(0.5)
@@ -85,7 +85,7 @@ def test_heartbeat_loss_reaches_the_safe_state_within_100_ms() -> None:
     w = worker()
     try:
         assert w.ring is not None
-        time.sleep(0.2)
+        w.wait_until_healthy()
         w.command("arm")
         w.command("start")
         rd = w.ring.reader()

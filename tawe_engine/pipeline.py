@@ -96,7 +96,7 @@ class PipelineConfig:
     tilt: TiltConfig = field(default_factory=TiltConfig)
     upstream_stale_cycles: int = 2
     rho_dot_cutoff_hz: float = 20.0
-    model_divisor: int = 1
+    model_divisor: int = 2  # measured: the same suppression and tracking as every cycle (docs/engine.md)
     wki_divisor: int = 4  # measured: cheaper and more accurate than every cycle (docs/engine.md)
 
     def __post_init__(self) -> None:

@@ -43,41 +43,53 @@ def bench_loop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     warm = build_engine(build_simulation(_scenario(7.5)))
     run_headless(warm, 250)  # load the compiled kernels outside the timed runs
     configs: dict[str, Any] = {}
-    for j, (name, div) in enumerate((("wki_every_cycle", 1), ("wki_every_4th_cycle", 4))):
-        sc = _scenario(seconds, wki_divisor=div)
-        eng = build_engine(build_simulation(sc))
-        n = round(seconds * sc.run.control_rate_hz)
+    repeats = 1 if quick else 3
+    total = 2 * repeats * seconds
+    done = 0.0
+    for name, div in (("wki_every_cycle", 1), ("wki_every_4th_cycle", 4)):
+        runs = []
+        for _ in range(repeats):
+            sc = _scenario(seconds, wki_divisor=div)
+            eng = build_engine(build_simulation(sc))
+            n = round(seconds * sc.run.control_rate_hz)
 
-        def p(done: float, tot: float, j: int = j) -> None:
-            prog(j * seconds + done, 2 * seconds)
+            def p(d: float, tot: float, base: float = done) -> None:
+                prog(base + d, total)
 
-        res = run_headless(eng, n, schedule=schedule_for(sc), progress=p)
-        ch = res.channels()
-        on = ch["t_s"] >= sc.controller.exo_on_s + 2.0
-        comp = ch["compute_s"][on] * 1e6
-        err = ch["rho_rad"][on] - ch["sim_rho_true_rad"][on]
-        configs[name] = {
-            "wki_divisor": div,
-            "realtime_factor": (n / sc.run.control_rate_hz) / res.wall_s,
-            "cycle_us_p50": float(np.percentile(comp, 50)),
-            "cycle_us_p99": float(np.percentile(comp, 99)),
-            "cycle_us_max": float(np.max(comp)),
-            "us_per_cycle_with_plant": res.wall_s / n * 1e6,
-            "wki_rho_error_rms_rad": [float(v) for v in np.sqrt(np.mean(err**2, axis=0))],
-            "voluntary_tracking_rms_rad": [
-                float(v) for v in np.sqrt(np.mean((ch["sim_rho_true_rad"][on] - ch["sim_rho_intended_rad"][on]) ** 2, axis=0))
-            ],
-            "trips": sum(e["kind"] == "trip" for e in res.events),
-        }
-    main = configs["wki_every_cycle"]
+            res = run_headless(eng, n, schedule=schedule_for(sc), progress=p)
+            done += seconds
+            ch = res.channels()
+            on = ch["t_s"] >= sc.controller.exo_on_s + 2.0
+            comp = ch["compute_s"][on] * 1e6
+            err = ch["rho_rad"][on] - ch["sim_rho_true_rad"][on]
+            runs.append(
+                {
+                    "realtime_factor": (n / sc.run.control_rate_hz) / res.wall_s,
+                    "cycle_us_p50": float(np.percentile(comp, 50)),
+                    "cycle_us_p99": float(np.percentile(comp, 99)),
+                    "cycle_us_max": float(np.max(comp)),
+                    "us_per_cycle_with_plant": res.wall_s / n * 1e6,
+                    "wki_rho_error_rms_rad": [float(v) for v in np.sqrt(np.mean(err**2, axis=0))],
+                    "voluntary_tracking_rms_rad": [
+                        float(v)
+                        for v in np.sqrt(np.mean((ch["sim_rho_true_rad"][on] - ch["sim_rho_intended_rad"][on]) ** 2, axis=0))
+                    ],
+                    "trips": sum(e["kind"] == "trip" for e in res.events),
+                }
+            )
+        med = sorted(runs, key=lambda r: r["realtime_factor"])[len(runs) // 2]  # the median run
+        configs[name] = {"wki_divisor": div, **med, "realtime_factor_runs": [r["realtime_factor"] for r in runs]}
+    main = configs["wki_every_4th_cycle"]  # the engine's default (PipelineConfig.wki_divisor = 4)
     return {
         "bench": "loop",
         "what": "headless full pipeline (WKI, 2x SVR-VME, IO-RAC + BMFLC, safety) + constrained plant 1 kHz",
         "scenario": str(SCENARIO.relative_to(ROOT)),
-        "sim_seconds_per_config": seconds,
+        "sim_seconds_per_run": seconds,
+        "repeats": repeats,
         "realtime_factor": main["realtime_factor"],
         "cycle_us_p50": main["cycle_us_p50"],
         "cycle_us_p99": main["cycle_us_p99"],
+        "default_config": "wki_every_4th_cycle",
         "configs": configs,
         "cycle_measures": "sensor read -> pipeline -> servo write (the plant's 4 RK4 steps are outside)",
         "goal_realtime_factor": 10.0,
@@ -114,14 +126,14 @@ def _load_process(ring_name: str, width: int, stop: Any, out: Any) -> None:
     ring.close()
 
 
-def _one_rt(seconds: float, loaded: bool, prog: Any, offset: float, total: float) -> dict[str, Any]:
-    from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
+def _one_rt(seconds: float, loaded: bool, spin_s: float | None, prog: Any, offset: float, total: float) -> dict[str, Any]:
+    from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, timing_summary
     from tawe_engine.telemetry import TELEMETRY
     from tawe_lab.sim import engine_for_scenario
 
     sc = _scenario(max(seconds + 10.0, 60.0))
     cpus = sorted(__import__("os").sched_getaffinity(0))
-    cfg = WorkerConfig(cpu=cpus[-1], stats_window=int(seconds * 250) + 500)
+    cfg = WorkerConfig(cpu=cpus[-1]) if spin_s is None else WorkerConfig(cpu=cpus[-1], spin_s=spin_s)
     w = EngineWorker(functools.partial(engine_for_scenario, sc.model_dump()), cfg)
     w.start()
     ctx = mp.get_context("spawn")
@@ -138,6 +150,9 @@ def _one_rt(seconds: float, loaded: bool, prog: Any, offset: float, total: float
             assert w.ring is not None
             load = ctx.Process(target=_load_process, args=(w.ring.name, TELEMETRY.width, stop, q), daemon=True)
             load.start()
+        assert w.ring is not None
+        reader = w.ring.reader()
+        chunks = []
         base = w.stats()
         t0 = time.monotonic()
         markers = 0
@@ -146,8 +161,13 @@ def _one_rt(seconds: float, loaded: bool, prog: Any, offset: float, total: float
                 w.marker(f"m{markers}")  # the command path busy too
                 markers += 1
             time.sleep(0.05)
+            rows, _ = reader.read()
+            chunks.append(rows)
             prog(offset + time.monotonic() - t0, total)
         st = w.stats()
+        rows, _ = reader.read()
+        chunks.append(rows)
+        timing = timing_summary(np.vstack(chunks))
     finally:
         stop.set()
         load_out = q.get(timeout=10) if load is not None else None
@@ -159,23 +179,69 @@ def _one_rt(seconds: float, loaded: bool, prog: Any, offset: float, total: float
     events = w.events()
     return {
         "loaded": loaded,
+        "spin_s": cfg.spin_s,
         "seconds": seconds,
         "cycles": cycles,
         "deadline_misses": misses,
         "deadline_miss_fraction": misses / cycles if cycles else None,
-        "start_jitter_us_p50": st.get("start_jitter_us_p50"),
-        "start_jitter_us_p99": st.get("start_jitter_us_p99"),
-        "start_jitter_us_max": st.get("start_jitter_us_max"),
-        "compute_us_p50": st.get("compute_us_p50"),
-        "compute_us_p99": st.get("compute_us_p99"),
-        "compute_us_max": st.get("compute_us_max"),
-        "period_us_p99": st.get("period_us_p99"),
+        **timing,
+        "loop_us_max": st.get("loop_us_max"),
+        "rows_read": int(sum(c.shape[0] for c in chunks)),
+        "rows_dropped_by_reader": reader.dropped,
         "trips": [e for e in events if e["kind"] == "trip"],
         "markers_sent": markers,
         "load_process": load_out,
         "worker_cpu": cfg.cpu,
         "final_cycles": final.get("cycles"),
     }
+
+
+def _noise_probe(seconds: float, cpu: int) -> dict[str, Any]:
+    """The machine's own floor, measured in a spawned process on the worker's core: a fixed
+    ~0.3 ms pure-Python job every 4 ms on absolute deadlines (full spin, no engine, no IPC).
+    Any job that takes longer than the period would be a deadline miss of a perfect engine."""
+    ctx = mp.get_context("spawn")
+    q: Any = ctx.Queue()
+    p = ctx.Process(target=_noise_main, args=(seconds, cpu, q), daemon=True)
+    p.start()
+    out: dict[str, Any] = q.get(timeout=seconds + 60)
+    p.join(5)
+    return out
+
+
+def _noise_main(seconds: float, cpu: int, q: Any) -> None:
+    import os
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu})
+    T = 0.004
+    n = int(seconds / T)
+    work = np.zeros(n)
+    pc = time.perf_counter
+    t_next = pc() + T
+    for k in range(n):
+        while pc() < t_next:
+            pass
+        t0 = pc()
+        x = 0.0
+        for i in range(4000):
+            x += i * 0.5
+        work[k] = pc() - t0
+        t_next += T
+        while t_next < pc():
+            t_next += T
+    w = work * 1e6
+    q.put(
+        {
+            "jobs": n,
+            "job_us_p50": float(np.percentile(w, 50)),
+            "job_us_p99": float(np.percentile(w, 99)),
+            "job_us_max": float(np.max(w)),
+            "jobs_longer_than_period": int(np.sum(work > T)),
+            "jobs_longer_than_1ms": int(np.sum(work > 0.001)),
+            "fraction_longer_than_period": float(np.mean(work > T)),
+        }
+    )
 
 
 def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None = None) -> dict[str, Any]:
@@ -185,16 +251,23 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
     commands. Percentiles are over the measured window (the first second after start is left out)."""
     s = float(seconds if seconds is not None else (3.0 if quick else 20.0))
     prog = progress or (lambda d, t: None)
-    runs = [_one_rt(s, False, prog, 0.0, 2 * s), _one_rt(s, True, prog, s, 2 * s)]
-    worst = max(runs, key=lambda r: r["deadline_miss_fraction"] or 0.0)
+    full = 1.0 / 250.0
+    plan = [("default", False, None), ("default", True, None), ("spin_whole_period", False, full), ("spin_whole_period", True, full)]
+    runs: dict[str, dict[str, Any]] = {}
+    for i, (mode, loaded, spin) in enumerate(plan):
+        runs[f"{mode}_{'loaded' if loaded else 'unloaded'}"] = _one_rt(s, loaded, spin, prog, i * s, len(plan) * s)
+    default = [runs["default_unloaded"], runs["default_loaded"]]
+    cpus = sorted(__import__("os").sched_getaffinity(0))
+    noise = _noise_probe(s, cpus[-1])
     return {
         "bench": "rt",
         "what": "wall-clock worker loop, full pipeline running on the sim plant, without and with IPC/telemetry load",
         "scenario": str(SCENARIO.relative_to(ROOT)),
-        "deadline_miss_fraction": max(r["deadline_miss_fraction"] or 0.0 for r in runs),
-        "start_jitter_us_p99": max(r["start_jitter_us_p99"] or 0.0 for r in runs),
-        "worst_run": "loaded" if worst["loaded"] else "unloaded",
-        "runs": {"unloaded": runs[0], "loaded": runs[1]},
+        "deadline_miss_fraction": max(r["deadline_miss_fraction"] or 0.0 for r in default),
+        "start_jitter_us_p99": max(r.get("start_jitter_us_p99", 0.0) for r in default),
+        "headline": "worst of the two runs with the default WorkerConfig (sleep, then spin spin_s before each deadline)",
+        "runs": runs,
+        "machine_noise": noise,
         "goal_deadline_miss_fraction": 0.001,
         "goal_start_jitter_us_p99": 500.0,
         "machine": machine_info(),

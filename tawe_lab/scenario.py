@@ -138,7 +138,7 @@ class ControllerSection(_Strict):
     bmflc_band_hz: tuple[PosFloat, PosFloat] = (3.0, 7.0)
     bmflc_step_hz: Annotated[float, Field(ge=0.05, le=2.0)] = 0.25
     phase_compensation: bool = True
-    model_divisor: Annotated[int, Field(ge=1, le=25)] = 1
+    model_divisor: Annotated[int, Field(ge=1, le=25)] = 2
     wrist_model: Literal["frtw", "fwtr", "wrwr", "ellipsoidal"] | None = Field(
         default=None, description="kinematics the controller's model assumes; default: the subject's (known kinematics)"
     )

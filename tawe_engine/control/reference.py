@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -78,16 +79,8 @@ class ReferencePlanner:
 
     def saturate(self, y: Array) -> Array:
         """Smooth saturation into [lo, hi] (identity well inside, C^∞, never outside)."""
-        lo, hi, m = self._lo, self._hi, self._m
-        out = self._target
-        for j in range(self.n):
-            v = float(y[j])
-            if v > hi[j] - m:
-                v = hi[j] - m + m * math.tanh((v - hi[j] + m) / m)
-            elif v < lo[j] + m:
-                v = lo[j] + m - m * math.tanh((lo[j] + m - v) / m)
-            out[j] = v
-        return out
+        _saturate(np.asarray(y, dtype=np.float64), self._lo, self._hi, self._m, self._target)
+        return self._target
 
     def reset(self, y: Array) -> None:
         self.r[:] = self.saturate(y)
@@ -95,18 +88,39 @@ class ReferencePlanner:
         self.r_ddot[:] = 0.0
 
     def step(self, y_vol: Array) -> None:
-        dt = self.dt
-        r, rd, rdd = self.r, self.r_dot, self.r_ddot
-        r += dt * rd + 0.5 * dt * dt * rdd
-        rd += dt * rdd
-        e = self.saturate(y_vol) - r
-        r += self.alpha * e
-        rd += (self.beta / dt) * e
-        rdd += (2.0 * self.gamma / (dt * dt)) * e
-        # the tracker can overshoot a saturated target by a little: hold the hard ROM bound
-        lo, hi = self._lo - self._m, self._hi + self._m
-        for j in range(self.n):
-            if r[j] > hi[j]:
-                r[j], rd[j], rdd[j] = hi[j], min(rd[j], 0.0), min(rdd[j], 0.0)
-            elif r[j] < lo[j]:
-                r[j], rd[j], rdd[j] = lo[j], max(rd[j], 0.0), max(rdd[j], 0.0)
+        _track(
+            np.asarray(y_vol, dtype=np.float64), self._lo, self._hi, self._m, self.dt, self.alpha, self.beta, self.gamma,
+            self._target, self.r, self.r_dot, self.r_ddot,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _saturate(y: Array, lo: Array, hi: Array, m: float, out: Array) -> None:
+    for j in range(y.shape[0]):
+        v = y[j]
+        if v > hi[j] - m:
+            v = hi[j] - m + m * np.tanh((v - hi[j] + m) / m)
+        elif v < lo[j] + m:
+            v = lo[j] + m - m * np.tanh((lo[j] + m - v) / m)
+        out[j] = v
+
+
+@nb.njit(cache=True)
+def _track(
+    y_vol: Array, lo: Array, hi: Array, m: float, dt: float, alpha: float, beta: float, gamma: float,
+    target: Array, r: Array, rd: Array, rdd: Array,
+) -> None:  # fmt: skip
+    """One α-β-γ step toward sat(y_vol), then the hard ROM bound (the tracker can overshoot a
+    saturated target by a little)."""
+    _saturate(y_vol, lo, hi, m, target)
+    for j in range(r.shape[0]):
+        r[j] += dt * rd[j] + 0.5 * dt * dt * rdd[j]
+        rd[j] += dt * rdd[j]
+        e = target[j] - r[j]
+        r[j] += alpha * e
+        rd[j] += (beta / dt) * e
+        rdd[j] += (2.0 * gamma / (dt * dt)) * e
+        if r[j] > hi[j] + m:
+            r[j], rd[j], rdd[j] = hi[j] + m, min(rd[j], 0.0), min(rdd[j], 0.0)
+        elif r[j] < lo[j] - m:
+            r[j], rd[j], rdd[j] = lo[j] - m, max(rd[j], 0.0), max(rdd[j], 0.0)

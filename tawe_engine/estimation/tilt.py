@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -54,35 +55,43 @@ class TiltEstimator:
         self.g_dir = np.array([0.0, 0.0, -1.0])
         self.initialized = False
         self.corrected = False
-        self._tmp = np.zeros(3)
 
     def reset(self) -> None:
         self.g_dir[:] = (0.0, 0.0, -1.0)
         self.initialized = False
 
     def step(self, gyro: Array, accel: Array) -> Array:
-        g = self.g_dir
-        fn = math.sqrt(float(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2))
         c = self.config
-        usable = fn > 0.0 and abs(fn - c.g) <= c.accel_gate * c.g
         if not self.initialized:
-            if usable:
-                g[:] = -accel / fn
+            fn = float(np.sqrt(accel @ accel))
+            if fn > 0.0 and abs(fn - c.g) <= c.accel_gate * c.g:
+                self.g_dir[:] = -accel / fn
                 self.initialized = True
-            return g
-        w, t = gyro, self._tmp
-        t[0] = w[1] * g[2] - w[2] * g[1]
-        t[1] = w[2] * g[0] - w[0] * g[2]
-        t[2] = w[0] * g[1] - w[1] * g[0]
-        g -= self.dt * t
-        self.corrected = usable
-        if usable:
-            g += self.alpha * (-accel / fn - g)
-        n = math.sqrt(float(g[0] ** 2 + g[1] ** 2 + g[2] ** 2))
-        g /= n
-        return g
+            return self.g_dir
+        self.corrected = bool(_tilt_step(self.g_dir, gyro, accel, self.dt, self.alpha, c.g, c.accel_gate))
+        return self.g_dir
 
     def tilt_rad(self) -> tuple[float, float]:
         """(roll, pitch): rotations about x then y that take the IMU's −z onto gravity."""
         gx, gy, gz = (float(v) for v in self.g_dir)
         return math.atan2(-gy, -gz), math.atan2(gx, math.hypot(gy, gz))
+
+
+@nb.njit(cache=True)
+def _tilt_step(g: Array, w: Array, f: Array, dt: float, alpha: float, g0: float, gate: float) -> bool:
+    """Predict ĝ with the gyro, correct toward −f/|f| when |f| ≈ g, renormalize (module docstring)."""
+    t0 = w[1] * g[2] - w[2] * g[1]
+    t1 = w[2] * g[0] - w[0] * g[2]
+    t2 = w[0] * g[1] - w[1] * g[0]
+    g[0] -= dt * t0
+    g[1] -= dt * t1
+    g[2] -= dt * t2
+    fn = np.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    usable = fn > 0.0 and abs(fn - g0) <= gate * g0
+    if usable:
+        for k in range(3):
+            g[k] += alpha * (-f[k] / fn - g[k])
+    n = np.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+    for k in range(3):
+        g[k] /= n
+    return bool(usable)

@@ -50,13 +50,14 @@ from multiprocessing.connection import Connection
 from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from tawe_engine.errors import TaweError
 from tawe_engine.runtime.engine import Engine
 from tawe_engine.runtime.ring import TelemetryRing
 from tawe_engine.telemetry import TELEMETRY
 
-__all__ = ["EngineWorker", "TimingStats", "WorkerConfig", "WorkerError"]
+__all__ = ["EngineWorker", "TimingStats", "WorkerConfig", "WorkerError", "timing_summary"]
 
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
@@ -69,7 +70,7 @@ class WorkerError(TaweError, RuntimeError):
 class WorkerConfig:
     rate_hz: float = 250.0
     mode: Literal["realtime", "headless"] = "realtime"
-    spin_s: float = 0.0015
+    spin_s: float = 0.003  # busy-wait this long before each deadline (asyncio sleeps the rest; docs/engine.md)
     ring_capacity: int = 250 * 60  # one minute of rows
     heartbeat_interval_s: float = 0.02
     check_heartbeat: bool = True
@@ -77,44 +78,51 @@ class WorkerConfig:
     cpu: int | None = None  # pin the worker to this core
     max_cycles: int | None = None  # stop by itself after this many cycles (benchmarks, tests)
     exit_grace_s: float = 1.0  # after the parent died: keep the ring mapped this long, then exit
-    stats_window: int = 250 * 60  # cycles the timing percentiles are taken over
     gc_slack_s: float = 0.002  # collect garbage (generation 0) only with this much time to the next deadline
 
 
 class TimingStats:
-    """Period, compute time and start jitter of the last ``window`` cycles, and totals."""
+    """Counters and maxima kept by the worker, O(1) per cycle and per report (percentiles are
+    computed by readers from the telemetry rows, see :func:`timing_summary`, so the loop never
+    sorts arrays between deadlines)."""
 
-    def __init__(self, window: int = 250 * 60) -> None:
-        self.window = window
-        self.period = np.zeros(window)
-        self.compute = np.zeros(window)
-        self.jitter = np.zeros(window)
+    def __init__(self) -> None:
         self.n = 0
         self.misses = 0
         self.skipped = 0
+        self.loop_max = 0.0  # start -> end of the whole cycle, incl. the sim plant and IPC
+        self.jitter_max = 0.0
 
-    def add(self, period: float, compute: float, jitter: float) -> None:
-        i = self.n % self.window
-        self.period[i], self.compute[i], self.jitter[i] = period, compute, jitter
+    def add(self, loop_s: float, jitter: float) -> None:
         self.n += 1
+        if loop_s > self.loop_max:
+            self.loop_max = loop_s
+        if jitter > self.jitter_max:
+            self.jitter_max = jitter
 
     def summary(self) -> dict[str, float | int]:
-        m = min(self.n, self.window)
-        out: dict[str, float | int] = {"cycles": self.n, "deadline_misses": self.misses, "skipped_deadlines": self.skipped}
-        out["deadline_miss_fraction"] = self.misses / self.n if self.n else 0.0
-        if m > 1:
-            per, comp, jit = self.period[1:m] if self.n <= self.window else self.period[:m], self.compute[:m], self.jitter[:m]
-            out.update(
-                period_us_mean=float(np.mean(per) * 1e6),
-                period_us_p99=float(np.percentile(per, 99) * 1e6),
-                compute_us_p50=float(np.percentile(comp, 50) * 1e6),
-                compute_us_p99=float(np.percentile(comp, 99) * 1e6),
-                compute_us_max=float(np.max(comp) * 1e6),
-                start_jitter_us_p50=float(np.percentile(jit, 50) * 1e6),
-                start_jitter_us_p99=float(np.percentile(jit, 99) * 1e6),
-                start_jitter_us_max=float(np.max(jit) * 1e6),
-            )
-        return out
+        return {
+            "cycles": self.n,
+            "deadline_misses": self.misses,
+            "skipped_deadlines": self.skipped,
+            "deadline_miss_fraction": self.misses / self.n if self.n else 0.0,
+            "loop_us_max": self.loop_max * 1e6,
+            "start_jitter_us_max": self.jitter_max * 1e6,
+        }
+
+
+def timing_summary(rows: NDArray[np.float64]) -> dict[str, float]:
+    """Percentiles of the per-cycle timing channels of telemetry rows (n, width): measured
+    period, compute (sensor read -> actuator write) and start jitter, in µs."""
+    ch = TELEMETRY.unpack(rows)
+    out: dict[str, float] = {}
+    for key, name in (("period_s", "period"), ("compute_s", "compute"), ("jitter_s", "start_jitter")):
+        v = ch[key][np.isfinite(ch[key])] * 1e6
+        if v.size:
+            out[f"{name}_us_p50"] = float(np.percentile(v, 50))
+            out[f"{name}_us_p99"] = float(np.percentile(v, 99))
+            out[f"{name}_us_max"] = float(np.max(v))
+    return out
 
 
 # --------------------------------------------------------------------------- worker process
@@ -128,7 +136,7 @@ class _Worker:
         self.cfg = cfg
         self.inbox: deque[tuple[str, int, Any]] = deque()
         self.last_hb = time.perf_counter()
-        self.stats = TimingStats(cfg.stats_window)
+        self.stats = TimingStats()
         self.running = True
         self.ppid = os.getppid()
         self.parent_gone = False
@@ -232,7 +240,7 @@ class _Worker:
             row = self.engine.step(period if realtime else T, hb_age, self.miss_streak, jitter)
             self.ring.push(row)
             end = pc()
-            self.stats.add(period, end - start, jitter)
+            self.stats.add(end - start, jitter)
             self._flush_events()
             if realtime:
                 t_next += T

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from tawe_engine.runtime.ring import TelemetryRing
-from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
+from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError, timing_summary
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.sim import engine_for_scenario
@@ -75,7 +75,9 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
         with pytest.raises(WorkerError, match="unknown parameter"):
             w.update_parameters({"controller.nope": 1})
         st = w.stats()
-        assert st["cycles"] > 100 and np.isfinite(st["compute_us_p50"])
+        assert st["cycles"] > 100 and st["state"] == "estop" and st["deadline_misses"] <= st["cycles"]
+        tim = timing_summary(rows)
+        assert 0.0 < tim["compute_us_p50"] < 4000.0 and 3000.0 < tim["period_us_p50"] < 5000.0
     finally:
         w.stop()
     assert not w.alive

@@ -252,7 +252,12 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
     s = float(seconds if seconds is not None else (3.0 if quick else 20.0))
     prog = progress or (lambda d, t: None)
     full = 1.0 / 250.0
-    plan = [("default", False, None), ("default", True, None), ("spin_whole_period", False, full), ("spin_whole_period", True, full)]
+    plan = [
+        ("default", False, None),
+        ("default", True, None),
+        ("spin_whole_period", False, full),
+        ("spin_whole_period", True, full),
+    ]
     runs: dict[str, dict[str, Any]] = {}
     for i, (mode, loaded, spin) in enumerate(plan):
         runs[f"{mode}_{'loaded' if loaded else 'unloaded'}"] = _one_rt(s, loaded, spin, prog, i * s, len(plan) * s)

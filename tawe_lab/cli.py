@@ -85,6 +85,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.samples:
         res.save_samples(args.samples)
         res.summary["samples_file"] = str(args.samples)
+    if args.plot:
+        from tawe_lab.sim_plot import plot_simulation
+
+        res.summary["plot_file"] = plot_simulation(res, args.plot, title=Path(args.scenario).name)
     _emit(res.summary, args.json)
     return EXIT_OK
 
@@ -139,6 +143,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--duration", type=float, default=None, help="override [run].duration_s (s)")
     s.add_argument("--json", metavar="OUT", help="also write the JSON summary to OUT")
     s.add_argument("--samples", metavar="OUT.npz", help="write the per-cycle arrays")
+    s.add_argument("--plot", metavar="OUT.png", help="write a figure: wrist angles on/off, torques, spectra")
     s.set_defaults(func=_cmd_sim)
     e = sub.add_parser("experiment", help="a dissertation reproduction")
     e.add_argument("name")

@@ -163,3 +163,42 @@ def test_arm4d_quick(tmp_path: Path) -> None:
         assert set(doc[name]) == {"tracking_rms_rad", "u_fb_total_variation", "u_fb_rms"}
         assert max(doc[name]["tracking_rms_rad"]) < 0.05  # no divergence under disturbance
     assert sum(doc["smc"]["u_fb_total_variation"]) > sum(doc["pd"]["u_fb_total_variation"])  # SMC chatters most
+
+
+def test_sim_with_a_controller_reports_the_exo_off_baseline(tmp_path: Path) -> None:
+    sc = tmp_path / "active.toml"
+    sc.write_text(
+        SCENARIO.format(model="frtw")
+        .replace('kind = "off"', 'kind = "iorac"\nactive = true')
+        .replace("duration_s = 4.0", "duration_s = 12.0"),
+        encoding="utf-8",
+    )
+    png = tmp_path / "run.png"
+    r = tawe("sim", str(sc), "--plot", str(png))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["analysis_window_s"] == [3.0, 12.0]  # exo_on_s + 2 s to the end
+    red = doc["tremor_power_reduction"]
+    base = doc["baseline_tremor_band_power_rad2"]
+    for d in ("wfe", "rud"):
+        assert red[d] == pytest.approx(1.0 - doc["tremor_band_power_rad2"][d] / base[d])
+    assert red["wfe"] > 0.8  # the 5 Hz WFE tremor is suppressed
+    assert max(doc["voluntary_tracking_rms_rad"].values()) < np.radians(2.0)
+    assert 0.0 < doc["max_abs_u_exo_nm"] <= 2.0
+    assert doc["trips"] == [] and doc["final_engine_state"] == "running"
+    assert png.stat().st_size > 20_000 and doc["plot_file"] == str(png)
+
+
+def test_bench_options_are_checked() -> None:
+    r = tawe("bench", "sim", "--seconds", "3")
+    assert r.returncode == 2 and "--seconds applies to `tawe bench rt` only" in r.stderr
+
+
+def test_bench_loop_quick_keys(tmp_path: Path) -> None:
+    r = tawe("bench", "loop", "--quick")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["default_config"] == "wki_every_4th_cycle"
+    for c in doc["configs"].values():
+        assert c["trips"] == 0 and c["realtime_factor"] > 0 and max(c["wki_rho_error_rms_rad"]) < 0.01
+        assert c["cycle_us_p50"] <= c["cycle_us_p99"] <= c["cycle_us_max"]

@@ -17,9 +17,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# Until the lab service exists (issue 8) this runs the shipped default scenario headless.
+# The lab service in sim mode with an SQLite file; prints the URL (and, at the first start, the
+# admin API token).
 run: $(STAMP)
-	$(VENV)/bin/tawe sim examples/default.toml
+	$(VENV)/bin/tawe serve --sim --db sqlite:///tawe.db
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -25,7 +25,6 @@ __all__ = ["main"]
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM = 0, 2, 3
 PLANNED = {
-    "serve": "the lab service (issue 8)",
     "devices": "hardware discovery and self-tests (issue 7)",
 }
 
@@ -130,6 +129,33 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.app import Settings, create_app
+
+    if args.hardware is not None:
+        print("tawe serve: --hardware is not available yet (issue 7); use --sim", file=sys.stderr)
+        return EXIT_INPUT
+
+    def show_token(tok: str) -> None:
+        print(
+            f"tawe serve: generated the admin API token (shown once; set TAWE_ADMIN_TOKEN to choose your own):\n  {tok}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    settings = Settings.from_env(db_url=args.db, on_admin_token=show_token)
+    app = create_app(settings)
+    print(
+        f"tawe serve: TAWE Lab in {settings.mode} mode on http://{args.host}:{args.port}/ (API docs: /docs), database {settings.db_url}",
+        file=sys.stderr,
+        flush=True,
+    )
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+    return EXIT_OK
+
+
 def _cmd_planned(args: argparse.Namespace) -> int:
     print(f"tawe {args.command}: not available yet — {PLANNED[args.command]} is not built in this version", file=sys.stderr)
     return EXIT_INPUT
@@ -157,6 +183,14 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", metavar="OUT")
     b.add_argument("--seconds", type=float, default=None, metavar="S", help="duration of each wall-clock run (bench rt)")
     b.set_defaults(func=_cmd_bench)
+    v = sub.add_parser("serve", help="the lab service (REST API, live telemetry)")
+    mode = v.add_mutually_exclusive_group()
+    mode.add_argument("--sim", action="store_true", help="simulated plant (the default)")
+    mode.add_argument("--hardware", metavar="PORTS", default=None, help="real devices (not available yet)")
+    v.add_argument("--host", default="127.0.0.1")
+    v.add_argument("--port", type=int, default=8000)
+    v.add_argument("--db", default=None, metavar="URL", help="SQLAlchemy URL (default: TAWE_DB_URL or sqlite:///tawe.db)")
+    v.set_defaults(func=_cmd_serve)
     for name, what in PLANNED.items():
         q = sub.add_parser(name, help=f"{what} — not available yet")
         q.add_argument("rest", nargs=argparse.REMAINDER)

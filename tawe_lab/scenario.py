@@ -158,6 +158,7 @@ class SafetySection(_Strict):
     torque_max_nm: Annotated[float, Field(gt=0.0, le=2.0)] = 2.0
     velocity_max_rad_s: PosFloat = 10.0
     ramp_s: NonNegFloat = 1.0
+    heartbeat_timeout_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
 
 
 class EstimationSection(_Strict):

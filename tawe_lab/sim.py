@@ -173,7 +173,12 @@ def pipeline_config(sc: Scenario, params: TaweParams | None = None) -> PipelineC
         wki=wki,
         vme=e.vme,
         reference=ReferenceConfig(rate_hz=fs),
-        safety=SafetyLimits(torque_max_nm=s.torque_max_nm, velocity_max_rad_s=s.velocity_max_rad_s, ramp_s=s.ramp_s),
+        safety=SafetyLimits(
+            torque_max_nm=s.torque_max_nm,
+            velocity_max_rad_s=s.velocity_max_rad_s,
+            ramp_s=s.ramp_s,
+            heartbeat_timeout_s=s.heartbeat_timeout_s,
+        ),
         tilt=replace(PipelineConfig().tilt, rate_hz=fs),
         model_divisor=c.model_divisor,
         wki_divisor=e.wki_divisor,

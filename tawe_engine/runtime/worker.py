@@ -354,8 +354,9 @@ class EngineWorker:
             raise WorkerError(f"the engine worker failed to start:\n{self.fatal}")
         hb.start()
 
-    def stop(self, timeout_s: float = 10.0) -> dict[str, Any]:
-        """Ask the worker to finish (torque off, devices closed) and wait for it."""
+    def stop(self, timeout_s: float = 10.0, *, close_ring: bool = True) -> dict[str, Any]:
+        """Ask the worker to finish (torque off, devices closed) and wait for it. With
+        ``close_ring=False`` the telemetry ring stays readable (drain it, then :meth:`close_ring`)."""
         if self.process is None:
             return {}
         if self.process.is_alive() and not self.stopped.is_set():
@@ -367,15 +368,20 @@ class EngineWorker:
         if self.process.is_alive():
             self.kill()
         self._closing = True
-        self._close_ring()
+        if close_ring:
+            self._close_ring()
         return dict(self._stats)
 
-    def kill(self) -> None:
+    def close_ring(self) -> None:
+        self._close_ring()
+
+    def kill(self, *, close_ring: bool = True) -> None:
         if self.process is not None and self.process.is_alive():
             self.process.kill()
             self.process.join(5.0)
         self._closing = True
-        self._close_ring()
+        if close_ring:
+            self._close_ring()
 
     def _close_ring(self) -> None:
         if self.ring is not None:

@@ -1,0 +1,262 @@
+"""SQLModel tables of the lab service, and the API models kept apart from them (house style:
+Create / Update / Public models separate from the table models).
+
+Tables: Subject (pseudonymous code), Session, ParameterSet (versioned, immutable once a run used
+it), SafetyLimitsSet (per subject, versioned), Run, Event, SampleChunk (columnar telemetry, one
+row per chunk of cycles), User, ApiToken, AuditLog. Times are UTC; JSON columns hold documents
+(scenarios, parameter values, limits, event values).
+"""
+
+from __future__ import annotations
+
+import re
+from datetime import UTC, datetime
+from typing import Any
+
+from pydantic import field_validator
+from sqlalchemy import JSON, Column, LargeBinary, UniqueConstraint
+from sqlmodel import Field, SQLModel
+
+__all__ = [
+    "ROLES",
+    "ApiToken",
+    "AuditLog",
+    "Event",
+    "ParameterSet",
+    "ParameterSetCreate",
+    "ParameterSetPublic",
+    "Run",
+    "RunCreate",
+    "RunPublic",
+    "SafetyLimitsCreate",
+    "SafetyLimitsPublic",
+    "SafetyLimitsSet",
+    "SampleChunk",
+    "Session",
+    "SessionCreate",
+    "SessionPublic",
+    "SessionUpdate",
+    "Subject",
+    "SubjectCreate",
+    "SubjectPublic",
+    "SubjectUpdate",
+    "User",
+    "utcnow",
+]
+
+ROLES = ("viewer", "operator", "admin")
+_CODE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+# ----------------------------------------------------------------------------- subjects, sessions
+
+
+class SubjectBase(SQLModel):
+    code: str = Field(min_length=1, max_length=64, description="pseudonymous code, no names")
+    notes: str = Field(default="", max_length=2000)
+
+
+class Subject(SubjectBase, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    code: str = Field(index=True, unique=True, max_length=64)
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class SubjectCreate(SubjectBase):
+    @field_validator("code")
+    @classmethod
+    def _pseudonymous(cls, v: str) -> str:
+        if not _CODE.fullmatch(v):
+            raise ValueError("use letters, digits, '_', '.' or '-' only (a pseudonymous code, not a name)")
+        return v
+
+
+class SubjectUpdate(SQLModel):
+    notes: str | None = Field(default=None, max_length=2000)
+
+
+class SubjectPublic(SubjectBase):
+    id: int
+    created_at: datetime
+
+
+class SessionBase(SQLModel):
+    subject_id: int
+    notes: str = Field(default="", max_length=2000)
+
+
+class Session(SessionBase, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    subject_id: int = Field(foreign_key="subject.id", index=True)
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class SessionCreate(SessionBase):
+    pass
+
+
+class SessionUpdate(SQLModel):
+    notes: str | None = Field(default=None, max_length=2000)
+
+
+class SessionPublic(SessionBase):
+    id: int
+    created_at: datetime
+
+
+# ----------------------------------------------------------------------------- versioned sets
+
+
+class ParameterSet(SQLModel, table=True):
+    """Engine parameter changes ({"controller.k_chi": [..], ...}) applied before arming.
+    A new version is a new row with the same name; a row used by a run is never changed."""
+
+    __table_args__ = (UniqueConstraint("name", "version"),)
+    id: int | None = Field(default=None, primary_key=True)
+    name: str = Field(index=True, max_length=64)
+    version: int = 1
+    values: dict[str, Any] = Field(sa_column=Column(JSON, nullable=False))
+    locked: bool = False  # True once a run used it
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class ParameterSetCreate(SQLModel):
+    name: str = Field(min_length=1, max_length=64)
+    values: dict[str, Any]
+
+
+class ParameterSetPublic(SQLModel):
+    id: int
+    name: str
+    version: int
+    values: dict[str, Any]
+    locked: bool
+    created_at: datetime
+
+
+class SafetyLimitsSet(SQLModel, table=True):
+    """Per-subject safety limits, versioned (fields of tawe_engine.safety.SafetyLimits)."""
+
+    __table_args__ = (UniqueConstraint("subject_id", "version"),)
+    id: int | None = Field(default=None, primary_key=True)
+    subject_id: int = Field(foreign_key="subject.id", index=True)
+    version: int = 1
+    limits: dict[str, Any] = Field(sa_column=Column(JSON, nullable=False))
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class SafetyLimitsCreate(SQLModel):
+    subject_id: int
+    limits: dict[str, Any]
+
+
+class SafetyLimitsPublic(SQLModel):
+    id: int
+    subject_id: int
+    version: int
+    limits: dict[str, Any]
+    created_at: datetime
+
+
+# ----------------------------------------------------------------------------- runs and data
+
+
+class Run(SQLModel, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    session_id: int = Field(foreign_key="session.id", index=True)
+    state: str = Field(default="created", index=True)
+    mode: str = "sim"
+    scenario: dict[str, Any] = Field(sa_column=Column(JSON, nullable=False))
+    parameter_set_id: int | None = Field(default=None, foreign_key="parameterset.id")
+    safety_limits_id: int | None = Field(default=None, foreign_key="safetylimitsset.id")
+    snapshot: dict[str, Any] = Field(default_factory=dict, sa_column=Column(JSON, nullable=False))
+    created_by: str = ""
+    code_version: str = ""
+    reason: str = ""
+    sample_count: int = 0
+    timing: dict[str, Any] = Field(default_factory=dict, sa_column=Column(JSON, nullable=False))
+    layout_signature: str = ""
+    created_at: datetime = Field(default_factory=utcnow)
+    started_at: datetime | None = None
+    ended_at: datetime | None = None
+
+
+class RunCreate(SQLModel):
+    session_id: int
+    scenario: dict[str, Any] = Field(default_factory=dict, description="the scenario TOML as JSON (docs/scenario.md)")
+    parameter_set_id: int | None = None
+    safety_limits_id: int | None = None
+
+
+class RunPublic(SQLModel):
+    id: int
+    session_id: int
+    state: str
+    mode: str
+    scenario: dict[str, Any]
+    parameter_set_id: int | None
+    safety_limits_id: int | None
+    created_by: str
+    code_version: str
+    reason: str
+    sample_count: int
+    timing: dict[str, Any]
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+
+
+class Event(SQLModel, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    run_id: int = Field(foreign_key="run.id", index=True)
+    t_s: float
+    kind: str
+    cause: str
+    values: dict[str, Any] = Field(default_factory=dict, sa_column=Column(JSON, nullable=False))
+
+
+class SampleChunk(SQLModel, table=True):
+    """Consecutive telemetry rows of a run: ``data`` is rows (n, width) float64, C order."""
+
+    __table_args__ = (UniqueConstraint("run_id", "seq"),)
+    id: int | None = Field(default=None, primary_key=True)
+    run_id: int = Field(foreign_key="run.id", index=True)
+    seq: int
+    first_cycle: int
+    n_rows: int
+    width: int
+    data: bytes = Field(sa_column=Column(LargeBinary, nullable=False))
+
+
+# ----------------------------------------------------------------------------- users and audit
+
+
+class User(SQLModel, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    name: str = Field(index=True, unique=True, max_length=64)
+    role: str = "viewer"
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class ApiToken(SQLModel, table=True):
+    """Only the SHA-256 of a token is stored."""
+
+    id: int | None = Field(default=None, primary_key=True)
+    user_id: int = Field(foreign_key="user.id", index=True)
+    token_sha256: str = Field(index=True, unique=True)
+    created_at: datetime = Field(default_factory=utcnow)
+    revoked: bool = False
+
+
+class AuditLog(SQLModel, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    at: datetime = Field(default_factory=utcnow)
+    user: str
+    method: str
+    path: str
+    status: int
+    detail: str = ""

@@ -1,0 +1,151 @@
+"""The lab service: ``create_app(Settings(...))`` (an app factory, no import-time state).
+
+The lifespan owns the database engine, the run supervisor (and through it the engine worker and
+the database writer); every write request is recorded in the audit log. OpenAPI at /docs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from fastapi import FastAPI, Request, Response, WebSocket, WebSocketDisconnect
+from sqlmodel import Session
+
+from db.engine import init_db, make_engine
+from db.models import AuditLog
+from server.auth import bootstrap_admin, lookup
+from server.routers import runs, sessions, sets, subjects
+from server.supervisor import RunSupervisor, default_worker_factory
+from tawe_engine.telemetry import TELEMETRY
+
+__all__ = ["Settings", "create_app"]
+
+
+@dataclass
+class Settings:
+    db_url: str = "sqlite:///tawe.db"
+    mode: str = "sim"
+    admin_token: str | None = None
+    worker_factory: Callable[[dict[str, Any]], Any] = field(default=default_worker_factory)
+    on_admin_token: Callable[[str], None] | None = None  # called once with a generated admin token
+
+    @classmethod
+    def from_env(cls, **over: Any) -> Settings:
+        s = cls(db_url=os.environ.get("TAWE_DB_URL", cls.db_url), admin_token=os.environ.get("TAWE_ADMIN_TOKEN") or None)
+        for k, v in over.items():
+            if v is not None:
+                setattr(s, k, v)
+        return s
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings.from_env()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        db = make_engine(settings.db_url)
+        init_db(db)
+        tok = bootstrap_admin(db, settings.admin_token)
+        if tok is not None and settings.on_admin_token is not None:
+            settings.on_admin_token(tok)
+        app.state.db = db
+        app.state.settings = settings
+        app.state.supervisor = RunSupervisor(db, settings.worker_factory)
+        try:
+            yield
+        finally:
+            await asyncio.to_thread(app.state.supervisor.shutdown)
+            db.dispose()
+
+    app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan)
+    for r in (subjects.router, sessions.router, sets.router, runs.router):
+        app.include_router(r)
+
+    @app.middleware("http")
+    async def audit(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+        response = await call_next(request)
+        if request.method in ("POST", "PUT", "PATCH", "DELETE"):
+            who = getattr(request.state, "principal", None)
+            entry = AuditLog(
+                user=who.name if who else "-", method=request.method, path=request.url.path, status=response.status_code
+            )
+            await asyncio.to_thread(_store, request.app.state.db, entry)
+        return response
+
+    @app.get("/health", tags=["service"])
+    def health(request: Request) -> dict[str, Any]:
+        sup: RunSupervisor = request.app.state.supervisor
+        act = sup.active
+        return {
+            "status": "ok",
+            "mode": settings.mode,
+            "active_run": None if act is None or act.sm.state.final else {"id": act.run_id, "state": act.sm.state.value},
+            "engine_alive": bool(act is not None and act.worker.alive),
+            "telemetry_layout": TELEMETRY.signature,
+        }
+
+    @app.get("/devices", tags=["service"])
+    def devices() -> dict[str, Any]:
+        if settings.mode == "sim":
+            return {
+                "mode": "sim",
+                "devices": [{"name": "simulated TAWE plant", "kind": "sim", "servos": 2, "encoders": 6, "imu": 1}],
+            }
+        return {"mode": settings.mode, "devices": []}
+
+    @app.websocket("/ws/runs/{run_id}/telemetry")
+    async def telemetry(ws: WebSocket, run_id: int, hz: float = 30.0) -> None:
+        """Decimated live telemetry: the newest frame at ``hz`` (≤ 250). Authenticate with the
+        first message {"token": ...}. A slow client only misses frames."""
+        await ws.accept()
+        try:
+            hello = await asyncio.wait_for(ws.receive_json(), timeout=5.0)
+        except (TimeoutError, WebSocketDisconnect, ValueError):
+            await ws.close(code=4401)
+            return
+        who = lookup(ws.app.state.db, str(hello.get("token", ""))) if isinstance(hello, dict) else None
+        if who is None:
+            await ws.close(code=4401)
+            return
+        period = 1.0 / min(max(hz, 0.5), 250.0)
+        sup: RunSupervisor = ws.app.state.supervisor
+        names = [c.name for c in TELEMETRY.channels]
+        reader = sup.telemetry_reader(run_id)
+        if reader is None:
+            await ws.send_json({"run_id": run_id, "active": False})
+            await ws.close()
+            return
+        try:
+            while True:
+                if sup.telemetry_reader(run_id) is None:  # the run ended
+                    await ws.send_json({"run_id": run_id, "active": False})
+                    await ws.close()
+                    return
+                rows, _ = reader.read()
+                if rows.shape[0]:  # the newest frame only: a slow client skips frames
+                    row = rows[-1]
+                    await ws.send_json(
+                        {"run_id": run_id, "active": True, "frame": {n: _clean(row[TELEMETRY.slices[n]]) for n in names}}
+                    )
+                await asyncio.sleep(period)
+        except WebSocketDisconnect:
+            return
+
+    return app
+
+
+def _clean(v: Any) -> Any:
+    vals = [None if not math.isfinite(float(x)) else float(x) for x in v]
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _store(db: Any, entry: AuditLog) -> None:
+    with Session(db) as s:
+        s.add(entry)
+        s.commit()

@@ -1,0 +1,215 @@
+"""/runs: create with a scenario (+ parameter set, safety limits), drive the lifecycle, read
+events and samples back, export."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi.responses import StreamingResponse
+from pydantic import BaseModel, Field
+from sqlmodel import col, select
+
+from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimitsSet, SampleChunk
+from db.models import Session as LabSession
+from server.auth import Principal
+from server.deps import DbSession, get_supervisor, require
+from server.routers.sets import plain_json, safety_limits_from
+from server.supervisor import RunSupervisor, SupervisorError
+from tawe_engine.errors import ConfigError
+from tawe_engine.telemetry import TELEMETRY
+
+router = APIRouter(prefix="/runs", tags=["runs"])
+Viewer = Annotated[Principal, Depends(require("viewer"))]
+Operator = Annotated[Principal, Depends(require("operator"))]
+Admin = Annotated[Principal, Depends(require("admin"))]
+Sup = Annotated[RunSupervisor, Depends(get_supervisor)]
+
+
+class Marker(BaseModel):
+    label: str = Field(min_length=1, max_length=200)
+
+
+class EstopBody(BaseModel):
+    reason: str = Field(default="", max_length=500)
+
+
+def _code_version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("tawe-lab")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+@router.post("", response_model=RunPublic, status_code=201)
+def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request: Request) -> Run:
+    from tawe_lab.scenario import parse_scenario
+
+    if db.get(LabSession, body.session_id) is None:
+        raise HTTPException(422, f"session_id: no session {body.session_id}")
+    try:
+        sc = parse_scenario(body.scenario, "scenario")
+    except ConfigError as err:
+        raise HTTPException(422, str(err)) from None
+    params: dict[str, Any] = {}
+    ps = None
+    if body.parameter_set_id is not None:
+        ps = db.get(ParameterSet, body.parameter_set_id)
+        if ps is None:
+            raise HTTPException(422, f"parameter_set_id: no parameter set {body.parameter_set_id}")
+        params.update(ps.values)
+    if body.safety_limits_id is not None:
+        lim_row = db.get(SafetyLimitsSet, body.safety_limits_id)
+        if lim_row is None:
+            raise HTTPException(422, f"safety_limits_id: no safety limits {body.safety_limits_id}")
+        lim = safety_limits_from(lim_row.limits)
+        params.update({f"safety.{k}": v for k, v in lim.as_dict().items()})
+    run = Run(
+        session_id=body.session_id,
+        scenario=sc.model_dump(mode="json"),
+        parameter_set_id=body.parameter_set_id,
+        safety_limits_id=body.safety_limits_id,
+        snapshot={"parameters": plain_json(params), "mode": request.app.state.settings.mode},
+        created_by=who.name,
+        code_version=_code_version(),
+        layout_signature=TELEMETRY.signature,
+        mode=request.app.state.settings.mode,
+    )
+    db.add(run)
+    db.commit()
+    db.refresh(run)
+    assert run.id is not None
+    try:
+        sup.create(run.id, sc.model_dump(mode="json"), params, duration_s=sc.run.duration_s)
+    except (SupervisorError, Exception) as err:  # the engine could not start: the run failed, say why
+        run.state, run.reason = "failed", f"the engine did not start: {err}"
+        db.add(run)
+        db.commit()
+        status = 409 if isinstance(err, SupervisorError) else 422
+        raise HTTPException(status, run.reason) from None
+    if ps is not None:
+        ps.locked = True
+        db.add(ps)
+        db.commit()
+    db.refresh(run)
+    return run
+
+
+@router.get("", response_model=list[RunPublic])
+def list_runs(db: DbSession, _: Viewer, session_id: int | None = None) -> list[Run]:
+    q = select(Run).order_by(col(Run.id))
+    if session_id is not None:
+        q = q.where(Run.session_id == session_id)
+    return list(db.exec(q).all())
+
+
+@router.get("/{run_id}", response_model=RunPublic)
+def get_run(run_id: int, db: DbSession, _: Viewer) -> Run:
+    run = db.get(Run, run_id)
+    if run is None:
+        raise HTTPException(404, f"no run {run_id}")
+    return run
+
+
+def _command(run_id: int, name: str, db: DbSession, sup: RunSupervisor, who: Principal, reason: str = "") -> Run:
+    get_run(run_id, db, who)
+    try:
+        sup.command(run_id, name, by=who.name, reason=reason)
+    except SupervisorError as err:
+        raise HTTPException(409, str(err)) from None
+    db.expire_all()
+    return get_run(run_id, db, who)
+
+
+@router.post("/{run_id}/arm", response_model=RunPublic)
+def arm(run_id: int, db: DbSession, sup: Sup, who: Operator) -> Run:
+    return _command(run_id, "arm", db, sup, who)
+
+
+@router.post("/{run_id}/start", response_model=RunPublic)
+def start(run_id: int, db: DbSession, sup: Sup, who: Operator) -> Run:
+    return _command(run_id, "start", db, sup, who)
+
+
+@router.post("/{run_id}/stop", response_model=RunPublic)
+def stop(run_id: int, db: DbSession, sup: Sup, who: Operator) -> Run:
+    return _command(run_id, "stop", db, sup, who)
+
+
+@router.post("/{run_id}/estop", response_model=RunPublic)
+def estop(run_id: int, db: DbSession, sup: Sup, who: Operator, body: EstopBody | None = None) -> Run:
+    """E-stop: torque off at once, the run aborted with the reason (any role that can operate)."""
+    return _command(run_id, "estop", db, sup, who, reason=body.reason if body else "")
+
+
+@router.post("/{run_id}/markers", status_code=201)
+def add_marker(run_id: int, body: Marker, db: DbSession, sup: Sup, who: Operator) -> dict[str, Any]:
+    get_run(run_id, db, who)
+    try:
+        sup.marker(run_id, body.label)
+    except SupervisorError as err:
+        raise HTTPException(409, str(err)) from None
+    return {"run_id": run_id, "label": body.label}
+
+
+@router.get("/{run_id}/events")
+def list_events(run_id: int, db: DbSession, _: Viewer) -> list[dict[str, Any]]:
+    get_run(run_id, db, _)
+    rows = db.exec(select(Event).where(Event.run_id == run_id).order_by(col(Event.id))).all()
+    return [{"id": e.id, "t_s": e.t_s, "kind": e.kind, "cause": e.cause, "values": e.values} for e in rows]
+
+
+def _chunks(db: DbSession, run_id: int) -> Iterator[np.ndarray]:
+    for ch in db.exec(select(SampleChunk).where(SampleChunk.run_id == run_id).order_by(col(SampleChunk.seq))):
+        yield np.frombuffer(ch.data, dtype=np.float64).reshape(ch.n_rows, ch.width)
+
+
+@router.get("/{run_id}/samples")
+def samples(
+    run_id: int,
+    db: DbSession,
+    _: Viewer,
+    start: Annotated[int, Query(ge=0, description="first sample index")] = 0,
+    stop: Annotated[int | None, Query(ge=0, description="one past the last sample index")] = None,
+    every: Annotated[int, Query(ge=1, le=10000, description="keep every n-th sample")] = 1,
+) -> dict[str, Any]:
+    run = get_run(run_id, db, _)
+    end = run.sample_count if stop is None else min(stop, run.sample_count)
+    parts, k = [], 0
+    for rows in _chunks(db, run_id):
+        lo, hi = k, k + rows.shape[0]
+        k = hi
+        if hi <= start or lo >= end:
+            continue
+        parts.append(rows[max(start, lo) - lo : min(end, hi) - lo])
+    data = np.vstack(parts)[::every] if parts else np.empty((0, TELEMETRY.width))
+    return {
+        "run_id": run_id,
+        "start": start,
+        "stop": end,
+        "every": every,
+        "columns": TELEMETRY.column_names(),
+        "rows": [[None if not np.isfinite(v) else float(v) for v in r] for r in data],
+    }
+
+
+@router.get("/{run_id}/export")
+def export(run_id: int, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv)$")] = "csv") -> StreamingResponse:
+    """Every sample of the run: one header line, one line per sample (CSV)."""
+    get_run(run_id, db, _)
+
+    def lines() -> Iterator[str]:
+        yield ",".join(TELEMETRY.column_names()) + "\n"
+        for rows in _chunks(db, run_id):
+            buf = io.StringIO()
+            np.savetxt(buf, rows, delimiter=",", fmt="%.9g")
+            yield buf.getvalue()
+
+    return StreamingResponse(
+        lines(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'}
+    )

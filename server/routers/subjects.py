@@ -1,0 +1,53 @@
+"""/subjects: pseudonymous subjects."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException
+from sqlalchemy.exc import IntegrityError
+from sqlmodel import col, select
+
+from db.models import Subject, SubjectCreate, SubjectPublic, SubjectUpdate
+from server.auth import Principal
+from server.deps import DbSession, require
+
+router = APIRouter(prefix="/subjects", tags=["subjects"])
+Viewer = Annotated[Principal, Depends(require("viewer"))]
+Operator = Annotated[Principal, Depends(require("operator"))]
+
+
+@router.post("", response_model=SubjectPublic, status_code=201)
+def create_subject(body: SubjectCreate, db: DbSession, _: Operator) -> Subject:
+    subj = Subject.model_validate(body)
+    db.add(subj)
+    try:
+        db.commit()
+    except IntegrityError:
+        db.rollback()
+        raise HTTPException(409, f"a subject with code {body.code!r} exists") from None
+    db.refresh(subj)
+    return subj
+
+
+@router.get("", response_model=list[SubjectPublic])
+def list_subjects(db: DbSession, _: Viewer) -> list[Subject]:
+    return list(db.exec(select(Subject).order_by(col(Subject.id))).all())
+
+
+@router.get("/{subject_id}", response_model=SubjectPublic)
+def get_subject(subject_id: int, db: DbSession, _: Viewer) -> Subject:
+    subj = db.get(Subject, subject_id)
+    if subj is None:
+        raise HTTPException(404, f"no subject {subject_id}")
+    return subj
+
+
+@router.patch("/{subject_id}", response_model=SubjectPublic)
+def update_subject(subject_id: int, body: SubjectUpdate, db: DbSession, _: Operator) -> Subject:
+    subj = get_subject(subject_id, db, _)
+    subj.sqlmodel_update(body.model_dump(exclude_unset=True))
+    db.add(subj)
+    db.commit()
+    db.refresh(subj)
+    return subj

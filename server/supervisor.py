@@ -1,0 +1,329 @@
+"""The run supervisor: one active run per engine, its worker process, and the persistence of
+everything the engine records (DESIGN.md §7).
+
+Run lifecycle (an explicit state machine)::
+
+    created --arm--> armed --start--> running --stop--> stopped
+    running --(duration reached)--> completed
+    created | armed | running --estop / an engine safety trip--> aborted
+    any non-final --(worker crash)--> failed
+
+A writer thread per active run drains the worker's telemetry ring every 0.2 s and stores the rows
+as SampleChunks (at most one second of cycles each, committed at once, so a crash loses at most
+the chunk in flight), stores the engine's events, and watches for trips, completion and a dead
+worker. A worker that dies marks the run failed with the reason; the samples up to the last
+flushed chunk stay.
+"""
+
+from __future__ import annotations
+
+import functools
+import threading
+import time
+from collections.abc import Callable
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from sqlalchemy.engine import Engine
+from sqlmodel import Session
+
+from db.models import Event, Run, SampleChunk, utcnow
+from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
+from tawe_engine.states import EngineState, StateMachine
+from tawe_engine.telemetry import TELEMETRY
+
+__all__ = ["RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]
+
+
+class RunState(Enum):
+    CREATED = "created"
+    ARMED = "armed"
+    RUNNING = "running"
+    STOPPED = "stopped"
+    COMPLETED = "completed"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+    @property
+    def final(self) -> bool:
+        return self in (RunState.STOPPED, RunState.COMPLETED, RunState.ABORTED, RunState.FAILED)
+
+
+_LIVE = (RunState.CREATED, RunState.ARMED, RunState.RUNNING)
+RUN_TRANSITIONS: dict[str, dict[RunState, RunState]] = {
+    "arm": {RunState.CREATED: RunState.ARMED},
+    "start": {RunState.ARMED: RunState.RUNNING},
+    "stop": {RunState.RUNNING: RunState.STOPPED, RunState.ARMED: RunState.STOPPED, RunState.CREATED: RunState.STOPPED},
+    "complete": {RunState.RUNNING: RunState.COMPLETED},
+    "abort": {s: RunState.ABORTED for s in _LIVE},
+    "fail": {s: RunState.FAILED for s in _LIVE},
+}
+CHUNK_ROWS = 250
+
+
+class SupervisorError(RuntimeError):
+    """A request the supervisor refuses (with the reason), mapped to HTTP 409 by the routers."""
+
+
+def default_worker_factory(scenario: dict[str, Any]) -> EngineWorker:
+    from tawe_lab.sim import engine_for_scenario
+
+    return EngineWorker(functools.partial(engine_for_scenario, scenario), WorkerConfig())
+
+
+class _Active:
+    def __init__(self, run_id: int, worker: EngineWorker, duration_s: float | None) -> None:
+        self.run_id = run_id
+        self.worker = worker
+        self.sm: StateMachine[RunState] = StateMachine(RunState.CREATED, RUN_TRANSITIONS, "run")
+        self.duration_s = duration_s
+        self.started_mono: float | None = None
+        self.latest = np.full(TELEMETRY.width, np.nan)
+        self.stop_flag = threading.Event()
+        self.thread: threading.Thread | None = None
+        self.lock = threading.Lock()
+        self.seq = 0
+        self.buffer: list[np.ndarray] = []
+        self.buffered = 0
+        self.last_flush = time.monotonic()
+
+
+class RunSupervisor:
+    """Owns at most one engine worker. Thread-safe; the routers call it from worker threads."""
+
+    def __init__(self, db: Engine, worker_factory: Callable[[dict[str, Any]], EngineWorker] = default_worker_factory) -> None:
+        self.db = db
+        self.worker_factory = worker_factory
+        self.active: _Active | None = None
+        self._lock = threading.RLock()
+
+    # ------------------------------------------------------------------ lifecycle
+    def create(self, run_id: int, scenario: dict[str, Any], parameters: dict[str, Any], duration_s: float | None) -> None:
+        with self._lock:
+            if self.active is not None and not self.active.sm.state.final:
+                raise SupervisorError(f"run {self.active.run_id} is still active: stop it first (one active run per engine)")
+            worker = self.worker_factory(scenario)
+            try:
+                worker.start()
+                if parameters:
+                    worker.update_parameters(parameters)
+            except WorkerError:
+                worker.kill()
+                raise
+            act = _Active(run_id, worker, duration_s)
+            self.active = act
+            act.thread = threading.Thread(target=self._writer, args=(act,), name=f"tawe-run-{run_id}", daemon=True)
+            act.thread.start()
+
+    def command(self, run_id: int, name: str, *, by: str = "operator", reason: str = "") -> RunState:
+        act = self._get(run_id)
+        with act.lock:
+            st = act.sm.state
+            if name == "estop":
+                if st.final:
+                    raise SupervisorError(f"run {run_id} has already ended ({st.value})")
+                try:
+                    act.worker.estop(reason or f"operator ({by})")
+                except WorkerError:
+                    pass  # a dead worker has no torque either; the run ends aborted regardless
+                self._end(act, "abort", f"e-stop by {by}" + (f": {reason}" if reason else ""))
+                return act.sm.state
+            if not act.sm.allowed(name):
+                raise SupervisorError(str(_refusal(act.sm, name)))
+            if name == "stop":
+                try:
+                    if st is not RunState.CREATED:
+                        act.worker.command("stop", by=by)
+                except WorkerError:
+                    pass
+                self._end(act, "stop", f"stopped by {by}")
+                return act.sm.state
+            try:
+                act.worker.command(name, by=by)
+            except WorkerError as err:
+                raise SupervisorError(str(err)) from None
+            act.sm.fire(name)
+            if name == "start":
+                act.started_mono = time.monotonic()
+            self._update_run(run_id, state=act.sm.state.value, started_at=utcnow() if name == "start" else None)
+            return act.sm.state
+
+    def marker(self, run_id: int, label: str) -> None:
+        act = self._get(run_id)
+        try:
+            act.worker.marker(label)
+        except WorkerError as err:
+            raise SupervisorError(str(err)) from None
+
+    def telemetry_reader(self, run_id: int) -> Any:
+        """A new reader on the active run's telemetry ring (None when the run is not live)."""
+        act = self.active
+        if act is None or act.run_id != run_id or act.sm.state.final or act.worker.ring is None:
+            return None
+        return act.worker.ring.reader()
+
+    def latest_row(self, run_id: int) -> np.ndarray | None:
+        act = self.active
+        if act is None or act.run_id != run_id:
+            return None
+        return act.latest.copy()
+
+    def shutdown(self) -> None:
+        with self._lock:
+            act = self.active
+            if act is not None and not act.sm.state.final:
+                with act.lock:
+                    try:
+                        act.worker.command("stop", by="service shutdown")
+                    except WorkerError:
+                        pass
+                    self._end(act, "stop", "the service shut down")
+
+    # ------------------------------------------------------------------ internals
+    def _get(self, run_id: int) -> _Active:
+        act = self.active
+        if act is None or act.run_id != run_id:
+            raise SupervisorError(f"run {run_id} is not the engine's active run")
+        return act
+
+    def _end(self, act: _Active, how: str, reason: str) -> None:
+        """Move to a final state, drain and persist everything, stop the worker (caller holds act.lock)."""
+        if act.sm.state.final:
+            return
+        act.sm.fire(how)
+        act.stop_flag.set()
+        if act.thread is not None and act.thread is not threading.current_thread():
+            act.thread.join(10.0)
+        self._drain(act, final=True)
+        stats = act.worker.stop(close_ring=False)
+        self._drain(act, final=True)
+        act.worker.close_ring()
+        self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=stats)
+
+    def _writer(self, act: _Active) -> None:
+        while not act.stop_flag.wait(0.2):
+            try:
+                self._drain(act, final=False)
+            except Exception as err:  # the writer must not die silently; the run fails visibly
+                with act.lock:
+                    act.stop_flag.set()
+                    if not act.sm.state.final:
+                        act.sm.fire("fail")
+                        self._update_run(act.run_id, state=act.sm.state.value, reason=f"writer error: {err}", ended_at=utcnow())
+                return
+            self._watch(act)
+
+    def _watch(self, act: _Active) -> None:
+        w = act.worker
+        if act.sm.state.final:
+            return
+        if not w.alive:
+            with act.lock:
+                if not act.sm.state.final:
+                    reason = "the engine worker died" + (f": {w.fatal.strip().splitlines()[-1]}" if w.fatal else "")
+                    act.sm.fire("fail")
+                    act.stop_flag.set()
+                    self._drain(act, final=True)
+                    w.kill()
+                    self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow())
+            return
+        if act.latest[TELEMETRY.slices["engine_state"]][0] == EngineState.ESTOP.value:
+            trips = [e for e in self._stored_events(act) if e.kind == "trip"]
+            deadline = time.monotonic() + 1.0
+            while not trips and time.monotonic() < deadline:  # the trip event may trail the row
+                time.sleep(0.05)
+                self._drain(act, final=False)
+                trips = [e for e in self._stored_events(act) if e.kind == "trip"]
+            cause = trips[-1].cause if trips else "unknown"
+            with act.lock:
+                self._end(act, "abort", f"safety trip: {cause}")
+            return
+        if act.sm.state is RunState.RUNNING and act.duration_s is not None and act.started_mono is not None:
+            if time.monotonic() - act.started_mono >= act.duration_s:
+                with act.lock:
+                    try:
+                        w.command("stop", by="duration reached")
+                    except WorkerError:
+                        pass
+                    self._end(act, "complete", f"duration {act.duration_s} s reached")
+
+    def _stored_events(self, act: _Active) -> list[Event]:
+        from sqlmodel import select
+
+        with Session(self.db) as s:
+            return list(s.exec(select(Event).where(Event.run_id == act.run_id)).all())
+
+    def _drain(self, act: _Active, *, final: bool) -> None:
+        ring = act.worker.ring
+        if ring is not None:
+            if not hasattr(act, "reader"):
+                act.reader = ring.reader(from_start=True)  # type: ignore[attr-defined]
+            rows, _ = act.reader.read()  # type: ignore[attr-defined]
+            if rows.shape[0]:
+                act.latest = rows[-1].copy()
+                act.buffer.append(rows)
+                act.buffered += rows.shape[0]
+        events = act.worker.events(clear=True)
+        now = time.monotonic()
+        if act.buffered >= CHUNK_ROWS or events or (final and act.buffered) or (act.buffered and now - act.last_flush >= 1.0):
+            with Session(self.db) as s:
+                if act.buffered:
+                    data = np.vstack(act.buffer)
+                    for k in range(0, data.shape[0], CHUNK_ROWS):
+                        part = np.ascontiguousarray(data[k : k + CHUNK_ROWS])
+                        s.add(
+                            SampleChunk(
+                                run_id=act.run_id,
+                                seq=act.seq,
+                                first_cycle=int(part[0, TELEMETRY.slices["cycle"]][0]),
+                                n_rows=part.shape[0],
+                                width=part.shape[1],
+                                data=part.tobytes(),
+                            )
+                        )
+                        act.seq += 1
+                    run = s.get(Run, act.run_id)
+                    if run is not None:
+                        run.sample_count += data.shape[0]
+                        s.add(run)
+                for e in events:
+                    s.add(
+                        Event(
+                            run_id=act.run_id,
+                            t_s=float(e["t_s"]),
+                            kind=str(e["kind"]),
+                            cause=str(e["cause"]),
+                            values=_jsonable(e["values"]),
+                        )
+                    )
+                s.commit()
+            act.buffer, act.buffered, act.last_flush = [], 0, now
+
+    def _update_run(self, run_id: int, **fields: Any) -> None:
+        with Session(self.db) as s:
+            run = s.get(Run, run_id)
+            if run is None:
+                return
+            for k, v in fields.items():
+                if v is not None:
+                    setattr(run, k, v)
+            s.add(run)
+            s.commit()
+
+
+def _refusal(sm: StateMachine[RunState], name: str) -> str:
+    ok = [e for e, m in sm.table.items() if sm.state in m and e in ("arm", "start", "stop", "abort")]
+    return f"cannot {name} a run that is {sm.state.value}; allowed now: {', '.join(ok).replace('abort', 'estop') or 'nothing'}"
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v

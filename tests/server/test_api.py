@@ -1,0 +1,218 @@
+"""The lab service end to end with a fresh SQLite database per test and the real engine worker
+on the simulated plant (server/, db/)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlmodel import Session, select
+from starlette.websockets import WebSocketDisconnect
+
+from db.models import AuditLog
+from server.app import Settings, create_app
+from server.auth import issue_token
+from tawe_engine.telemetry import TELEMETRY
+
+ADMIN = "admin-token-for-tests"
+SCENARIO: dict[str, Any] = {
+    "run": {"duration_s": 60.0, "seed": 4},
+    "tremor": [{"dof": "wfe", "freq_hz": 5.0, "amplitude_nm": 0.1}],
+    "controller": {"kind": "iorac", "exo_on_s": 0.5},
+    # the lifecycle is under test here, not the 100 ms heartbeat (tests/tawe_engine/runtime): this
+    # VM stalls whole processes for 20-120 ms now and then (docs/engine.md)
+    "safety": {"heartbeat_timeout_s": 0.5},
+}
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> Iterator[TestClient]:
+    app = create_app(Settings(db_url=f"sqlite:///{tmp_path / 'tawe.db'}", admin_token=ADMIN))
+    with TestClient(app) as c:
+        yield c
+
+
+def h(token: str = ADMIN) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def new_run(c: TestClient, scenario: dict[str, Any] | None = None) -> dict[str, Any]:
+    subj = c.post("/subjects", json={"code": f"S{time.monotonic_ns() % 10**9}"}, headers=h()).json()
+    ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
+    r = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario or SCENARIO}, headers=h())
+    assert r.status_code == 201, r.text
+    return dict(r.json())
+
+
+def wait_for(pred: Any, timeout: float = 10.0) -> Any:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.1)
+    raise AssertionError("condition not reached")
+
+
+def test_minimal_contract_and_every_sample_exported(client: TestClient) -> None:
+    c = client
+    subj = c.post("/subjects", json={"code": "P-001"}, headers=h())
+    assert subj.status_code == 201 and "id" in subj.json()
+    ses = c.post("/sessions", json={"subject_id": subj.json()["id"]}, headers=h()).json()
+    run = c.post("/runs", json={"session_id": ses["id"], "scenario": SCENARIO}, headers=h()).json()
+    assert run["state"] == "created" and run["created_by"] == "admin"
+    rid = run["id"]
+    assert c.post(f"/runs/{rid}/arm", headers=h()).json()["state"] == "armed"
+    assert c.post(f"/runs/{rid}/start", headers=h()).json()["state"] == "running"
+    assert c.post(f"/runs/{rid}/markers", json={"label": "block 1"}, headers=h()).status_code == 201
+    wait_for(lambda: c.get(f"/runs/{rid}", headers=h()).json()["sample_count"] > 250)
+    stopped = c.post(f"/runs/{rid}/stop", headers=h()).json()
+    assert stopped["state"] == "stopped" and stopped["ended_at"] is not None
+    n = stopped["sample_count"]
+    assert n > 250
+    csv = c.get(f"/runs/{rid}/export?format=csv", headers=h())
+    assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
+    lines = csv.text.strip().split("\n")
+    assert lines[0].split(",") == TELEMETRY.column_names()
+    assert len(lines) == 1 + n  # one header line, one line per sample
+    cycles = [float(x.split(",")[1]) for x in lines[1:]]
+    assert cycles == sorted(cycles) and cycles[-1] - cycles[0] == n - 1  # none lost, none twice
+    ev = c.get(f"/runs/{rid}/events", headers=h()).json()
+    kinds = [(e["kind"], e["cause"]) for e in ev]
+    assert ("command", "arm") in kinds and ("command", "start") in kinds and ("marker", "block 1") in kinds
+    part = c.get(f"/runs/{rid}/samples?start=10&stop=110&every=10", headers=h()).json()
+    assert len(part["rows"]) == 10 and part["columns"] == TELEMETRY.column_names()
+    assert part["rows"][1][1] - part["rows"][0][1] == 10
+    refused = c.post(f"/runs/{rid}/start", headers=h())
+    assert (refused.status_code == 409 and "not the engine's active run" in refused.json()["detail"]) or "stopped" in refused.text
+
+
+def test_estop_aborts_with_the_reason(client: TestClient) -> None:
+    c = client
+    rid = new_run(c)["id"]
+    c.post(f"/runs/{rid}/arm", headers=h())
+    c.post(f"/runs/{rid}/start", headers=h())
+    time.sleep(0.5)
+    r = c.post(f"/runs/{rid}/estop", json={"reason": "patient asked"}, headers=h()).json()
+    assert r["state"] == "aborted" and "patient asked" in r["reason"]
+    ev = c.get(f"/runs/{rid}/events", headers=h()).json()
+    assert any(e["kind"] == "trip" and e["cause"] == "estop" for e in ev)
+    rows = c.get(f"/runs/{rid}/samples", headers=h()).json()["rows"]
+    i_state = TELEMETRY.column_names().index("engine_state")
+    i_torque = TELEMETRY.column_names().index("torque_enabled")
+    assert rows[-1][i_state] == 3.0 and rows[-1][i_torque] == 0.0  # the last recorded cycle is safe
+    assert c.post(f"/runs/{rid}/start", headers=h()).status_code == 409
+
+
+def test_roles_and_audit(client: TestClient) -> None:
+    c = client
+    db = c.app.state.db  # type: ignore[attr-defined]
+    viewer = issue_token(db, "vera", "viewer")
+    operator = issue_token(db, "otto", "operator")
+    assert c.get("/subjects").status_code == 401
+    assert c.get("/subjects", headers=h("nope")).status_code == 401
+    assert c.get("/subjects", headers=h(viewer)).status_code == 200
+    r = c.post("/subjects", json={"code": "V-1"}, headers=h(viewer))
+    assert r.status_code == 403 and "operator" in r.json()["detail"]
+    assert c.post("/subjects", json={"code": "O-1"}, headers=h(operator)).status_code == 201
+    assert c.post("/subjects", json={"code": "O-1"}, headers=h(operator)).status_code == 409
+    bad = c.post("/subjects", json={"code": "has space"}, headers=h(operator))
+    assert bad.status_code == 422
+    with Session(db) as s:
+        log = s.exec(select(AuditLog)).all()
+    entries = [(a.user, a.method, a.path, a.status) for a in log]
+    assert entries == [  # every write, refused or not, with the caller
+        ("vera", "POST", "/subjects", 403),
+        ("otto", "POST", "/subjects", 201),
+        ("otto", "POST", "/subjects", 409),
+        ("otto", "POST", "/subjects", 422),
+    ]
+
+
+def test_bad_input_gets_a_clear_error(client: TestClient) -> None:
+    c = client
+    subj = c.post("/subjects", json={"code": "B-1"}, headers=h()).json()
+    ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
+    r = c.post("/runs", json={"session_id": ses["id"], "scenario": {"run": {"duraton_s": 3}}}, headers=h())
+    assert r.status_code == 422 and "run.duraton_s: unknown key" in r.json()["detail"]
+    r = c.post("/runs", json={"session_id": 999, "scenario": {}}, headers=h())
+    assert r.status_code == 422 and "no session 999" in r.json()["detail"]
+    r = c.post("/sessions", json={"subject_id": 12345}, headers=h())
+    assert r.status_code == 422
+    r = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 3.0}}, headers=h())
+    assert r.status_code == 422 and "torque_max_nm" in r.json()["detail"]
+    r = c.post("/parameter-sets", json={"name": "g", "values": {"k_chi": [1, 1]}}, headers=h())
+    assert r.status_code == 422 and "section.field" in r.json()["detail"]
+
+
+def test_parameter_set_and_limits_apply_and_version(client: TestClient) -> None:
+    c = client
+    subj = c.post("/subjects", json={"code": "L-1"}, headers=h()).json()
+    lim = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 1.2}}, headers=h()).json()
+    lim2 = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 1.0}}, headers=h()).json()
+    assert (lim["version"], lim2["version"]) == (1, 2)
+    ps = c.post("/parameter-sets", json={"name": "soft", "values": {"controller.k_chi": [0.2, 0.2]}}, headers=h()).json()
+    ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
+    run = c.post(
+        "/runs",
+        json={"session_id": ses["id"], "scenario": SCENARIO, "parameter_set_id": ps["id"], "safety_limits_id": lim2["id"]},
+        headers=h(),
+    )
+    assert run.status_code == 201, run.text
+    rid = run.json()["id"]
+    assert c.get(f"/parameter-sets/{ps['id']}", headers=h()).json()["locked"] is True
+    ev = c.get(f"/runs/{rid}/events", headers=h()).json()
+    wait_for(lambda: any(e["kind"] == "parameters" for e in c.get(f"/runs/{rid}/events", headers=h()).json()))
+    ev = c.get(f"/runs/{rid}/events", headers=h()).json()
+    applied = next(e for e in ev if e["kind"] == "parameters")["values"]
+    assert applied["safety.torque_max_nm"] == "1.0" and applied["controller.k_chi"] in ("[0.2, 0.2]", "(0.2, 0.2)")
+    c.post(f"/runs/{rid}/stop", headers=h())
+
+
+def test_one_active_run_and_a_crashed_worker_fails_the_run(client: TestClient) -> None:
+    c = client
+    first = new_run(c)
+    r = c.post("/runs", json={"session_id": first["session_id"], "scenario": SCENARIO}, headers=h())
+    assert r.status_code == 409 and "still active" in r.json()["detail"]
+    rid = first["id"]
+    c.post(f"/runs/{rid}/arm", headers=h())
+    c.post(f"/runs/{rid}/start", headers=h())
+    wait_for(lambda: c.get(f"/runs/{rid}", headers=h()).json()["sample_count"] > 250)
+    sup = c.app.state.supervisor  # type: ignore[attr-defined]
+    os.kill(sup.active.worker.process.pid, signal.SIGKILL)
+    run = wait_for(lambda: (lambda r: r if r["state"] == "failed" else None)(c.get(f"/runs/{rid}", headers=h()).json()))
+    assert "worker died" in run["reason"] and run["sample_count"] >= 250  # samples up to the last flushed chunk kept
+    assert c.get(f"/runs/{rid}/export", headers=h()).text.count("\n") == 1 + run["sample_count"]
+    assert new_run(c)["state"] == "created"  # a fresh worker for the next run
+
+
+def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClient) -> None:
+    c = client
+    sc = dict(SCENARIO, run={"duration_s": 3.0, "seed": 2})
+    rid = new_run(c, sc)["id"]
+    with c.websocket_connect(f"/ws/runs/{rid}/telemetry?hz=20") as ws:
+        ws.send_json({"token": ADMIN})
+        f1 = ws.receive_json()["frame"]
+        f2 = ws.receive_json()["frame"]
+        assert f2["cycle"] > f1["cycle"] and set(f1) == {ch.name for ch in TELEMETRY.channels}
+    c.post(f"/runs/{rid}/arm", headers=h())
+    c.post(f"/runs/{rid}/start", headers=h())
+    final = ("stopped", "completed", "aborted", "failed")
+    run = wait_for(lambda: (lambda r: r if r["state"] in final else None)(c.get(f"/runs/{rid}", headers=h()).json()), 15)
+    assert run["state"] == "completed" and "duration" in run["reason"], (
+        run["reason"],
+        c.get(f"/runs/{rid}/events", headers=h()).json(),
+    )
+    with c.websocket_connect(f"/ws/runs/{rid}/telemetry") as ws:
+        ws.send_json({"token": "wrong"})
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+        assert closed.value.code == 4401
+    health = c.get("/health").json()
+    assert health["status"] == "ok" and health["active_run"] is None

@@ -12,7 +12,7 @@ from typing import Any
 
 from sqlalchemy import event
 from sqlalchemy.engine import Engine
-from sqlmodel import Session, SQLModel, create_engine
+from sqlmodel import Session, create_engine
 
 __all__ = ["init_db", "make_engine", "session_scope"]
 
@@ -36,10 +36,10 @@ def make_engine(url: str) -> Engine:
 
 
 def init_db(engine: Engine) -> None:
-    """Create the tables (first start)."""
-    from db import models  # noqa: F401  (registers the tables)
+    """Bring the database to the current schema with the Alembic migrations (db/migrations)."""
+    from db.migrate import upgrade
 
-    SQLModel.metadata.create_all(engine)
+    upgrade(engine.url.render_as_string(hide_password=False))
 
 
 def session_scope(engine: Engine) -> Iterator[Session]:

@@ -28,7 +28,8 @@ import numpy as np
 from sqlalchemy.engine import Engine
 from sqlmodel import Session
 
-from db.models import Event, Run, SampleChunk, utcnow
+from db.models import Event, Run, utcnow
+from db.samples import CHUNK_ROWS, ChunkWriter
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
 from tawe_engine.states import EngineState, StateMachine
 from tawe_engine.telemetry import TELEMETRY
@@ -59,7 +60,6 @@ RUN_TRANSITIONS: dict[str, dict[RunState, RunState]] = {
     "abort": {s: RunState.ABORTED for s in _LIVE},
     "fail": {s: RunState.FAILED for s in _LIVE},
 }
-CHUNK_ROWS = 250
 
 
 class SupervisorError(RuntimeError):
@@ -83,9 +83,7 @@ class _Active:
         self.stop_flag = threading.Event()
         self.thread: threading.Thread | None = None
         self.lock = threading.Lock()
-        self.seq = 0
-        self.buffer: list[np.ndarray] = []
-        self.buffered = 0
+        self.writer: ChunkWriter | None = None
         self.last_flush = time.monotonic()
 
 
@@ -255,6 +253,8 @@ class RunSupervisor:
             return list(s.exec(select(Event).where(Event.run_id == act.run_id)).all())
 
     def _drain(self, act: _Active, *, final: bool) -> None:
+        if act.writer is None:
+            act.writer = ChunkWriter(self.db, act.run_id, cycle_col=TELEMETRY.slices["cycle"].start)
         ring = act.worker.ring
         if ring is not None:
             if not hasattr(act, "reader"):
@@ -262,43 +262,24 @@ class RunSupervisor:
             rows, _ = act.reader.read()  # type: ignore[attr-defined]
             if rows.shape[0]:
                 act.latest = rows[-1].copy()
-                act.buffer.append(rows)
-                act.buffered += rows.shape[0]
+                act.writer.add(rows)
         events = act.worker.events(clear=True)
         now = time.monotonic()
-        if act.buffered >= CHUNK_ROWS or events or (final and act.buffered) or (act.buffered and now - act.last_flush >= 1.0):
-            with Session(self.db) as s:
-                if act.buffered:
-                    data = np.vstack(act.buffer)
-                    for k in range(0, data.shape[0], CHUNK_ROWS):
-                        part = np.ascontiguousarray(data[k : k + CHUNK_ROWS])
-                        s.add(
-                            SampleChunk(
-                                run_id=act.run_id,
-                                seq=act.seq,
-                                first_cycle=int(part[0, TELEMETRY.slices["cycle"]][0]),
-                                n_rows=part.shape[0],
-                                width=part.shape[1],
-                                data=part.tobytes(),
-                            )
-                        )
-                        act.seq += 1
-                    run = s.get(Run, act.run_id)
-                    if run is not None:
-                        run.sample_count += data.shape[0]
-                        s.add(run)
-                for e in events:
-                    s.add(
-                        Event(
-                            run_id=act.run_id,
-                            t_s=float(e["t_s"]),
-                            kind=str(e["kind"]),
-                            cause=str(e["cause"]),
-                            values=_jsonable(e["values"]),
-                        )
+        w = act.writer
+        if w.buffered >= CHUNK_ROWS or events or (final and w.buffered) or (w.buffered and now - act.last_flush >= 1.0):
+            w.flush(
+                [
+                    Event(
+                        run_id=act.run_id,
+                        t_s=float(e["t_s"]),
+                        kind=str(e["kind"]),
+                        cause=str(e["cause"]),
+                        values=_jsonable(e["values"]),
                     )
-                s.commit()
-            act.buffer, act.buffered, act.last_flush = [], 0, now
+                    for e in events
+                ]
+            )
+            act.last_flush = now
 
     def _update_run(self, run_id: int, **fields: Any) -> None:
         with Session(self.db) as s:

@@ -372,10 +372,11 @@ BENCHES["control"] = bench_control
 
 
 def _register_runtime_benches() -> None:
-    from tawe_lab.bench_runtime import bench_loop, bench_rt
+    from tawe_lab.bench_runtime import bench_loop, bench_persist, bench_rt
 
     BENCHES["loop"] = bench_loop
     BENCHES["rt"] = bench_rt
+    BENCHES["persist"] = bench_persist
 
 
 _register_runtime_benches()

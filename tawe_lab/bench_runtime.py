@@ -15,7 +15,7 @@ import numpy as np
 
 from tawe_lab.machine import machine_info, pin_one_core
 
-__all__ = ["bench_loop", "bench_rt"]
+__all__ = ["bench_loop", "bench_persist", "bench_rt"]
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "examples" / "active_fixed.toml"
@@ -275,5 +275,96 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
         "machine_noise": noise,
         "goal_deadline_miss_fraction": 0.001,
         "goal_start_jitter_us_p99": 500.0,
+        "machine": machine_info(),
+    }
+
+
+def bench_persist(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """The run writer (db.samples.ChunkWriter, as the service's supervisor uses it) on a
+    simulated clock: one hour at 250 Hz (10 min with ``quick``) of full telemetry rows
+    (tawe_engine.telemetry, 71 channels) into a fresh SQLite file, fed in 50-row batches as the
+    supervisor drains the ring, then read back and checked row by row."""
+    import tempfile
+
+    from sqlmodel import Session
+
+    from db.engine import init_db, make_engine
+    from db.models import Run, Subject
+    from db.models import Session as LabSession
+    from db.samples import ChunkWriter, iter_chunks
+    from tawe_engine.telemetry import TELEMETRY
+
+    prog = progress or (lambda d, t: None)
+    seconds = 600.0 if quick else 3600.0
+    n = int(seconds * 250)
+    width = TELEMETRY.width
+    cyc = TELEMETRY.slices["cycle"].start
+    rng = np.random.default_rng(0)
+    template = rng.normal(size=(250, width))
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{tmp}/persist.db"
+        db = make_engine(url)
+        init_db(db)
+        with Session(db) as s:
+            subj = Subject(code="bench")
+            s.add(subj)
+            s.commit()
+            s.refresh(subj)
+            ses = LabSession(subject_id=subj.id or 0)
+            s.add(ses)
+            s.commit()
+            s.refresh(ses)
+            run = Run(session_id=ses.id or 0, scenario={})
+            s.add(run)
+            s.commit()
+            s.refresh(run)
+            run_id = run.id or 0
+        w = ChunkWriter(db, run_id, cycle_col=cyc)
+        t_write = 0.0
+        checksum = 0.0
+        for k in range(0, n, 50):
+            rows = template[(k % 250) : (k % 250) + 50].copy()
+            rows[:, cyc] = np.arange(k, k + 50)
+            checksum += float(rows.sum())
+            t0 = time.perf_counter()
+            w.add(rows)
+            if w.buffered >= 250:
+                w.flush()
+            t_write += time.perf_counter() - t0
+            if k % 25000 == 0:
+                prog(k / n * 0.8, 1.0)
+        t0 = time.perf_counter()
+        w.flush()
+        t_write += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        stored, expected_next, gaps, back = 0, 0, 0, 0.0
+        with Session(db) as s:
+            for rows in iter_chunks(s, run_id):
+                c = rows[:, cyc].astype(np.int64)
+                gaps += int(c[0] != expected_next) + int(np.any(np.diff(c) != 1))
+                expected_next = int(c[-1]) + 1
+                stored += rows.shape[0]
+                back += float(rows.sum())
+            count = s.get(Run, run_id).sample_count  # type: ignore[union-attr]
+        t_read = time.perf_counter() - t0
+        prog(1.0, 1.0)
+        size = Path(f"{tmp}/persist.db").stat().st_size
+        db.dispose()
+    return {
+        "bench": "persist",
+        "what": "ChunkWriter: simulated-clock run at 250 Hz into SQLite (WAL), 250-row chunks, then read back",
+        "simulated_seconds": seconds,
+        "channels": width,
+        "samples_written": n,
+        "samples_stored": stored,
+        "run_sample_count": count,
+        "samples_lost": n - stored,
+        "gaps_or_duplicates": gaps,
+        "content_equal": bool(abs(back - checksum) <= 1e-6 * max(1.0, abs(checksum))),
+        "samples_per_s": n / t_write,
+        "ratio_to_250_hz": n / t_write / 250.0,
+        "read_samples_per_s": stored / t_read,
+        "db_bytes_per_sample": size / max(1, stored),
+        "goal_ratio_to_250_hz": 20.0,
         "machine": machine_info(),
     }

@@ -13,8 +13,9 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, Field
 from sqlmodel import col, select
 
-from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimitsSet, SampleChunk
+from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimitsSet
 from db.models import Session as LabSession
+from db.samples import iter_chunks
 from server.auth import Principal
 from server.deps import DbSession, get_supervisor, require
 from server.routers.sets import plain_json, safety_limits_from
@@ -116,8 +117,13 @@ def get_run(run_id: int, db: DbSession, _: Viewer) -> Run:
     return run
 
 
+FINAL = ("stopped", "completed", "aborted", "failed")
+
+
 def _command(run_id: int, name: str, db: DbSession, sup: RunSupervisor, who: Principal, reason: str = "") -> Run:
-    get_run(run_id, db, who)
+    run = get_run(run_id, db, who)
+    if name in ("stop", "estop") and run.state in FINAL:
+        return run  # idempotent: the run has already ended; nothing moves, nothing changes
     try:
         sup.command(run_id, name, by=who.name, reason=reason)
     except SupervisorError as err:
@@ -165,8 +171,7 @@ def list_events(run_id: int, db: DbSession, _: Viewer) -> list[dict[str, Any]]:
 
 
 def _chunks(db: DbSession, run_id: int) -> Iterator[np.ndarray]:
-    for ch in db.exec(select(SampleChunk).where(SampleChunk.run_id == run_id).order_by(col(SampleChunk.seq))):
-        yield np.frombuffer(ch.data, dtype=np.float64).reshape(ch.n_rows, ch.width)
+    return iter_chunks(db, run_id)
 
 
 @router.get("/{run_id}/samples")

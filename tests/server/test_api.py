@@ -74,6 +74,7 @@ def test_minimal_contract_and_every_sample_exported(client: TestClient) -> None:
     wait_for(lambda: c.get(f"/runs/{rid}", headers=h()).json()["sample_count"] > 250)
     stopped = c.post(f"/runs/{rid}/stop", headers=h()).json()
     assert stopped["state"] == "stopped" and stopped["ended_at"] is not None
+    assert c.post(f"/runs/{rid}/stop", headers=h()).json() == stopped  # idempotent
     n = stopped["sample_count"]
     assert n > 250
     csv = c.get(f"/runs/{rid}/export?format=csv", headers=h())
@@ -108,6 +109,9 @@ def test_estop_aborts_with_the_reason(client: TestClient) -> None:
     i_torque = TELEMETRY.column_names().index("torque_enabled")
     assert rows[-1][i_state] == 3.0 and rows[-1][i_torque] == 0.0  # the last recorded cycle is safe
     assert c.post(f"/runs/{rid}/start", headers=h()).status_code == 409
+    again = c.post(f"/runs/{rid}/estop", headers=h())  # idempotent
+    assert again.status_code == 200 and again.json()["state"] == "aborted" and again.json()["reason"] == r["reason"]
+    assert c.post(f"/runs/{rid}/stop", headers=h()).json()["state"] == "aborted"
 
 
 def test_roles_and_audit(client: TestClient) -> None:

@@ -30,7 +30,7 @@ PLANNED = {
 
 
 def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
-    from experiments import arm4d, crosscheck, plant_checks, vme_studies, wki_studies, workspace
+    from experiments import arm4d, crosscheck, plant_checks, protocol_blocks, vme_studies, wki_studies, workspace
 
     return {
         "workspace": workspace.run,
@@ -47,6 +47,7 @@ def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
         "vme-offband": vme_studies.run_offband,
         "vme-tune": vme_studies.run_tune,
         "arm4d": arm4d.run,
+        "protocol-blocks": protocol_blocks.run,
     }
 
 

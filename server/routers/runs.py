@@ -4,6 +4,7 @@ events and samples back, export."""
 from __future__ import annotations
 
 import io
+import json
 from collections.abc import Iterator
 from typing import Annotated, Any
 
@@ -182,25 +183,34 @@ def samples(
     start: Annotated[int, Query(ge=0, description="first sample index")] = 0,
     stop: Annotated[int | None, Query(ge=0, description="one past the last sample index")] = None,
     every: Annotated[int, Query(ge=1, le=10000, description="keep every n-th sample")] = 1,
-) -> dict[str, Any]:
+) -> StreamingResponse:
+    """``{"run_id", "start", "stop", "every", "columns": [...], "rows": [[...], ...]}`` (NaN as
+    null), streamed chunk by chunk so a large download never holds the interpreter for long (the
+    engine's heartbeat thread lives in this process)."""
     run = get_run(run_id, db, _)
     end = run.sample_count if stop is None else min(stop, run.sample_count)
-    parts, k = [], 0
-    for rows in _chunks(db, run_id):
-        lo, hi = k, k + rows.shape[0]
-        k = hi
-        if hi <= start or lo >= end:
-            continue
-        parts.append(rows[max(start, lo) - lo : min(end, hi) - lo])
-    data = np.vstack(parts)[::every] if parts else np.empty((0, TELEMETRY.width))
-    return {
-        "run_id": run_id,
-        "start": start,
-        "stop": end,
-        "every": every,
-        "columns": TELEMETRY.column_names(),
-        "rows": [[None if not np.isfinite(v) else float(v) for v in r] for r in data],
-    }
+    head = json.dumps({"run_id": run_id, "start": start, "stop": end, "every": every, "columns": TELEMETRY.column_names()})
+    chunks = list(_chunks(db, run_id))
+
+    def body() -> Iterator[str]:
+        yield head[:-1] + ', "rows": ['
+        k, first, offset = 0, True, start  # offset: the next sample index to keep
+        for rows in chunks:
+            lo, hi = k, k + rows.shape[0]
+            k = hi
+            if hi <= max(start, offset) or lo >= end:
+                continue
+            a = max(offset, lo)
+            sel = rows[a - lo : min(end, hi) - lo : every]
+            if sel.shape[0] == 0:
+                continue
+            offset = a + sel.shape[0] * every
+            txt = json.dumps(np.where(np.isfinite(sel), sel, np.nan).tolist()).replace("NaN", "null")
+            yield ("" if first else ",") + txt[1:-1]
+            first = False
+        yield "]}"
+
+    return StreamingResponse(body(), media_type="application/json")
 
 
 @router.get("/{run_id}/export")

@@ -27,7 +27,8 @@ deadlines it overran are skipped (counted), never run late in a burst. ``mode="h
 lock-step without sleeping (the period passed in is the nominal one).
 
 Failing safe: the engine's supervisor trips on heartbeat loss (no message from the parent for
-SafetyLimits.heartbeat_timeout_s) and on repeated misses; the worker also checks that its
+SafetyLimits.heartbeat_timeout_s, counted in executed cycles so that a stall of the whole machine,
+which stops this loop as well, does not count as a silent parent) and on repeated misses; the worker also checks that its
 parent still exists (a SIGKILLed parent is noticed within one cycle through ``os.getppid``),
 then trips, writes a last frame with torque off, shuts the devices down and exits. BLAS/OpenMP
 threads are limited to one in the worker (set in its environment before numpy loads).
@@ -75,7 +76,8 @@ class WorkerConfig:
     heartbeat_interval_s: float = 0.02
     check_heartbeat: bool = True
     stats_interval_s: float = 0.5
-    cpu: int | None = None  # pin the worker to this core
+    cpu: int | None = -1  # pin the worker to this core (-1: the last allowed core; None: no pinning)
+    nice: int = -10  # raise the worker's priority when permitted (best effort, ignored otherwise)
     max_cycles: int | None = None  # stop by itself after this many cycles (benchmarks, tests)
     exit_grace_s: float = 1.0  # after the parent died: keep the ring mapped this long, then exit
     gc_slack_s: float = 0.002  # collect garbage (generation 0) only with this much time to the next deadline
@@ -141,12 +143,14 @@ class _Worker:
         self.ppid = os.getppid()
         self.parent_gone = False
         self.miss_streak = 0
+        self.cycles_since_hb = 0
 
     def _on_readable(self) -> None:
         try:
             while self.conn.poll():
                 msg = self.conn.recv()
                 self.last_hb = time.perf_counter()  # any message proves the parent is alive
+                self.cycles_since_hb = 0
                 if msg[0] != "heartbeat":
                     self.inbox.append(msg)
         except (EOFError, OSError):
@@ -236,7 +240,10 @@ class _Worker:
             self._on_readable()  # also when overruns left no time to sleep (heartbeats, commands)
             self._check_parent()
             self._apply()
-            hb_age = (start - self.last_hb) if (cfg.check_heartbeat and realtime) else 0.0
+            # heartbeat age in executed cycles: a stall of the whole machine stops this loop too
+            # and is not a lost heartbeat; a silent parent while the engine runs is
+            hb_age = self.cycles_since_hb * T if (cfg.check_heartbeat and realtime) else 0.0
+            self.cycles_since_hb += 1
             row = self.engine.step(period if realtime else T, hb_age, self.miss_streak, jitter)
             self.ring.push(row)
             end = pc()
@@ -269,8 +276,14 @@ class _Worker:
 def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfig) -> None:
     if cfg.cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
-            os.sched_setaffinity(0, {cfg.cpu})
-        except OSError:
+            allowed = sorted(os.sched_getaffinity(0))
+            os.sched_setaffinity(0, {allowed[-1] if cfg.cpu < 0 else cfg.cpu})
+        except (OSError, IndexError):
+            pass
+    if cfg.nice:
+        try:
+            os.nice(cfg.nice)
+        except OSError:  # not permitted for this user: run at normal priority
             pass
     ring: TelemetryRing | None = None
     engine: Engine | None = None

@@ -202,3 +202,18 @@ def test_bench_loop_quick_keys(tmp_path: Path) -> None:
     for c in doc["configs"].values():
         assert c["trips"] == 0 and c["realtime_factor"] > 0 and max(c["wki_rho_error_rms_rad"]) < 0.01
         assert c["cycle_us_p50"] <= c["cycle_us_p99"] <= c["cycle_us_max"]
+
+
+def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> None:
+    """The example protocol: `tawe serve` in its own process, five runs over REST."""
+    r = tawe("experiment", "protocol-blocks", "--quick", "--out-dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    kinds = [b["kind"] for b in doc["blocks"]]
+    assert kinds == ["off", "passive", "active", "passive", "active"]
+    assert doc["blocks"][0]["state"] == "stopped" and doc["blocks"][0]["max_abs_u_exo_nm"] == 0.0
+    for b in doc["blocks"]:
+        assert b["state"] in ("stopped", "completed", "aborted") and b["samples"] > 0
+        if b["kind"] == "passive" and b["state"] == "completed":
+            assert min(b["reduction_vs_off"]) > 0.8
+    assert (tmp_path / "summary.md").read_text().startswith("| block | kind |")

@@ -1,0 +1,199 @@
+"""An example scripted protocol over the REST API: a block design on one simulated subject —
+exoskeleton off, then passive and active suppression alternating — with a summary table.
+
+Against a running service::
+
+    python -m experiments.protocol_blocks --url http://127.0.0.1:8000 --token $TOKEN
+
+or self-contained (an in-process service on a free port with a temporary database)::
+
+    tawe experiment protocol-blocks [--quick]
+
+Each block is one run of the same scenario (examples/active_fixed.toml) with the controller of
+that block; the first 2 s after start (the ramp-in and transients) are left out of the metrics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.client import LabClient
+from tawe_engine.signals import band_power
+
+__all__ = ["BLOCKS", "run", "run_protocol"]
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCKS = ("off", "passive", "active", "passive", "active")
+SETTLE_S = 2.0
+
+
+def _scenario(kind: str, seconds: float, safety: dict[str, Any] | None) -> dict[str, Any]:
+    sc = tomllib.loads((ROOT / "examples" / "active_fixed.toml").read_text(encoding="utf-8"))
+    sc["run"]["duration_s"] = max(seconds, sc["controller"]["exo_on_s"] + 2.5)
+    ctl = sc["controller"]
+    ctl["kind"] = "off" if kind == "off" else "iorac"
+    ctl["active"] = kind == "active"
+    if kind != "active":
+        for k in ("bmflc_band_hz", "bmflc_step_hz", "gamma_inv_bmflc"):
+            ctl.pop(k, None)
+    sc.setdefault("safety", {}).update(safety or {})
+    return sc
+
+
+def run_protocol(
+    lab: LabClient,
+    *,
+    block_s: float = 20.0,
+    subject_code: str | None = None,
+    safety: dict[str, Any] | None = None,
+    progress: Any = None,
+) -> dict[str, Any]:
+    prog = progress or (lambda d, t: None)
+    subj = lab.create_subject(subject_code or f"SIM-{int(time.time())}", notes="simulated subject, block design")
+    ses = lab.create_session(subj["id"], notes="passive/active block design")
+    rows_out: list[dict[str, Any]] = []
+    for i, kind in enumerate(BLOCKS):
+        run = lab.create_run(ses["id"], _scenario(kind, block_s, safety))
+        rid = run["id"]
+        lab.marker(rid, f"block {i + 1}: {kind}")
+        if kind == "off":
+            time.sleep(block_s)
+            final = lab.stop(rid)
+        else:
+            lab.arm(rid)
+            lab.start(rid)
+            final = lab.wait_for_state(rid, {"completed", "aborted", "failed", "stopped"}, timeout_s=block_s + 60)
+        data = lab.samples(rid)
+        cols = data["columns"]
+        a = np.array([[np.nan if v is None else v for v in r] for r in data["rows"]], dtype=float)
+        ci = {c: k for k, c in enumerate(cols)}
+        t = a[:, ci["t_s"]]
+        started = a[:, ci["engine_state"]] == 2.0
+        t0 = (t[started][0] if started.any() else t[0]) + SETTLE_S
+        seg = t >= t0
+        rho = a[seg][:, [ci["sim_rho_true_rad[0]"], ci["sim_rho_true_rad[1]"]]]
+        intended = a[seg][:, [ci["sim_rho_intended_rad[0]"], ci["sim_rho_intended_rad[1]"]]]
+        u = a[:, [ci["u_out_nm[0]"], ci["u_out_nm[1]"]]]
+        rows_out.append(
+            {
+                "block": i + 1,
+                "kind": kind,
+                "run_id": rid,
+                "state": final["state"],
+                "reason": final.get("reason", ""),
+                "samples": int(final["sample_count"]),
+                "analysed_s": float(seg.sum() / 250.0),
+                "tremor_band_power_rad2": [band_power(rho[:, j], 250.0) for j in range(2)] if seg.sum() > 64 else [None, None],
+                "voluntary_tracking_rms_deg": [
+                    float(np.degrees(np.sqrt(np.mean((rho[:, j] - intended[:, j]) ** 2)))) for j in range(2)
+                ],
+                "max_abs_u_exo_nm": float(np.nanmax(np.abs(u))) if u.size else 0.0,
+            }
+        )
+        prog(i + 1, len(BLOCKS))
+    off = rows_out[0]["tremor_band_power_rad2"]
+    for r in rows_out:
+        p = r["tremor_band_power_rad2"]
+        r["reduction_vs_off"] = [None if (p[j] is None or not off[j]) else 1.0 - p[j] / off[j] for j in range(2)]
+    return {"subject_id": subj["id"], "session_id": ses["id"], "block_s": block_s, "blocks": rows_out, "table": _table(rows_out)}
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    def pct(v: float | None) -> str:
+        return "—" if v is None else f"{100 * v:.1f} %"
+
+    lines = [
+        "| block | kind | state | reduction vs off (wfe / rud) | tracking RMS (wfe / rud) | max abs u_exo |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        red = r["reduction_vs_off"]
+        tr = r["voluntary_tracking_rms_deg"]
+        state = r["state"] if r["state"] in ("completed", "stopped") else f"{r['state']} ({r['reason']})"
+        lines.append(
+            f"| {r['block']} | {r['kind']} | {state} | {pct(red[0])} / {pct(red[1])} | {tr[0]:.2f}° / {tr[1]:.2f}° | {r['max_abs_u_exo_nm']:.2f} N·m |"
+        )
+    return "\n".join(lines)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """`tawe experiment protocol-blocks`: the protocol against a `tawe serve --sim` started for it
+    (its own process, a temporary database), as a lab script would talk to the service."""
+    import os
+    import subprocess
+
+    import httpx
+
+    token = "protocol-blocks-admin"
+    with tempfile.TemporaryDirectory() as tmp:
+        port = _free_port()
+        env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
+        cmd = [
+            sys.executable,
+            "-m",
+            "tawe_lab.cli",
+            "serve",
+            "--sim",
+            "--port",
+            str(port),
+            "--db",
+            f"sqlite:///{tmp}/protocol.db",
+        ]
+        proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            url = f"http://127.0.0.1:{port}"
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if httpx.get(f"{url}/health", timeout=1.0).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    err = proc.stderr.read().decode() if proc.stderr else ""
+                    raise RuntimeError(f"the service did not start: {err[-2000:]}")
+                time.sleep(0.2)
+            with LabClient(url, token) as lab:
+                doc = run_protocol(lab, block_s=6.0 if quick else 20.0, progress=progress)
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.md").write_text(doc["table"] + "\n", encoding="utf-8")
+    return {"experiment": "protocol-blocks", "quick": quick, **doc, "summary_file": str(out_dir / "summary.md")}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
+    ap.add_argument("--url", required=True)
+    ap.add_argument("--token", required=True)
+    ap.add_argument("--block-s", type=float, default=20.0)
+    args = ap.parse_args(argv)
+    with LabClient(args.url, args.token) as lab:
+        doc = run_protocol(lab, block_s=args.block_s)
+    sys.stderr.write(doc["table"] + "\n")
+    sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,123 @@
+"""A small Python client of the lab service for scripted protocols (REST, bearer token).
+
+    lab = LabClient("http://127.0.0.1:8000", token)
+    subj = lab.create_subject("P-007")
+    ses = lab.create_session(subj["id"])
+    run = lab.create_run(ses["id"], scenario)          # the scenario TOML as a dict
+    lab.arm(run["id"]); lab.start(run["id"])
+    lab.wait_for_state(run["id"], {"completed", "aborted", "failed"})
+    data = lab.samples(run["id"], every=1)             # {"columns": [...], "rows": [[...], ...]}
+
+Errors come back as :class:`LabError` with the HTTP status and the service's message.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import httpx
+
+__all__ = ["LabClient", "LabError"]
+
+
+class LabError(RuntimeError):
+    def __init__(self, status: int, message: str) -> None:
+        self.status = status
+        super().__init__(f"HTTP {status}: {message}")
+
+
+class LabClient:
+    def __init__(self, base_url: str, token: str, *, timeout_s: float = 30.0) -> None:
+        self._http = httpx.Client(base_url=base_url.rstrip("/"), headers={"Authorization": f"Bearer {token}"}, timeout=timeout_s)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> LabClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _call(self, method: str, path: str, **kw: Any) -> Any:
+        r = self._http.request(method, path, **kw)
+        if r.status_code >= 400:
+            try:
+                detail = r.json().get("detail", r.text)
+            except ValueError:
+                detail = r.text
+            raise LabError(r.status_code, str(detail))
+        return r.json() if r.headers.get("content-type", "").startswith("application/json") else r.text
+
+    # resources
+    def health(self) -> dict[str, Any]:
+        return dict(self._call("GET", "/health"))
+
+    def create_subject(self, code: str, notes: str = "") -> dict[str, Any]:
+        return dict(self._call("POST", "/subjects", json={"code": code, "notes": notes}))
+
+    def create_session(self, subject_id: int, notes: str = "") -> dict[str, Any]:
+        return dict(self._call("POST", "/sessions", json={"subject_id": subject_id, "notes": notes}))
+
+    def create_parameter_set(self, name: str, values: dict[str, Any]) -> dict[str, Any]:
+        return dict(self._call("POST", "/parameter-sets", json={"name": name, "values": values}))
+
+    def create_safety_limits(self, subject_id: int, limits: dict[str, Any]) -> dict[str, Any]:
+        return dict(self._call("POST", "/safety-limits", json={"subject_id": subject_id, "limits": limits}))
+
+    def create_run(
+        self,
+        session_id: int,
+        scenario: dict[str, Any],
+        *,
+        parameter_set_id: int | None = None,
+        safety_limits_id: int | None = None,
+    ) -> dict[str, Any]:
+        body = {
+            "session_id": session_id,
+            "scenario": scenario,
+            "parameter_set_id": parameter_set_id,
+            "safety_limits_id": safety_limits_id,
+        }
+        return dict(self._call("POST", "/runs", json=body))
+
+    def run(self, run_id: int) -> dict[str, Any]:
+        return dict(self._call("GET", f"/runs/{run_id}"))
+
+    def arm(self, run_id: int) -> dict[str, Any]:
+        return dict(self._call("POST", f"/runs/{run_id}/arm"))
+
+    def start(self, run_id: int) -> dict[str, Any]:
+        return dict(self._call("POST", f"/runs/{run_id}/start"))
+
+    def stop(self, run_id: int) -> dict[str, Any]:
+        return dict(self._call("POST", f"/runs/{run_id}/stop"))
+
+    def estop(self, run_id: int, reason: str = "") -> dict[str, Any]:
+        return dict(self._call("POST", f"/runs/{run_id}/estop", json={"reason": reason}))
+
+    def marker(self, run_id: int, label: str) -> None:
+        self._call("POST", f"/runs/{run_id}/markers", json={"label": label})
+
+    def events(self, run_id: int) -> list[dict[str, Any]]:
+        return list(self._call("GET", f"/runs/{run_id}/events"))
+
+    def samples(self, run_id: int, *, start: int = 0, stop: int | None = None, every: int = 1) -> dict[str, Any]:
+        params: dict[str, Any] = {"start": start, "every": every}
+        if stop is not None:
+            params["stop"] = stop
+        return dict(self._call("GET", f"/runs/{run_id}/samples", params=params))
+
+    def export_csv(self, run_id: int) -> str:
+        return str(self._call("GET", f"/runs/{run_id}/export", params={"format": "csv"}))
+
+    def wait_for_state(self, run_id: int, states: set[str], timeout_s: float = 600.0, poll_s: float = 0.2) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.run(run_id)
+            if r["state"] in states:
+                return r
+            if time.monotonic() > deadline:
+                raise LabError(408, f"run {run_id} still {r['state']} after {timeout_s} s")
+            time.sleep(poll_s)

@@ -106,6 +106,7 @@ class RunSupervisor:
                 worker.start()
                 if parameters:
                     worker.update_parameters(parameters)
+                worker.wait_until_healthy(30.0)  # "created" means running and ready to arm
             except WorkerError:
                 worker.kill()
                 raise

@@ -427,12 +427,21 @@ class EngineWorker:
     def wait_until_healthy(self, timeout_s: float = 5.0) -> None:
         """Wait until no safety check fails (arming is refused while one does)."""
         deadline = time.monotonic() + timeout_s
+        last: object = "no answer"
         while True:
-            st = self.stats()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise WorkerError(f"the engine stayed unhealthy for {timeout_s} s: {last}")
+            try:
+                st = self.stats(timeout_s=max(0.1, left))  # the first cycles may compile kernels
+            except WorkerError as err:
+                if not self.alive:
+                    raise
+                last = err
+                continue
             if st.get("fault") is None:
                 return
-            if time.monotonic() > deadline:
-                raise WorkerError(f"the engine stayed unhealthy for {timeout_s} s: {st.get('fault')}")
+            last = st.get("fault")
             time.sleep(0.02)
 
     def events(self, *, clear: bool = False) -> list[dict[str, Any]]:

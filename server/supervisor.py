@@ -82,7 +82,8 @@ class _Active:
         self.latest = np.full(TELEMETRY.width, np.nan)
         self.stop_flag = threading.Event()
         self.thread: threading.Thread | None = None
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()  # lifecycle changes
+        self.drain_lock = threading.Lock()  # one drain at a time (writer thread or the ending request)
         self.writer: ChunkWriter | None = None
         self.last_flush = time.monotonic()
 
@@ -218,7 +219,9 @@ class RunSupervisor:
         if act.sm.state.final:
             return
         if not w.alive:
-            with act.lock:
+            if not act.lock.acquire(timeout=0.05):  # a request is ending the run right now
+                return
+            try:
                 if not act.sm.state.final:
                     reason = "the engine worker died" + (f": {w.fatal.strip().splitlines()[-1]}" if w.fatal else "")
                     act.sm.fire("fail")
@@ -226,26 +229,34 @@ class RunSupervisor:
                     self._drain(act, final=True)
                     w.kill()
                     self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow())
+            finally:
+                act.lock.release()
             return
         if act.latest[TELEMETRY.slices["engine_state"]][0] == EngineState.ESTOP.value:
             trips = [e for e in self._stored_events(act) if e.kind == "trip"]
             deadline = time.monotonic() + 1.0
-            while not trips and time.monotonic() < deadline:  # the trip event may trail the row
+            while not trips and time.monotonic() < deadline and not act.stop_flag.is_set():  # the event may trail the row
                 time.sleep(0.05)
                 self._drain(act, final=False)
                 trips = [e for e in self._stored_events(act) if e.kind == "trip"]
             cause = trips[-1].cause if trips else "unknown"
-            with act.lock:
-                self._end(act, "abort", f"safety trip: {cause}")
+            if act.lock.acquire(timeout=0.05):
+                try:
+                    self._end(act, "abort", f"safety trip: {cause}")
+                finally:
+                    act.lock.release()
             return
         if act.sm.state is RunState.RUNNING and act.duration_s is not None and act.started_mono is not None:
-            if time.monotonic() - act.started_mono >= act.duration_s:
-                with act.lock:
-                    try:
-                        w.command("stop", by="duration reached")
-                    except WorkerError:
-                        pass
-                    self._end(act, "complete", f"duration {act.duration_s} s reached")
+            if time.monotonic() - act.started_mono >= act.duration_s and act.lock.acquire(timeout=0.05):
+                try:
+                    if act.sm.state is RunState.RUNNING:
+                        try:
+                            w.command("stop", by="duration reached")
+                        except WorkerError:
+                            pass
+                        self._end(act, "complete", f"duration {act.duration_s} s reached")
+                finally:
+                    act.lock.release()
 
     def _stored_events(self, act: _Active) -> list[Event]:
         from sqlmodel import select
@@ -254,6 +265,10 @@ class RunSupervisor:
             return list(s.exec(select(Event).where(Event.run_id == act.run_id)).all())
 
     def _drain(self, act: _Active, *, final: bool) -> None:
+        with act.drain_lock:
+            self._drain_locked(act, final=final)
+
+    def _drain_locked(self, act: _Active, *, final: bool) -> None:
         if act.writer is None:
             act.writer = ChunkWriter(self.db, act.run_id, cycle_col=TELEMETRY.slices["cycle"].start)
         ring = act.worker.ring

@@ -80,6 +80,7 @@ class WorkerConfig:
     nice: int = -10  # raise the worker's priority when permitted (best effort, ignored otherwise)
     max_cycles: int | None = None  # stop by itself after this many cycles (benchmarks, tests)
     exit_grace_s: float = 1.0  # after the parent died: keep the ring mapped this long, then exit
+    warm_up_cycles: int = 600  # run a throwaway engine this long first: every kernel compiled or loaded
     gc_slack_s: float = 0.002  # collect garbage (generation 0) only with this much time to the next deadline
 
 
@@ -288,6 +289,8 @@ def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfi
     ring: TelemetryRing | None = None
     engine: Engine | None = None
     try:
+        if cfg.warm_up_cycles:
+            _warm_up(setup, cfg)
         engine = setup()
         engine.start()
         ring = TelemetryRing(TELEMETRY.width, cfg.ring_capacity, tag=int(TELEMETRY.signature[:8], 16))
@@ -307,6 +310,24 @@ def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfi
         if ring is not None:
             ring.close()  # the worker owns and unlinks the segment
         conn.close()
+
+
+def _warm_up(setup: Callable[[], Engine], cfg: WorkerConfig) -> None:
+    """Run a throwaway engine (its own devices, armed and running) lock-step so that every numba
+    kernel is compiled or loaded from the cache before the first deadline: a first call in the
+    loop would otherwise stall it for seconds (and leave commands, even an e-stop, unanswered)."""
+    warm = setup()
+    warm.start()
+    try:
+        for k in range(cfg.warm_up_cycles):
+            if k in (2, 3):
+                try:
+                    warm.pipeline.command("arm" if k == 2 else "start", cause="warm-up")
+                except TaweError:
+                    pass  # controller "off": estimation only
+            warm.step(1.0 / cfg.rate_hz)
+    finally:
+        warm.shutdown()
 
 
 # --------------------------------------------------------------------------- parent handle

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
-from fastapi.responses import StreamingResponse
+from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, Field
 from sqlmodel import col, select
 
@@ -213,10 +213,27 @@ def samples(
     return StreamingResponse(body(), media_type="application/json")
 
 
-@router.get("/{run_id}/export")
-def export(run_id: int, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv)$")] = "csv") -> StreamingResponse:
-    """Every sample of the run: one header line, one line per sample (CSV)."""
+@router.get("/{run_id}/export", response_model=None)
+def export(
+    run_id: int, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv|parquet)$")] = "csv"
+) -> StreamingResponse | Response:
+    """Every sample of the run: CSV (one header line, one line per sample) or Parquet (one
+    float64 column per channel element, the same names)."""
     get_run(run_id, db, _)
+    if format == "parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        parts = list(_chunks(db, run_id))
+        data = np.vstack(parts) if parts else np.empty((0, TELEMETRY.width))
+        table = pa.table({name: data[:, k] for k, name in enumerate(TELEMETRY.column_names())})
+        buf = io.BytesIO()
+        pq.write_table(table, buf, compression="zstd")
+        return Response(
+            buf.getvalue(),
+            media_type="application/vnd.apache.parquet",
+            headers={"Content-Disposition": f'attachment; filename="run-{run_id}.parquet"'},
+        )
 
     def lines() -> Iterator[str]:
         yield ",".join(TELEMETRY.column_names()) + "\n"

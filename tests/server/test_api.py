@@ -84,6 +84,15 @@ def test_minimal_contract_and_every_sample_exported(client: TestClient) -> None:
     assert len(lines) == 1 + n  # one header line, one line per sample
     cycles = [float(x.split(",")[1]) for x in lines[1:]]
     assert cycles == sorted(cycles) and cycles[-1] - cycles[0] == n - 1  # none lost, none twice
+    pq_resp = c.get(f"/runs/{rid}/export?format=parquet", headers=h())
+    assert pq_resp.status_code == 200
+    import io
+
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(io.BytesIO(pq_resp.content))
+    assert table.num_rows == n and table.column_names == TELEMETRY.column_names()
+    assert table.column("cycle").to_pylist() == cycles
     ev = c.get(f"/runs/{rid}/events", headers=h()).json()
     kinds = [(e["kind"], e["cause"]) for e in ev]
     assert ("command", "arm") in kinds and ("command", "start") in kinds and ("marker", "block 1") in kinds

@@ -7,7 +7,7 @@ the database writer); every write request is recorded in the audit log. OpenAPI 
 from __future__ import annotations
 
 import asyncio
-import math
+import json
 import os
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
@@ -123,16 +123,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return
         try:
             while True:
-                if sup.telemetry_reader(run_id) is None:  # the run ended
+                if not sup.is_live(run_id):  # the run ended
                     await ws.send_json({"run_id": run_id, "active": False})
                     await ws.close()
                     return
                 rows, _ = reader.read()
                 if rows.shape[0]:  # the newest frame only: a slow client skips frames
-                    row = rows[-1]
-                    await ws.send_json(
-                        {"run_id": run_id, "active": True, "frame": {n: _clean(row[TELEMETRY.slices[n]]) for n in names}}
-                    )
+                    await ws.send_text(_frame_json(run_id, rows[-1], names))
                 await asyncio.sleep(period)
         except WebSocketDisconnect:
             return
@@ -140,9 +137,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def _clean(v: Any) -> Any:
-    vals = [None if not math.isfinite(float(x)) else float(x) for x in v]
-    return vals[0] if len(vals) == 1 else vals
+def _frame_json(run_id: int, row: Any, names: list[str]) -> str:
+    """One telemetry frame as JSON, {channel: value or list}, NaN as null — built with one
+    json.dumps of plain lists (cheap: the service process also carries the engine's heartbeat)."""
+    vals = row.tolist()
+    frame = {}
+    for n in names:
+        sl = TELEMETRY.slices[n]
+        v = vals[sl.start : sl.stop]
+        frame[n] = v[0] if len(v) == 1 else v
+    return json.dumps({"run_id": run_id, "active": True, "frame": frame}, allow_nan=True).replace("NaN", "null")
 
 
 def _store(db: Any, entry: AuditLog) -> None:

@@ -156,6 +156,10 @@ class RunSupervisor:
         except WorkerError as err:
             raise SupervisorError(str(err)) from None
 
+    def is_live(self, run_id: int) -> bool:
+        act = self.active
+        return act is not None and act.run_id == run_id and not act.sm.state.final
+
     def telemetry_reader(self, run_id: int) -> Any:
         """A new reader on the active run's telemetry ring (None when the run is not live)."""
         act = self.active

@@ -242,7 +242,9 @@ class Pipeline:
             if sec == "controller":
                 if armed and not set(kv) <= _LIVE_CONTROLLER:
                     bad = sorted(set(kv) - _LIVE_CONTROLLER)
-                    raise ConfigError(f"cannot change {', '.join(bad)} while torque is enabled (disarm first)", field=key)
+                    raise ConfigError(
+                        f"cannot change {', '.join(bad)} while torque is enabled (disarm first)", field=f"controller.{bad[0]}"
+                    )
                 if "kind" in kv:
                     new_cfg = replace(new_cfg, controller=kv.pop("kind"))
                 new_cfg = replace(new_cfg, control=_replace_checked(new_cfg.control, kv, "controller"))

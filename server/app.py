@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import sys
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -49,6 +50,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # the engine's heartbeat thread lives in this process: hand the interpreter lock over
+        # every 1 ms (default 5 ms) so that busy request threads cannot hold it off for long
+        sys.setswitchinterval(0.001)
         db = make_engine(settings.db_url)
         init_db(db)
         tok = bootstrap_admin(db, settings.admin_token)

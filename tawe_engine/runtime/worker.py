@@ -14,8 +14,10 @@ Parent side, :class:`EngineWorker`::
 Messages on one duplex pipe, tuples ``(kind, id, payload)``: parent → worker ``command``,
 ``parameters``, ``marker``, ``heartbeat``, ``stats``, ``shutdown``; worker → parent ``ready``,
 ``reply`` (id, ok, state or error text), ``events``, ``stats``, ``heartbeat``, ``fatal``. The parent's
-handle sends a heartbeat every ``heartbeat_interval_s`` from a background thread and receives on
-another, so a busy caller never starves the watchdog. Telemetry never goes through the pipe:
+handle receives on a background thread and, from another, pings a heartbeat *relay* process and
+heartbeats the worker every ``heartbeat_interval_s``; the relay (:func:`_heartbeat_relay`, its own
+process, so the service's interpreter lock cannot delay it) heartbeats the worker while the
+parent exists and has pinged it within ``hang_timeout_s``. Telemetry never goes through the pipe:
 one fixed-layout row per cycle into the shared-memory ring (:mod:`tawe_engine.runtime.ring`).
 
 Worker loop, per cycle k with deadline t_k = t_0 + k·T (absolute, so errors do not accumulate):
@@ -74,6 +76,7 @@ class WorkerConfig:
     spin_s: float = 0.003  # busy-wait this long before each deadline (asyncio sleeps the rest; docs/engine.md)
     ring_capacity: int = 250 * 60  # one minute of rows
     heartbeat_interval_s: float = 0.02
+    hang_timeout_s: float = 1.0  # the relay stops the heartbeat when the parent has not pinged it this long
     check_heartbeat: bool = True
     stats_interval_s: float = 0.5
     cpu: int | None = -1  # pin the worker to this core (-1: the last allowed core; None: no pinning)
@@ -132,9 +135,12 @@ def timing_summary(rows: NDArray[np.float64]) -> dict[str, float]:
 
 
 class _Worker:
-    def __init__(self, engine: Engine, conn: Connection, ring: TelemetryRing, cfg: WorkerConfig) -> None:
+    def __init__(
+        self, engine: Engine, conn: Connection, ring: TelemetryRing, cfg: WorkerConfig, hb_conn: Connection | None = None
+    ) -> None:
         self.engine = engine
         self.conn = conn
+        self.hb_conn = hb_conn
         self.ring = ring
         self.cfg = cfg
         self.inbox: deque[tuple[str, int, Any]] = deque()
@@ -156,6 +162,14 @@ class _Worker:
                     self.inbox.append(msg)
         except (EOFError, OSError):
             self.parent_gone = True
+        if self.hb_conn is not None:
+            try:
+                while self.hb_conn.poll():
+                    self.hb_conn.recv()
+                    self.last_hb = time.perf_counter()
+                    self.cycles_since_hb = 0
+            except (EOFError, OSError):
+                self.hb_conn = None  # the relay is gone: from now on only the parent's own messages count
 
     def _send(self, *msg: Any) -> None:
         if self.parent_gone:
@@ -274,7 +288,7 @@ class _Worker:
         gc.enable()
 
 
-def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfig) -> None:
+def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfig, hb_conn: Connection | None = None) -> None:
     if cfg.cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             allowed = sorted(os.sched_getaffinity(0))
@@ -294,7 +308,7 @@ def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfi
         engine = setup()
         engine.start()
         ring = TelemetryRing(TELEMETRY.width, cfg.ring_capacity, tag=int(TELEMETRY.signature[:8], 16))
-        w = _Worker(engine, conn, ring, cfg)
+        w = _Worker(engine, conn, ring, cfg, hb_conn)
         asyncio.run(w.run())
         w._send("stats", 0, w.stats.summary())
         w._flush_events()
@@ -310,6 +324,35 @@ def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfi
         if ring is not None:
             ring.close()  # the worker owns and unlinks the segment
         conn.close()
+
+
+def _heartbeat_relay(to_worker: Connection, pings: Connection, parent_pid: int, interval_s: float, hang_timeout_s: float) -> None:
+    """A tiny process that sends the worker a heartbeat every ``interval_s`` while its parent
+    (the service) exists and has pinged it within ``hang_timeout_s``. It does not share the
+    service's interpreter lock, so a busy service does not look dead; a dead service (checked
+    with ``os.getppid`` every interval) or one hung for ``hang_timeout_s`` stops the heartbeat,
+    and the worker goes safe 100 ms later. A "silence" message stops it at once (fault injection)."""
+    try:
+        os.nice(-10)
+    except OSError:
+        pass
+    last_ping = time.monotonic()
+    silent = False
+    while os.getppid() == parent_pid:
+        try:
+            while pings.poll():
+                msg = pings.recv()
+                last_ping = time.monotonic()
+                if msg == "silence":
+                    silent = True
+        except (EOFError, OSError):
+            return  # the service closed its end
+        if not silent and time.monotonic() - last_ping <= hang_timeout_s:
+            try:
+                to_worker.send(("heartbeat", 0, None))
+            except (BrokenPipeError, OSError):
+                return  # the worker is gone
+        time.sleep(interval_s)
 
 
 def _warm_up(setup: Callable[[], Engine], cfg: WorkerConfig) -> None:
@@ -354,19 +397,31 @@ class EngineWorker:
         self._threads: list[threading.Thread] = []
         self._closing = False
         self.last_worker_message = 0.0
+        self.relay: mp.process.BaseProcess | None = None
+        self._ping: Connection | None = None
 
     # lifecycle
     def start(self, timeout_s: float = 120.0) -> None:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe(duplex=True)
+        hb_recv, hb_send = ctx.Pipe(duplex=False)  # relay -> worker
+        ping_recv, ping_send = ctx.Pipe(duplex=False)  # this process -> relay
         saved = {k: os.environ.get(k) for k in THREAD_ENV}
         for k in THREAD_ENV:
             os.environ[k] = "1"
         try:
             self.process = ctx.Process(
-                target=_worker_main, args=(self.setup, child, self.config), daemon=True, name="tawe-engine"
+                target=_worker_main, args=(self.setup, child, self.config, hb_recv), daemon=True, name="tawe-engine"
             )
             self.process.start()
+            cfg = self.config
+            self.relay = ctx.Process(
+                target=_heartbeat_relay,
+                args=(hb_send, ping_recv, os.getpid(), cfg.heartbeat_interval_s, cfg.hang_timeout_s),
+                daemon=True,
+                name="tawe-heartbeat",
+            )
+            self.relay.start()
         finally:
             for k, v in saved.items():
                 if v is None:
@@ -374,6 +429,10 @@ class EngineWorker:
                 else:
                     os.environ[k] = v
         child.close()
+        hb_recv.close()
+        hb_send.close()
+        ping_recv.close()
+        self._ping = ping_send
         self._conn = parent
         rx = threading.Thread(target=self._receive, name="tawe-engine-rx", daemon=True)
         hb = threading.Thread(target=self._heartbeat, name="tawe-engine-hb", daemon=True)
@@ -402,6 +461,7 @@ class EngineWorker:
         if self.process.is_alive():
             self.kill()
         self._closing = True
+        self._stop_relay()
         if close_ring:
             self._close_ring()
         return dict(self._stats)
@@ -414,6 +474,7 @@ class EngineWorker:
             self.process.kill()
             self.process.join(5.0)
         self._closing = True
+        self._stop_relay()
         if close_ring:
             self._close_ring()
 
@@ -531,9 +592,16 @@ class EngineWorker:
             self._cond.notify_all()
 
     def _heartbeat(self) -> None:
+        """Ping the relay (which heartbeats the worker) and, as a second path, the worker itself."""
         conn = self._conn
         assert conn is not None
+        ping = self._ping
         while not self.stopped.is_set() and not self._closing:
+            try:
+                if ping is not None:
+                    ping.send(None)
+            except (BrokenPipeError, OSError):
+                pass
             with self._send_lock:
                 try:
                     conn.send(("heartbeat", 0, None))
@@ -542,5 +610,16 @@ class EngineWorker:
             time.sleep(self.config.heartbeat_interval_s)
 
     def suspend_heartbeat(self) -> None:
-        """Stop sending heartbeats (fault injection: the worker's watchdog must trip)."""
+        """Stop every heartbeat at once (fault injection: the worker's watchdog must trip)."""
         self._closing = True
+        try:
+            if self._ping is not None:
+                self._ping.send("silence")
+        except (BrokenPipeError, OSError):
+            pass
+
+    def _stop_relay(self) -> None:
+        relay = getattr(self, "relay", None)
+        if relay is not None and relay.is_alive():
+            relay.terminate()
+            relay.join(2.0)

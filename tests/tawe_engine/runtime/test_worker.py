@@ -105,6 +105,28 @@ def test_heartbeat_loss_reaches_the_safe_state_within_100_ms() -> None:
         w.stop()
 
 
+def test_a_hung_service_is_caught_within_the_hang_timeout() -> None:
+    """The service stops pinging (alive but stuck): the relay keeps the engine running for
+    hang_timeout_s (1 s), then goes silent, and the engine trips 100 ms later."""
+    w = worker()
+    try:
+        assert w.ring is not None
+        w.wait_until_healthy()
+        w.command("arm")
+        w.command("start")
+        rd = w.ring.reader()
+        time.sleep(0.3)
+        w._closing = True  # the handle's thread stops: no pings, no direct heartbeats
+        t0 = time.monotonic()
+        rows = rows_until(rd, lambda r: np.any(r[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value), 5.0)
+        dt = time.monotonic() - t0
+        assert np.any(rows[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value)
+        assert 0.9 < dt < 1.8, dt
+        assert next(e for e in w.events() if e["kind"] == "trip")["cause"] == "heartbeat"
+    finally:
+        w.stop()
+
+
 def test_engine_goes_safe_when_its_parent_is_killed() -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     parent = subprocess.Popen(

@@ -196,20 +196,21 @@ def _one_rt(seconds: float, loaded: bool, spin_s: float | None, prog: Any, offse
     }
 
 
-def _noise_probe(seconds: float, cpu: int) -> dict[str, Any]:
+def _noise_probe(seconds: float, cpu: int, spin_s: float | None = None) -> dict[str, Any]:
     """The machine's own floor, measured in a spawned process on the worker's core: a fixed
-    ~0.3 ms pure-Python job every 4 ms on absolute deadlines (full spin, no engine, no IPC).
-    Any job that takes longer than the period would be a deadline miss of a perfect engine."""
+    ~0.2 ms pure-Python job every 4 ms on absolute deadlines, no engine, no IPC — spinning the
+    whole period (``spin_s`` None) or, like the worker, sleeping until ``spin_s`` before each
+    deadline. A job that ends after the next deadline is a miss a perfect engine would have had."""
     ctx = mp.get_context("spawn")
     q: Any = ctx.Queue()
-    p = ctx.Process(target=_noise_main, args=(seconds, cpu, q), daemon=True)
+    p = ctx.Process(target=_noise_main, args=(seconds, cpu, q, spin_s), daemon=True)
     p.start()
     out: dict[str, Any] = q.get(timeout=seconds + 60)
     p.join(5)
     return out
 
 
-def _noise_main(seconds: float, cpu: int, q: Any) -> None:
+def _noise_main(seconds: float, cpu: int, q: Any, spin_s: float | None = None) -> None:
     import os
 
     if hasattr(os, "sched_setaffinity"):
@@ -219,7 +220,12 @@ def _noise_main(seconds: float, cpu: int, q: Any) -> None:
     work = np.zeros(n)
     pc = time.perf_counter
     t_next = pc() + T
+    late = 0
     for k in range(n):
+        if spin_s is not None:
+            wait = t_next - pc() - spin_s
+            if wait > 0:
+                time.sleep(wait)
         while pc() < t_next:
             pass
         t0 = pc()
@@ -228,6 +234,8 @@ def _noise_main(seconds: float, cpu: int, q: Any) -> None:
             x += i * 0.5
         work[k] = pc() - t0
         t_next += T
+        if pc() > t_next:
+            late += 1
         while t_next < pc():
             t_next += T
     w = work * 1e6
@@ -240,6 +248,9 @@ def _noise_main(seconds: float, cpu: int, q: Any) -> None:
             "jobs_longer_than_period": int(np.sum(work > T)),
             "jobs_longer_than_1ms": int(np.sum(work > 0.001)),
             "fraction_longer_than_period": float(np.mean(work > T)),
+            "spin_s": spin_s,
+            "missed_deadlines": late,
+            "miss_fraction": late / n,
         }
     )
 
@@ -263,7 +274,7 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
         runs[f"{mode}_{'loaded' if loaded else 'unloaded'}"] = _one_rt(s, loaded, spin, prog, i * s, len(plan) * s)
     default = [runs["default_unloaded"], runs["default_loaded"]]
     cpus = sorted(__import__("os").sched_getaffinity(0))
-    noise = _noise_probe(s, cpus[-1])
+    noise = {"spin_whole_period": _noise_probe(s, cpus[-1]), "sleep_then_spin_3ms": _noise_probe(s, cpus[-1], 0.003)}
     return {
         "bench": "rt",
         "what": "wall-clock worker loop, full pipeline running on the sim plant, without and with IPC/telemetry load",

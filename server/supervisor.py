@@ -167,12 +167,6 @@ class RunSupervisor:
             return None
         return act.worker.ring.reader()
 
-    def latest_row(self, run_id: int) -> np.ndarray | None:
-        act = self.active
-        if act is None or act.run_id != run_id:
-            return None
-        return act.latest.copy()
-
     def shutdown(self) -> None:
         with self._lock:
             act = self.active

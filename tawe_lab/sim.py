@@ -244,7 +244,7 @@ class SimResult:
         np.savez_compressed(Path(path), **arrs)
 
 
-def _run_once(sc: Scenario, progress: Any, *, offset: float, total: float) -> tuple[HeadlessResult, float]:
+def _run_once(sc: Scenario, progress: Any, *, offset: float, total: float) -> HeadlessResult:
     sim = build_simulation(sc)
     eng = build_engine(sim)
     n = math.floor(sc.run.duration_s * sc.run.control_rate_hz + 1e-9)
@@ -253,8 +253,7 @@ def _run_once(sc: Scenario, progress: Any, *, offset: float, total: float) -> tu
         if progress is not None:
             progress(offset + done, total)
 
-    res = run_headless(eng, n, schedule=schedule_for(sc), progress=prog)
-    return res, float(np.max(np.abs(sim.plant.constraint_residual))) if n else 0.0
+    return run_headless(eng, n, schedule=schedule_for(sc), progress=prog)
 
 
 def run_simulation(sim_or_scenario: Simulation | Scenario, *, progress: Any = None) -> SimResult:
@@ -263,11 +262,11 @@ def run_simulation(sim_or_scenario: Simulation | Scenario, *, progress: Any = No
     sc = sim_or_scenario.scenario if isinstance(sim_or_scenario, Simulation) else sim_or_scenario
     with_baseline = sc.controller.kind != "off"
     total = sc.run.duration_s * (2 if with_baseline else 1)
-    res, _ = _run_once(sc, progress, offset=0.0, total=total)
+    res = _run_once(sc, progress, offset=0.0, total=total)
     base = None
     if with_baseline:
         off = sc.model_copy(update={"controller": sc.controller.model_copy(update={"kind": "off", "active": False})})
-        base, _ = _run_once(off, progress, offset=sc.run.duration_s, total=total)
+        base = _run_once(off, progress, offset=sc.run.duration_s, total=total)
     return SimResult(run=res, summary=summarize(sc, res, base), baseline=base)
 
 

@@ -144,7 +144,6 @@ class _Worker:
         self.ring = ring
         self.cfg = cfg
         self.inbox: deque[tuple[str, int, Any]] = deque()
-        self.last_hb = time.perf_counter()
         self.stats = TimingStats()
         self.running = True
         self.ppid = os.getppid()
@@ -156,8 +155,7 @@ class _Worker:
         try:
             while self.conn.poll():
                 msg = self.conn.recv()
-                self.last_hb = time.perf_counter()  # any message proves the parent is alive
-                self.cycles_since_hb = 0
+                self.cycles_since_hb = 0  # any message proves the parent is alive
                 if msg[0] != "heartbeat":
                     self.inbox.append(msg)
         except (EOFError, OSError):
@@ -166,7 +164,6 @@ class _Worker:
             try:
                 while self.hb_conn.poll():
                     self.hb_conn.recv()
-                    self.last_hb = time.perf_counter()
                     self.cycles_since_hb = 0
             except (EOFError, OSError):
                 self.hb_conn = None  # the relay is gone: from now on only the parent's own messages count
@@ -396,7 +393,6 @@ class EngineWorker:
         self._ready = threading.Event()
         self._threads: list[threading.Thread] = []
         self._closing = False
-        self.last_worker_message = 0.0
         self.relay: mp.process.BaseProcess | None = None
         self._ping: Connection | None = None
 
@@ -533,10 +529,6 @@ class EngineWorker:
                 self._events.clear()
         return out
 
-    def latest_stats(self) -> dict[str, Any]:
-        with self._cond:
-            return dict(self._stats)
-
     def _request(self, kind: str, payload: Any, timeout_s: float) -> Any:
         if self._conn is None or not self.alive:
             raise WorkerError("the engine worker is not running" + (f": {self.fatal.splitlines()[-1]}" if self.fatal else ""))
@@ -567,7 +559,6 @@ class EngineWorker:
                 kind, mid, payload, *rest = conn.recv()
             except (EOFError, OSError):
                 break
-            self.last_worker_message = time.monotonic()
             with self._cond:
                 if kind == "ready":
                     self.ring = TelemetryRing(TELEMETRY.width, name=payload["ring"])

@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import sys
-import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -126,57 +124,13 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """`tawe experiment protocol-blocks`: the protocol against a `tawe serve --sim` started for it
     (its own process, a temporary database), as a lab script would talk to the service."""
-    import os
-    import subprocess
+    from tawe_lab.serve_process import service_process
 
-    import httpx
-
-    token = "protocol-blocks-admin"
-    with tempfile.TemporaryDirectory() as tmp:
-        port = _free_port()
-        env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
-        cmd = [
-            sys.executable,
-            "-m",
-            "tawe_lab.cli",
-            "serve",
-            "--sim",
-            "--port",
-            str(port),
-            "--db",
-            f"sqlite:///{tmp}/protocol.db",
-        ]
-        proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        try:
-            url = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if httpx.get(f"{url}/health", timeout=1.0).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    err = proc.stderr.read().decode() if proc.stderr else ""
-                    raise RuntimeError(f"the service did not start: {err[-2000:]}")
-                time.sleep(0.2)
-            with LabClient(url, token) as lab:
-                doc = run_protocol(lab, block_s=6.0 if quick else 20.0, progress=progress)
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+    with service_process("protocol-blocks-admin") as url, LabClient(url, "protocol-blocks-admin") as lab:
+        doc = run_protocol(lab, block_s=6.0 if quick else 20.0, progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.md").write_text(doc["table"] + "\n", encoding="utf-8")
     return {"experiment": "protocol-blocks", "quick": quick, **doc, "summary_file": str(out_dir / "summary.md")}

@@ -387,121 +387,93 @@ def bench_service(*, quick: bool = False, progress: Any = None) -> dict[str, Any
     250 samples every 0.5 s). Reports whether every sample was stored and the engine's
     deadline-miss fraction in both."""
     import json
-    import os
-    import socket
-    import subprocess
-    import sys
-    import tempfile
     import threading
     import tomllib
 
-    import httpx
     from websockets.sync.client import connect
 
     from server.client import LabClient
+    from tawe_lab.serve_process import service_process
 
     prog = progress or (lambda d, t: None)
     seconds = 8.0 if quick else 30.0
     token = "bench-service-admin"
     sc = tomllib.loads(SCENARIO.read_text(encoding="utf-8"))
     sc["run"]["duration_s"] = seconds
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
-    url = f"http://127.0.0.1:{port}"
     out: dict[str, Any] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
-        cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", f"sqlite:///{tmp}/svc.db"]
-        proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if httpx.get(f"{url}/health", timeout=1.0).status_code == 200:
+    with service_process(token) as url:
+        port = int(url.rsplit(":", 1)[1])
+        with LabClient(url, token) as lab:
+            subj = lab.create_subject("BENCH")
+            ses = lab.create_session(subj["id"])
+            for j, loaded in enumerate((False, True)):
+                run = lab.create_run(ses["id"], sc)
+                rid = run["id"]
+                stop = threading.Event()
+                frames: list[int] = []
+                polls = [0]
+
+                def ws_client(rid: int = rid, stop: threading.Event = stop, frames: list[int] = frames) -> None:
+                    n = 0
+                    with connect(f"ws://127.0.0.1:{port}/ws/runs/{rid}/telemetry?hz=30") as ws:
+                        ws.send(json.dumps({"token": token}))
+                        while not stop.is_set():
+                            try:
+                                msg = json.loads(ws.recv(timeout=1.0))
+                            except TimeoutError:
+                                continue
+                            except Exception:  # the run ended and the server closed
+                                break
+                            if not msg.get("active", False):
+                                break
+                            n += 1
+                    frames.append(n)
+
+                def poller(rid: int = rid, stop: threading.Event = stop, polls: list[int] = polls) -> None:
+                    with LabClient(url, token) as c2:
+                        k = 0
+                        while not stop.is_set():
+                            r = c2.run(rid)
+                            if k % 5 == 0 and r["sample_count"] > 0:
+                                c2.samples(rid, start=max(0, r["sample_count"] - 250))
+                            polls[0] += 1
+                            k += 1
+                            time.sleep(0.1)
+
+                threads = [threading.Thread(target=ws_client, daemon=True) for _ in range(10)] if loaded else []
+                threads += [threading.Thread(target=poller, daemon=True)] if loaded else []
+                lab.arm(rid)
+                for t in threads:
+                    t.start()
+                lab.start(rid)
+                t0 = time.monotonic()
+                while True:
+                    r = lab.run(rid)
+                    if r["state"] in ("completed", "aborted", "failed", "stopped"):
                         break
-                except httpx.HTTPError:
-                    pass
-                if time.monotonic() > deadline or proc.poll() is not None:
-                    raise RuntimeError("the service did not start")
-                time.sleep(0.2)
-            with LabClient(url, token) as lab:
-                subj = lab.create_subject("BENCH")
-                ses = lab.create_session(subj["id"])
-                for j, loaded in enumerate((False, True)):
-                    run = lab.create_run(ses["id"], sc)
-                    rid = run["id"]
-                    stop = threading.Event()
-                    frames: list[int] = []
-                    polls = [0]
-
-                    def ws_client(rid: int = rid, stop: threading.Event = stop, frames: list[int] = frames) -> None:
-                        n = 0
-                        with connect(f"ws://127.0.0.1:{port}/ws/runs/{rid}/telemetry?hz=30") as ws:
-                            ws.send(json.dumps({"token": token}))
-                            while not stop.is_set():
-                                try:
-                                    msg = json.loads(ws.recv(timeout=1.0))
-                                except TimeoutError:
-                                    continue
-                                except Exception:  # the run ended and the server closed
-                                    break
-                                if not msg.get("active", False):
-                                    break
-                                n += 1
-                        frames.append(n)
-
-                    def poller(rid: int = rid, stop: threading.Event = stop, polls: list[int] = polls) -> None:
-                        with LabClient(url, token) as c2:
-                            k = 0
-                            while not stop.is_set():
-                                r = c2.run(rid)
-                                if k % 5 == 0 and r["sample_count"] > 0:
-                                    c2.samples(rid, start=max(0, r["sample_count"] - 250))
-                                polls[0] += 1
-                                k += 1
-                                time.sleep(0.1)
-
-                    threads = [threading.Thread(target=ws_client, daemon=True) for _ in range(10)] if loaded else []
-                    threads += [threading.Thread(target=poller, daemon=True)] if loaded else []
-                    lab.arm(rid)
-                    for t in threads:
-                        t.start()
-                    lab.start(rid)
-                    t0 = time.monotonic()
-                    while True:
-                        r = lab.run(rid)
-                        if r["state"] in ("completed", "aborted", "failed", "stopped"):
-                            break
-                        prog(j * seconds + min(seconds, time.monotonic() - t0), 2 * seconds)
-                        time.sleep(0.2)
-                    stop.set()
-                    for t in threads:
-                        t.join(10)
-                    csv = lab.export_csv(rid).strip().split("\n")
-                    cyc = np.array([float(line.split(",")[1]) for line in csv[1:]])
-                    timing = r.get("timing", {})
-                    cycles = int(timing.get("cycles", 0))
-                    out["with_clients" if loaded else "alone"] = {
-                        "state": r["state"],
-                        "reason": r["reason"],
-                        "sample_count": r["sample_count"],
-                        "engine_cycles": cycles,
-                        "samples_lost": cycles - r["sample_count"] if cycles else None,
-                        "stored_cycles_contiguous": bool(cyc.size and cyc[0] == 0 and np.all(np.diff(cyc) == 1)),
-                        "deadline_miss_fraction": timing.get("deadline_miss_fraction"),
-                        "deadline_misses": timing.get("deadline_misses"),
-                        "ws_clients": len(frames),
-                        "ws_frames_per_client_min": min(frames) if frames else None,
-                        "ws_rate_hz_mean": float(np.mean(frames)) / seconds if frames else None,
-                        "rest_polls": polls[0],
-                    }
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+                    prog(j * seconds + min(seconds, time.monotonic() - t0), 2 * seconds)
+                    time.sleep(0.2)
+                stop.set()
+                for t in threads:
+                    t.join(10)
+                csv = lab.export_csv(rid).strip().split("\n")
+                cyc = np.array([float(line.split(",")[1]) for line in csv[1:]])
+                timing = r.get("timing", {})
+                cycles = int(timing.get("cycles", 0))
+                out["with_clients" if loaded else "alone"] = {
+                    "state": r["state"],
+                    "reason": r["reason"],
+                    "sample_count": r["sample_count"],
+                    "engine_cycles": cycles,
+                    "samples_lost": cycles - r["sample_count"] if cycles else None,
+                    "stored_cycles_contiguous": bool(cyc.size and cyc[0] == 0 and np.all(np.diff(cyc) == 1)),
+                    "deadline_miss_fraction": timing.get("deadline_miss_fraction"),
+                    "deadline_misses": timing.get("deadline_misses"),
+                    "ws_clients": len(frames),
+                    "ws_frames_per_client_min": min(frames) if frames else None,
+                    "ws_rate_hz_mean": float(np.mean(frames)) / seconds if frames else None,
+                    "rest_polls": polls[0],
+                }
     return {
         "bench": "service",
         "what": "recording through tawe serve: alone, then with 10 WebSocket clients at 30 Hz and REST polling",

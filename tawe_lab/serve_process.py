@@ -1,0 +1,57 @@
+"""``tawe serve --sim`` in a process of its own, on a free port with a temporary database, for
+commands that drive the service over REST as a lab script would (`tawe experiment
+protocol-blocks`, `tawe bench service`)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+
+__all__ = ["service_process"]
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def service_process(token: str, *, start_timeout_s: float = 60.0) -> Iterator[str]:
+    """Yield the service's base URL once /health answers; ``token`` is its admin token."""
+    with tempfile.TemporaryDirectory() as tmp:
+        port = _free_port()
+        env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
+        cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", f"sqlite:///{tmp}/service.db"]
+        proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            url = f"http://127.0.0.1:{port}"
+            deadline = time.monotonic() + start_timeout_s
+            while True:
+                try:
+                    if httpx.get(f"{url}/health", timeout=1.0).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    err = proc.stderr.read().decode() if proc.stderr and proc.poll() is not None else ""
+                    raise RuntimeError(f"the service did not start: {err[-2000:]}")
+                time.sleep(0.2)
+            yield url
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()

@@ -9,6 +9,7 @@ row per chunk of cycles), User, ApiToken, AuditLog. Times are UTC; JSON columns 
 
 from __future__ import annotations
 
+import math
 import re
 from datetime import UTC, datetime
 from typing import Any
@@ -41,6 +42,7 @@ __all__ = [
     "SubjectPublic",
     "SubjectUpdate",
     "User",
+    "json_safe",
     "utcnow",
 ]
 
@@ -50,6 +52,20 @@ _CODE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 
 def utcnow() -> datetime:
     return datetime.now(UTC)
+
+
+def json_safe(v: Any) -> Any:
+    """A value for a JSON column: tuples to lists, numpy scalars to Python, NaN/Inf to null,
+    keys to strings (recursively)."""
+    if isinstance(v, dict):
+        return {str(k): json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    if hasattr(v, "item") and callable(v.item):  # numpy scalar
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
 
 
 # ----------------------------------------------------------------------------- subjects, sessions

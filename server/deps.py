@@ -12,7 +12,7 @@ from sqlmodel import Session
 from server.auth import Principal, lookup, role_at_least
 from server.supervisor import RunSupervisor
 
-__all__ = ["DbSession", "get_db", "get_supervisor", "require"]
+__all__ = ["Admin", "DbSession", "Operator", "Viewer", "get_db", "get_supervisor", "require"]
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -45,3 +45,8 @@ def require(role: str) -> Callable[[Request], Principal]:
         return who
 
     return dep
+
+
+Viewer = Annotated[Principal, Depends(require("viewer"))]
+Operator = Annotated[Principal, Depends(require("operator"))]
+Admin = Annotated[Principal, Depends(require("admin"))]

@@ -28,7 +28,7 @@ import numpy as np
 from sqlalchemy.engine import Engine
 from sqlmodel import Session
 
-from db.models import Event, Run, utcnow
+from db.models import Event, Run, json_safe, utcnow
 from db.samples import CHUNK_ROWS, ChunkWriter
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
 from tawe_engine.states import EngineState, StateMachine
@@ -288,7 +288,7 @@ class RunSupervisor:
                         t_s=float(e["t_s"]),
                         kind=str(e["kind"]),
                         cause=str(e["cause"]),
-                        values=_jsonable(e["values"]),
+                        values=json_safe(e["values"]),
                     )
                     for e in events
                 ]
@@ -310,15 +310,3 @@ class RunSupervisor:
 def _refusal(sm: StateMachine[RunState], name: str) -> str:
     ok = [e for e, m in sm.table.items() if sm.state in m and e in ("arm", "start", "stop", "abort")]
     return f"cannot {name} a run that is {sm.state.value}; allowed now: {', '.join(ok).replace('abort', 'estop') or 'nothing'}"
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    return v

@@ -14,20 +14,17 @@ from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, Field
 from sqlmodel import col, select
 
-from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimitsSet
+from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimitsSet, json_safe
 from db.models import Session as LabSession
 from db.samples import iter_chunks
 from server.auth import Principal
-from server.deps import DbSession, get_supervisor, require
-from server.routers.sets import plain_json, safety_limits_from
+from server.deps import DbSession, Operator, Viewer, get_supervisor
+from server.routers.sets import safety_limits_from
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.errors import ConfigError
 from tawe_engine.telemetry import TELEMETRY
 
 router = APIRouter(prefix="/runs", tags=["runs"])
-Viewer = Annotated[Principal, Depends(require("viewer"))]
-Operator = Annotated[Principal, Depends(require("operator"))]
-Admin = Annotated[Principal, Depends(require("admin"))]
 Sup = Annotated[RunSupervisor, Depends(get_supervisor)]
 
 
@@ -76,7 +73,7 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
         scenario=sc.model_dump(mode="json"),
         parameter_set_id=body.parameter_set_id,
         safety_limits_id=body.safety_limits_id,
-        snapshot={"parameters": plain_json(params), "mode": request.app.state.settings.mode},
+        snapshot={"parameters": json_safe(params), "mode": request.app.state.settings.mode},
         created_by=who.name,
         code_version=_code_version(),
         layout_signature=TELEMETRY.signature,

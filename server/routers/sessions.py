@@ -2,19 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Annotated
-
-from fastapi import APIRouter, Depends, HTTPException
+from fastapi import APIRouter, HTTPException
 from sqlmodel import col, select
 
 from db.models import Session as LabSession
 from db.models import SessionCreate, SessionPublic, SessionUpdate, Subject
-from server.auth import Principal
-from server.deps import DbSession, require
+from server.deps import DbSession, Operator, Viewer
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
-Viewer = Annotated[Principal, Depends(require("viewer"))]
-Operator = Annotated[Principal, Depends(require("operator"))]
 
 
 @router.post("", response_model=SessionPublic, status_code=201)

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import fields
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Depends, HTTPException
+from fastapi import APIRouter, HTTPException
 from sqlmodel import col, func, select
 
 from db.models import (
@@ -16,15 +16,13 @@ from db.models import (
     SafetyLimitsPublic,
     SafetyLimitsSet,
     Subject,
+    json_safe,
 )
-from server.auth import Principal
-from server.deps import DbSession, require
+from server.deps import DbSession, Operator, Viewer
 from tawe_engine.errors import ConfigError
 from tawe_engine.safety import SafetyLimits
 
 router = APIRouter(tags=["parameter sets and safety limits"])
-Viewer = Annotated[Principal, Depends(require("viewer"))]
-Operator = Annotated[Principal, Depends(require("operator"))]
 SECTIONS = ("controller", "safety", "reference", "wki", "vme", "pipeline")
 
 
@@ -73,7 +71,7 @@ def create_safety_limits(body: SafetyLimitsCreate, db: DbSession, _: Operator) -
         raise HTTPException(422, f"subject_id: no subject {body.subject_id}")
     lim = safety_limits_from(body.limits)
     latest = db.exec(select(func.max(SafetyLimitsSet.version)).where(SafetyLimitsSet.subject_id == body.subject_id)).one()
-    row = SafetyLimitsSet(subject_id=body.subject_id, version=int(latest or 0) + 1, limits=plain_json(lim.as_dict()))
+    row = SafetyLimitsSet(subject_id=body.subject_id, version=int(latest or 0) + 1, limits=json_safe(lim.as_dict()))
     db.add(row)
     db.commit()
     db.refresh(row)
@@ -86,12 +84,3 @@ def list_safety_limits(db: DbSession, _: Viewer, subject_id: int | None = None) 
     if subject_id is not None:
         q = q.where(SafetyLimitsSet.subject_id == subject_id)
     return list(db.exec(q).all())
-
-
-def plain_json(v: Any) -> Any:
-    """Tuples to lists, recursively (JSON columns)."""
-    if isinstance(v, dict):
-        return {k: plain_json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [plain_json(x) for x in v]
-    return v

@@ -2,19 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Annotated
-
-from fastapi import APIRouter, Depends, HTTPException
+from fastapi import APIRouter, HTTPException
 from sqlalchemy.exc import IntegrityError
 from sqlmodel import col, select
 
 from db.models import Subject, SubjectCreate, SubjectPublic, SubjectUpdate
-from server.auth import Principal
-from server.deps import DbSession, require
+from server.deps import DbSession, Operator, Viewer
 
 router = APIRouter(prefix="/subjects", tags=["subjects"])
-Viewer = Annotated[Principal, Depends(require("viewer"))]
-Operator = Annotated[Principal, Depends(require("operator"))]
 
 
 @router.post("", response_model=SubjectPublic, status_code=201)

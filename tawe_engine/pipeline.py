@@ -4,7 +4,7 @@
     gyro, accel (3,)    --tilt fusion--> gravity direction ĝ (3,)
     ξ_a,end, d_a,end    --WKI (ch. 3)--> y = ρ̂ (2,)    --filtered difference--> ẏ (2,)
     y                   --VME per DOF (ch. 5)--> y_vol (2,)
-    y_vol               --reference planner (eq. 5.3)--> r, ṙ, r̈ (2,)
+    y_vol               --reference planner (eq. 5.3)--> r, ṙ, r̈ (2,)   (or a prescribed trajectory)
     y, ẏ, r, ṙ, r̈      --controller (ch. 4)--> u_cmd (2,)  --safety supervisor--> u_out (2,)
 
 Stages are gated on their upstream (sec. 6.2.2): when the WKI rejects its step or the VME
@@ -25,6 +25,12 @@ measured rotation and the current ξ_a,1 (measured on the sim plant: as accurate
 own κ state, docs/engine.md). ẏ is the difference of y over the measured period through a
 2nd-order Butterworth at ``rho_dot_cutoff_hz``.
 
+Known kinematics (``wki_adapt=False``, the ch. 4 study's first case): the EKF never updates and
+y = κ(ξ*_a,1 ⊗ ξ_a,end) uses the configured ξ_a,1 (the subject's true one in simulation).
+Prescribed trajectory (``trajectory`` set): r_y is the given harmonic trajectory instead of the
+planner's output — the "arbitrarily defined" r_y of sec. 4.4.2 and a prescribed-motion mode; the
+VME still runs (telemetry) but no longer gates the controller.
+
 Controller model: the controller uses the kinematics and known inertias given in
 :class:`PipelineConfig` (the subject's nominal geometry, hand unknown) while its output y comes
 from the WKI; ``model_divisor`` > 1 refreshes the model terms (M_ct, C_ct, g_ct, Λ, Λ̇, the hand
@@ -41,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tawe_engine.control.controllers import ControllerConfig, TrackingController
-from tawe_engine.control.reference import ReferenceConfig, ReferencePlanner
+from tawe_engine.control.reference import PrescribedTrajectory, ReferenceConfig, ReferencePlanner, TrajectoryConfig
 from tawe_engine.control.tawe_model import N_HAND_PARAMS, TaweControlModel
 from tawe_engine.errors import ClosureError, ConfigError
 from tawe_engine.estimation.lowpass import CausalLowPass, LowPassConfig
@@ -98,6 +104,8 @@ class PipelineConfig:
     rho_dot_cutoff_hz: float = 20.0
     model_divisor: int = 2  # measured: the same suppression and tracking as every cycle (docs/engine.md)
     wki_divisor: int = 4  # measured: cheaper and more accurate than every cycle (docs/engine.md)
+    wki_adapt: bool = True  # False: known kinematics, the EKF never updates
+    trajectory: TrajectoryConfig | None = None  # prescribed r_y instead of the planner
 
     def __post_init__(self) -> None:
         if self.controller not in ("off", "pd", "smc", "iorac"):
@@ -113,6 +121,8 @@ class PipelineConfig:
             raise ConfigError("upstream_stale_cycles ≥ 0, model_divisor ≥ 1, wki_divisor ≥ 1", field="pipeline.model_divisor")
         if not 0 < self.rho_dot_cutoff_hz < self.rate_hz / 2:
             raise ConfigError("must be below the Nyquist rate", field="pipeline.rho_dot_cutoff_hz")
+        if self.trajectory is not None:
+            PrescribedTrajectory(self.trajectory, self.reference)  # validates it against the range of motion
 
 
 # Parameters that may change while torque is enabled, and those that may not (with why).
@@ -160,9 +170,13 @@ class Pipeline:
         self.wki = WristKinematicsIdentifier(c.wki)
         self.vme = make_vme(c.vme, fs=c.rate_hz, n_channels=2)
         self.planner = ReferencePlanner(c.reference)
+        self.trajectory = None if c.trajectory is None else PrescribedTrajectory(c.trajectory, c.reference)
         self._have_rho = False
-        self._wki_ok = False
-        self._wki_status = "not run"
+        self._wki_ok = not c.wki_adapt
+        self._wki_status = "not run" if c.wki_adapt else "known kinematics"
+        par = self.wki.parameters()
+        for ch, name in (("wki_c_xi", "c_xi"), ("wki_d_a1_m", "d_a1_m"), ("wki_d_a2_m", "d_a2_m"), ("wki_xi_a1", "xi_a1")):
+            self.row[self._sl[ch]] = np.asarray(par[name], dtype=float)
 
     def _build_controller(self) -> None:
         c = self.config
@@ -289,7 +303,7 @@ class Pipeline:
             st = (self.planner.r.copy(), self.planner.r_dot.copy(), self.planner.r_ddot.copy())
             self.planner = ReferencePlanner(new_cfg.reference)
             self.planner.r[:], self.planner.r_dot[:], self.planner.r_ddot[:] = st
-        if new_cfg.wki != old.wki or new_cfg.vme != old.vme:
+        if (new_cfg.wki, new_cfg.vme, new_cfg.wki_adapt, new_cfg.trajectory) != (old.wki, old.vme, old.wki_adapt, old.trajectory):
             self._build_estimators()
         if new_cfg.rho_dot_cutoff_hz != old.rho_dot_cutoff_hz:
             self._set_derivative_filter()
@@ -369,7 +383,7 @@ class Pipeline:
         if not _finite(xi, d):
             return "nonfinite", {"stage": "forward_kinematics"}
         row[sl["g_dir"]] = self.tilt.step(gyro, acc)
-        if (self.cycle_index - 1) % c.wki_divisor == 0:  # EKF parameter update (ch. 3)
+        if c.wki_adapt and (self.cycle_index - 1) % c.wki_divisor == 0:  # EKF parameter update (ch. 3)
             est = self.wki.step(xi, d)
             self._wki_ok = est.ok
             self._wki_status = est.status
@@ -399,13 +413,20 @@ class Pipeline:
         row[sl["rho_dot_rad_s"]] = self.rho_dot
         row[sl["y_vol_rad"]] = y_vol
         row[sl["vme_ok"]] = 1.0 if vme_ok else 0.0
-        healthy = self._wki_ok and vme_ok
-        if not self._have_rho:
-            self.planner.reset(y_vol)
+        p: ReferencePlanner | PrescribedTrajectory
+        if self.trajectory is not None:
+            healthy = self._wki_ok
             self._have_rho = True
-        elif healthy:
-            self.planner.step(y_vol)
-        p = self.planner
+            p = self.trajectory
+            p.at(self.t)
+        else:
+            healthy = self._wki_ok and vme_ok
+            if not self._have_rho:
+                self.planner.reset(y_vol)
+                self._have_rho = True
+            elif healthy:
+                self.planner.step(y_vol)
+            p = self.planner
         if not _finite(p.r, p.r_dot, p.r_ddot):
             return "nonfinite", {"stage": "reference"}
         row[sl["r_rad"]] = p.r
@@ -428,7 +449,7 @@ class Pipeline:
             except ClosureError as err:
                 return "model", {"error": str(err)}
             self._J_u = self.model.J_u
-        p = self.planner
+        p = self.planner if self.trajectory is None else self.trajectory
         u = self.controller.step(self.t, self.rho, self.rho_dot, p.r, p.r_dot, p.r_ddot, self.model)
         if not _finite(u):
             return "nonfinite", {"stage": "controller"}

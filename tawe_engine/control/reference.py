@@ -15,6 +15,11 @@ targets up to quadratic in t, so the planner adds no delay to slow voluntary mot
 (the three closed-loop poles at z = θ; ``tests/tawe_engine/control/test_reference.py`` checks
 them). ṙ and r̈ change by bounded steps proportional to e, so r is a C² spline in the limit
 dt → 0. Shapes: y_vol, r, ṙ, r̈ (n,).
+
+:class:`PrescribedTrajectory` is the other source of r_y: a fixed harmonic trajectory given in
+advance (the "arbitrarily defined" r_y of the ch. 4 TAWE study, sec. 4.4.2, and a
+prescribed-motion mode), evaluated analytically — C^∞ — and refused at construction if its peak
+bound leaves the range of motion.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["ReferenceConfig", "ReferencePlanner"]
+__all__ = ["PrescribedTrajectory", "ReferenceConfig", "ReferencePlanner", "TrajectoryConfig"]
 
 Array = NDArray[np.float64]
 
@@ -124,3 +129,69 @@ def _track(
             r[j], rd[j], rdd[j] = hi[j] + m, min(rd[j], 0.0), min(rdd[j], 0.0)
         elif r[j] < lo[j] - m:
             r[j], rd[j], rdd[j] = lo[j] - m, max(rd[j], 0.0), max(rdd[j], 0.0)
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """r_j(t) = offset_j + Σ_k a_jk sin(2π f_jk t) + b_jk cos(2π f_jk t); freq_hz, a, b are
+    (n, K) as nested tuples, offset (n,), rad and Hz."""
+
+    freq_hz: tuple[tuple[float, ...], ...]
+    a: tuple[tuple[float, ...], ...]
+    b: tuple[tuple[float, ...], ...]
+    offset: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        f, a, b = (np.asarray(v, dtype=float) for v in (self.freq_hz, self.a, self.b))
+        if f.ndim != 2 or f.shape != a.shape or f.shape != b.shape or f.shape[0] != len(self.offset):
+            raise ConfigError("freq_hz, a, b must be (n, K) and offset (n,)", field="reference.trajectory")
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ConfigError("must be finite", field="reference.trajectory")
+        if np.any(f < 0.0):
+            raise ConfigError("frequencies must be non-negative", field="reference.trajectory.freq_hz")
+
+
+class PrescribedTrajectory:
+    """``at(t)`` fills r, r_dot, r_ddot (n,) at engine time t (s) from the analytic derivatives."""
+
+    def __init__(self, config: TrajectoryConfig, reference: ReferenceConfig | None = None) -> None:
+        rc = reference or ReferenceConfig()
+        self.config = config
+        self._w = 2.0 * np.pi * np.asarray(config.freq_hz, dtype=float)
+        self._a = np.asarray(config.a, dtype=float)
+        self._b = np.asarray(config.b, dtype=float)
+        self._off = np.asarray(config.offset, dtype=float)
+        n = self._off.size
+        if n != len(rc.lower_rad):
+            raise ConfigError(f"needs {len(rc.lower_rad)} DOFs", field="reference.trajectory.offset")
+        peak = np.sum(np.hypot(self._a, self._b), axis=1)
+        lo, hi = np.asarray(rc.lower_rad), np.asarray(rc.upper_rad)
+        if np.any(self._off - peak < lo) or np.any(self._off + peak > hi):
+            raise ConfigError(
+                f"the trajectory can reach {np.degrees(self._off - peak).round(1)}…{np.degrees(self._off + peak).round(1)}°,"
+                f" outside the range {np.degrees(lo).round(1)}…{np.degrees(hi).round(1)}°",
+                field="reference.trajectory",
+            )
+        self.r = np.zeros(n)
+        self.r_dot = np.zeros(n)
+        self.r_ddot = np.zeros(n)
+
+    def at(self, t: float) -> None:
+        _harmonic(t, self._w, self._a, self._b, self._off, self.r, self.r_dot, self.r_ddot)
+
+
+@nb.njit(cache=True)
+def _harmonic(t: float, w: Array, a: Array, b: Array, off: Array, r: Array, rd: Array, rdd: Array) -> None:
+    for j in range(w.shape[0]):
+        y = 0.0
+        yd = 0.0
+        ydd = 0.0
+        for k in range(w.shape[1]):
+            s = math.sin(w[j, k] * t)
+            c = math.cos(w[j, k] * t)
+            y += a[j, k] * s + b[j, k] * c
+            yd += w[j, k] * (a[j, k] * c - b[j, k] * s)
+            ydd -= w[j, k] * w[j, k] * (a[j, k] * s + b[j, k] * c)
+        r[j] = off[j] + y
+        rd[j] = yd
+        rdd[j] = ydd

@@ -212,3 +212,34 @@ def test_arming_needs_a_controller_and_healthy_checks() -> None:
         eng.pipeline.command("arm")
     eng.step(eng.pipeline.dt)
     eng.pipeline.command("arm")
+
+
+def _tracking_engine(kinematics: str) -> Engine:
+    sc = scenario(reference="intended", exo_on_s=0.0)
+    sc["tremor"] = []
+    sc["subject"] = {"user_pid": {"kp": [0.0, 0.0], "ki": [0.0, 0.0], "kd": [0.0, 0.0]}}
+    sc["estimation"] = {"kinematics": kinematics}
+    return build_engine(build_simulation(parse_scenario(sc)))
+
+
+def test_known_kinematics_freezes_the_wki_and_the_prescribed_reference_is_tracked() -> None:
+    eng = _tracking_engine("known")
+    x0 = eng.pipeline.wki.x.copy()
+    res = run_headless(eng, 1500, schedule={1: [("command", "arm")], 2: [("command", "start")]})
+    ch = res.channels()
+    np.testing.assert_array_equal(eng.pipeline.wki.x, x0)  # the EKF never updated
+    assert np.all(ch["wki_ok"][1:] == 1.0)
+    # r_y is the scenario's intended trajectory itself, not the planner's output
+    np.testing.assert_allclose(ch["r_rad"][1:], ch["sim_rho_intended_rad"][1:], atol=1e-9)
+    seg = ch["t_s"] >= 1.0
+    err = ch["sim_rho_true_rad"][seg] - ch["sim_rho_intended_rad"][seg]
+    assert np.sqrt(np.mean(err**2, axis=0)).max() < np.radians(1.0)  # the exoskeleton alone carries the hand
+    assert ch["p_hat_hand_mass_kg"][-1] > 0.05  # gravity load learnt from p̂ = 0
+    assert not [e for e in res.events if e["kind"] == "trip"]
+
+
+def test_identified_kinematics_update_the_wki() -> None:
+    eng = _tracking_engine("identified")
+    x0 = eng.pipeline.wki.x.copy()
+    run_headless(eng, 100)
+    assert not np.array_equal(eng.pipeline.wki.x, x0)

@@ -58,3 +58,34 @@ def test_validation() -> None:
         ReferenceConfig(cutoff_hz=100.0)
     with pytest.raises(ConfigError, match="four margins"):
         ReferenceConfig(lower_rad=(-0.1, -0.5), upper_rad=(0.1, 0.5))
+
+
+def test_prescribed_trajectory_has_its_analytic_derivatives() -> None:
+    from tawe_engine.control.reference import PrescribedTrajectory, TrajectoryConfig
+
+    cfg = TrajectoryConfig(
+        freq_hz=((0.2, 0.35), (0.3, 0.0)), a=((0.2, 0.1), (0.1, 0.0)), b=((0.05, -0.1), (0.0, 0.05)), offset=(0.1, -0.05)
+    )
+    tr = PrescribedTrajectory(cfg)
+    h = 1e-4
+    for t in (0.0, 1.3, 7.77):
+        tr.at(t - h)
+        rm = tr.r.copy()
+        tr.at(t + h)
+        rp = tr.r.copy()
+        tr.at(t)
+        w = 2 * np.pi * np.asarray(cfg.freq_hz)
+        expect = np.asarray(cfg.offset) + np.sum(np.asarray(cfg.a) * np.sin(w * t) + np.asarray(cfg.b) * np.cos(w * t), axis=1)
+        np.testing.assert_allclose(tr.r, expect, atol=1e-12)
+        np.testing.assert_allclose(tr.r_dot, (rp - rm) / (2 * h), atol=1e-6)
+        np.testing.assert_allclose(tr.r_ddot, (rp - 2 * tr.r + rm) / h**2, atol=2e-4)
+
+
+def test_a_trajectory_that_can_leave_the_range_of_motion_is_refused() -> None:
+    from tawe_engine.control.reference import PrescribedTrajectory, TrajectoryConfig
+
+    cfg = TrajectoryConfig(freq_hz=((0.2,), (0.3,)), a=((0.3,), (0.3,)), b=((0.0,), (0.35,)), offset=(0.0, 0.0))
+    with pytest.raises(ConfigError, match="outside the range"):
+        PrescribedTrajectory(cfg)  # RUD peak 0.46 rad > 25°
+    with pytest.raises(ConfigError, match=r"\(n, K\)"):
+        TrajectoryConfig(freq_hz=((0.2,),), a=((0.3, 0.1),), b=((0.0,),), offset=(0.0,))

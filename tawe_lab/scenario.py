@@ -142,6 +142,11 @@ class ControllerSection(_Strict):
     wrist_model: Literal["frtw", "fwtr", "wrwr", "ellipsoidal"] | None = Field(
         default=None, description="kinematics the controller's model assumes; default: the subject's (known kinematics)"
     )
+    reference: Literal["vme", "intended"] = Field(
+        default="vme",
+        description="r_y from the voluntary-movement estimate (eq. 5.3), or the [voluntary] trajectory itself,"
+        " prescribed (sec. 4.4.2; use with the user's controller off)",
+    )
 
     @model_validator(mode="after")
     def _band(self) -> ControllerSection:
@@ -164,12 +169,26 @@ class SafetySection(_Strict):
 class EstimationSection(_Strict):
     """[estimation]: WKI model (ch. 3) and voluntary-movement estimator (ch. 5)."""
 
-    wki_model: Literal["full", "simplified"] = "full"
+    wki_model: Literal["full", "simplified"] = Field(
+        default="simplified",
+        description="simplified (default: steady in closed loop over 720 s) or full (ch. 3; its secondary terms,"
+        " released after 15000 EKF steps, degrade the in-loop estimate: docs/control.md)",
+    )
     wki_sparsity: bool = True
     wki_initial_guess: Literal["nominal", "zero"] = Field(
         default="nominal", description="start the WKI at the published subject's kinematics or at the text's zeros"
     )
     vme: Literal["default", "svr", "bmflc", "iir"] = "default"
+    wki_prior_length_m: Annotated[float, Field(gt=0.0, le=0.1)] = Field(
+        default=0.01,
+        description="standard deviation (m) of the WKI's prior on the attachment vectors d_a,1 and d_a,2 around"
+        " the initial guess (their P_xx,0): how far a strap may sit from the nominal place",
+    )
+    kinematics: Literal["identified", "known"] = Field(
+        default="identified",
+        description="identified: the WKI starts from the published subject and identifies this one; known: the"
+        " controller and y use the subject's true kinematics and the EKF does not update (sec. 4.4.2)",
+    )
     wki_divisor: Annotated[int, Field(ge=1, le=25)] = Field(
         default=4, description="run the WKI parameter update every N cycles (the output y is computed every cycle)"
     )

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from devices.sim_plant import SimulatedTawe
-from tawe_engine.control.reference import ReferenceConfig
+from tawe_engine.control.reference import ReferenceConfig, TrajectoryConfig
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent, UserPIDGains
 from tawe_engine.errors import ConfigError
 from tawe_engine.estimation.wki import WKIConfig
@@ -36,7 +36,9 @@ __all__ = [
     "Simulation",
     "build_engine",
     "build_simulation",
+    "device_params",
     "pipeline_config",
+    "run_scenario",
     "run_simulation",
 ]
 
@@ -68,11 +70,21 @@ def _noise_level(v: bool | float, default: float) -> float:
     return float(v)
 
 
+def device_params(sc: Scenario) -> TaweParams:
+    """What the engine may know: the published subject on the exoskeleton as built (its
+    Euler-joint offsets); the subject's own kinematics and hand are the plant's secret."""
+    p = TaweParams()
+    ex = sc.exoskeleton
+    if ex.d_y_m is not None or ex.d_x_m is not None:
+        p = p.with_offsets(d_y=p.l23 if ex.d_y_m is None else ex.d_y_m, d_x=p.l24 if ex.d_x_m is None else ex.d_x_m)
+    return p
+
+
 def build_simulation(sc: Scenario) -> Simulation:
     """Turn a validated scenario into a ready-to-run plant (seeded)."""
     seeds = np.random.SeedSequence(sc.run.seed).spawn(3)
     rng_vol, rng_trem, rng_noise = (np.random.default_rng(s) for s in seeds)
-    p = TaweParams()
+    p = device_params(sc)
     s = sc.subject
     if s.hand_mass_kg is not None or s.hand_inertia_kgm2 is not None:
         p = p.with_hand(mass=s.hand_mass_kg, inertia=s.hand_inertia_kgm2)
@@ -82,9 +94,6 @@ def build_simulation(sc: Scenario) -> Simulation:
         p = replace(p, l12=s.d_a2_m)
     if s.wrist_damping_nms is not None:
         p = replace(p, b_wrist=s.wrist_damping_nms)
-    ex = sc.exoskeleton
-    if ex.d_y_m is not None or ex.d_x_m is not None:
-        p = p.with_offsets(d_y=p.l23 if ex.d_y_m is None else ex.d_y_m, d_x=p.l24 if ex.d_x_m is None else ex.d_x_m)
     wrist = WristModel(s.wrist_model, radii_m=s.ellipsoid_radii_m) if s.ellipsoid_radii_m else WristModel(s.wrist_model)
     v = sc.voluntary
     ref = quasi_periodic(rng_vol, [list(v.freq_hz[0]), list(v.freq_hz[1])], list(v.amplitude_rad))
@@ -128,10 +137,19 @@ def build_simulation(sc: Scenario) -> Simulation:
     )
 
 
-def pipeline_config(sc: Scenario, params: TaweParams | None = None) -> PipelineConfig:
-    """The engine configuration a scenario asks for."""
+def pipeline_config(sim: Simulation) -> PipelineConfig:
+    """The engine configuration a scenario asks for.
+
+    With ``estimation.kinematics = "identified"`` (default) the controller's model and the WKI's
+    "nominal" initial guess use :func:`device_params` (published subject geometry), so a subject
+    whose kinematics differ (``[subject]`` d_a1_m, d_a2_m) is identified, not given. With
+    ``"known"`` both use the subject's true geometry and the EKF does not update (sec. 4.4.2's
+    first case). ``controller.reference = "intended"`` makes the controller track the scenario's
+    voluntary trajectory itself (sec. 4.4.2: r_y defined in advance) instead of the VME's estimate."""
+    sc = sim.scenario
     fs = sc.run.control_rate_hz
-    p = params or TaweParams()
+    known = sc.estimation.kinematics == "known"
+    p = sim.plant.params if known else device_params(sc)
     c = sc.controller
     freqs: tuple[float, ...] = ()
     phase: tuple[float, ...] = ()
@@ -154,14 +172,20 @@ def pipeline_config(sc: Scenario, params: TaweParams | None = None) -> PipelineC
         bmflc_phase_inertia=phase,
     )
     e = sc.estimation
-    wki = WKIConfig(model=e.wki_model, sparsity=e.wki_sparsity, rate_hz=fs)
-    if e.wki_initial_guess == "nominal":
+    wki = WKIConfig(model=e.wki_model, sparsity=e.wki_sparsity, rate_hz=fs, p0_attachment_m2=e.wki_prior_length_m**2)
+    if e.wki_initial_guess == "nominal" or known:
         wki = replace(
             wki,
             xi_a1_0=tuple(float(v) for v in euler_zyx_to_quat(p.rf1Dev)),  # type: ignore[arg-type]
             d_a1_0=tuple(float(v) for v in p.l11),  # type: ignore[arg-type]
             d_a2_0=tuple(float(v) for v in p.l12),  # type: ignore[arg-type]
             c_xi_0=1.0 if (c.wrist_model or "frtw") == "frtw" else 0.0,
+        )
+    trajectory = None
+    if c.reference == "intended":
+        ex = sim.excitation
+        trajectory = TrajectoryConfig(
+            freq_hz=_nested(ex.ref_freq_hz), a=_nested(ex.ref_a), b=_nested(ex.ref_b), offset=tuple(map(float, ex.ref_offset))
         )
     s = sc.safety
     return PipelineConfig(
@@ -182,7 +206,13 @@ def pipeline_config(sc: Scenario, params: TaweParams | None = None) -> PipelineC
         tilt=replace(PipelineConfig().tilt, rate_hz=fs),
         model_divisor=c.model_divisor,
         wki_divisor=e.wki_divisor,
+        wki_adapt=not known,
+        trajectory=trajectory,
     )
+
+
+def _nested(a: Array) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(v) for v in row) for row in np.asarray(a))
 
 
 def _nominal_wrist_inertia(p: TaweParams, wrist: str) -> tuple[float, ...]:
@@ -205,7 +235,7 @@ def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engin
         gyro_sigma_rad_s=sim.gyro_sigma,
         accel_sigma_m_s2=sim.accel_sigma,
     )
-    pipe = Pipeline(config or pipeline_config(sc, sim.plant.params))
+    pipe = Pipeline(config or pipeline_config(sim))
     return Engine(pipe, dev.sensors, dev.servos, plant=dev)
 
 
@@ -244,7 +274,9 @@ class SimResult:
         np.savez_compressed(Path(path), **arrs)
 
 
-def _run_once(sc: Scenario, progress: Any, *, offset: float, total: float) -> HeadlessResult:
+def run_scenario(sc: Scenario, progress: Any = None, *, offset: float = 0.0, total: float | None = None) -> HeadlessResult:
+    """One headless run of a scenario (no baseline); ``progress(offset + done_s, total)``."""
+    total = sc.run.duration_s if total is None else total
     sim = build_simulation(sc)
     eng = build_engine(sim)
     n = math.floor(sc.run.duration_s * sc.run.control_rate_hz + 1e-9)
@@ -262,11 +294,11 @@ def run_simulation(sim_or_scenario: Simulation | Scenario, *, progress: Any = No
     sc = sim_or_scenario.scenario if isinstance(sim_or_scenario, Simulation) else sim_or_scenario
     with_baseline = sc.controller.kind != "off"
     total = sc.run.duration_s * (2 if with_baseline else 1)
-    res = _run_once(sc, progress, offset=0.0, total=total)
+    res = run_scenario(sc, progress, offset=0.0, total=total)
     base = None
     if with_baseline:
         off = sc.model_copy(update={"controller": sc.controller.model_copy(update={"kind": "off", "active": False})})
-        base = _run_once(off, progress, offset=sc.run.duration_s, total=total)
+        base = run_scenario(off, progress, offset=sc.run.duration_s, total=total)
     return SimResult(run=res, summary=summarize(sc, res, base), baseline=base)
 
 

@@ -69,6 +69,7 @@ class WKIConfig:
     rate_hz: float = 250.0
     p0_angle: float = 1e-6  # P_xx,0 for dimensionless states (eq. 3.37a)
     p0_length_m2: float = 1e-6 * CM2
+    p0_attachment_m2: float | None = None  # P_xx,0 of d_a,1 and d_a,2 only; default p0_length_m2
     q_input: float = 1e-6  # Q_WKI,ξ on the input quaternion (eq. 3.37a)
     q_primary: float = 1e-8  # Q_WKI,p on ξ_a,1 and c_ξ (eq. 3.37b, 3.38)
     q_secondary: float = 1e-10  # on c_FLC, κ, x_int
@@ -108,6 +109,8 @@ class WKIConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ConfigError("must be a positive finite number", field=f"wki.{name}")
+        if self.p0_attachment_m2 is not None and not (math.isfinite(self.p0_attachment_m2) and self.p0_attachment_m2 > 0.0):
+            raise ConfigError("must be a positive finite number", field="wki.p0_attachment_m2")
         if self.secondary_release_steps < 0:
             raise ConfigError("must be ≥ 0", field="wki.secondary_release_steps")
         if not 0.0 < self.quat_norm_tolerance < 0.5:
@@ -134,6 +137,8 @@ class WKIConfig:
         x[L.i_da1 : L.i_da1 + 3] = self.d_a1_0
         x[L.i_da2 : L.i_da2 + 3] = self.d_a2_0
         p = np.where(L.length_mask(), self.p0_length_m2, self.p0_angle)
+        if self.p0_attachment_m2 is not None:
+            p[L.i_da1 : L.i_da1 + 3] = p[L.i_da2 : L.i_da2 + 3] = self.p0_attachment_m2
         return x, np.diag(p)
 
     def q_params(self) -> Array:

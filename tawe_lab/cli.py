@@ -30,7 +30,16 @@ PLANNED = {
 
 
 def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
-    from experiments import arm4d, crosscheck, plant_checks, protocol_blocks, vme_studies, wki_studies, workspace
+    from experiments import (
+        arm4d,
+        crosscheck,
+        plant_checks,
+        protocol_blocks,
+        tawe_control,
+        vme_studies,
+        wki_studies,
+        workspace,
+    )
 
     return {
         "workspace": workspace.run,
@@ -47,6 +56,7 @@ def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
         "vme-offband": vme_studies.run_offband,
         "vme-tune": vme_studies.run_tune,
         "arm4d": arm4d.run,
+        "tawe-control": tawe_control.run,
         "protocol-blocks": protocol_blocks.run,
     }
 

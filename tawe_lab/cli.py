@@ -24,9 +24,7 @@ from typing import Any  # noqa: E402
 __all__ = ["main"]
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM = 0, 2, 3
-PLANNED = {
-    "devices": "hardware discovery and self-tests (issue 7)",
-}
+PLANNED: dict[str, str] = {}
 
 
 def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
@@ -167,6 +165,22 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_devices(args: argparse.Namespace) -> int:
+    from tawe_lab import devices_cli
+    from tawe_lab.progress import progress_bar
+
+    if args.action == "scan":
+        if not args.port:
+            print("tawe devices scan: --port is required (the U2D2, e.g. /dev/ttyUSB0)", file=sys.stderr)
+            return EXIT_INPUT
+        _emit(devices_cli.scan(args.port, args.baud), args.json)
+        return EXIT_OK
+    with progress_bar("devices selftest", 1.0) as update:
+        doc = devices_cli.selftest(emulate=args.emulate, port=args.port, board_port=args.board, quick=args.quick, progress=update)
+    _emit(doc, args.json)
+    return EXIT_OK if all(f["detected"] for f in doc["faults"]) else EXIT_SIM
+
+
 def _cmd_planned(args: argparse.Namespace) -> int:
     print(f"tawe {args.command}: not available yet — {PLANNED[args.command]} is not built in this version", file=sys.stderr)
     return EXIT_INPUT
@@ -202,6 +216,15 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default=None, metavar="URL", help="SQLAlchemy URL (default: TAWE_DB_URL or sqlite:///tawe.db)")
     v.set_defaults(func=_cmd_serve)
+    d = sub.add_parser("devices", help="servo bus and sensor board: scan, self-test (with --emulate: byte-level emulators)")
+    d.add_argument("action", choices=("scan", "selftest"))
+    d.add_argument("--port", help="servo bus serial port (U2D2)")
+    d.add_argument("--board", help="sensor board serial port (Teensy)")
+    d.add_argument("--baud", type=int, default=1_000_000)
+    d.add_argument("--emulate", action="store_true", help="run against the emulators on ptys")
+    d.add_argument("--quick", action="store_true", help="4 s of bus cycles and 5 s of sensor stream instead of 60 s each")
+    d.add_argument("--json", metavar="OUT")
+    d.set_defaults(func=_cmd_devices)
     for name, what in PLANNED.items():
         q = sub.add_parser(name, help=f"{what} — not available yet")
         q.add_argument("rest", nargs=argparse.REMAINDER)

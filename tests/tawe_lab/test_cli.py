@@ -217,3 +217,25 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
         if b["kind"] == "passive" and b["state"] == "completed":
             assert min(b["reduction_vs_off"]) > 0.8
     assert (tmp_path / "summary.md").read_text().startswith("| block | kind |")
+
+
+def test_devices_selftest_quick_against_the_emulators(tmp_path: Path) -> None:
+    out = tmp_path / "st.json"
+    r = tawe("devices", "selftest", "--emulate", "--quick", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    kinds = {f["kind"]: f["detected"] for f in doc["faults"]}
+    assert set(kinds) == {
+        "dxl_dropped_status", "dxl_corrupt_status", "dxl_delayed_status", "dxl_overload", "dxl_bus_watchdog",
+        "dxl_disconnect", "sensor_dropped_frames", "sensor_corrupt_frame", "sensor_garbage", "sensor_disconnect",
+    }  # fmt: skip
+    assert all(kinds.values()) and doc["faults_all_detected"]
+    assert doc["sensor_frames_dropped"] == 0 and doc["sensor_crc_errors"] == 0
+    assert abs(doc["sensor_frames"] - doc["sensor_frames_expected"]) <= 0.01 * doc["sensor_frames_expected"]
+    assert doc["servos"] == {"1": "XM430-W350", "2": "XM430-W350"}
+    assert 0 < doc["dxl_cycle_us_p50"] <= doc["dxl_cycle_us_p99"] <= doc["dxl_cycle_us_max"]
+
+
+def test_devices_scan_on_a_missing_port_is_a_clear_error() -> None:
+    r = tawe("devices", "scan", "--port", "/dev/nonexistent-tawe")
+    assert r.returncode == 2 and "cannot open /dev/nonexistent-tawe" in r.stderr and r.stdout == ""

@@ -137,7 +137,7 @@ def build_simulation(sc: Scenario) -> Simulation:
     )
 
 
-def pipeline_config(sim: Simulation) -> PipelineConfig:
+def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
     """The engine configuration a scenario asks for.
 
     With ``estimation.kinematics = "identified"`` (default) the controller's model and the WKI's
@@ -145,11 +145,17 @@ def pipeline_config(sim: Simulation) -> PipelineConfig:
     whose kinematics differ (``[subject]`` d_a1_m, d_a2_m) is identified, not given. With
     ``"known"`` both use the subject's true geometry and the EKF does not update (sec. 4.4.2's
     first case). ``controller.reference = "intended"`` makes the controller track the scenario's
-    voluntary trajectory itself (sec. 4.4.2: r_y defined in advance) instead of the VME's estimate."""
-    sc = sim.scenario
+    voluntary trajectory itself (sec. 4.4.2: r_y defined in advance) instead of the VME's estimate.
+    Both need the simulated plant: given only a Scenario (hardware mode) they are refused."""
+    sc = sim.scenario if isinstance(sim, Simulation) else sim
     fs = sc.run.control_rate_hz
     known = sc.estimation.kinematics == "known"
-    p = sim.plant.params if known else device_params(sc)
+    if not isinstance(sim, Simulation):
+        if known:
+            raise ConfigError("known kinematics exist only in simulation", field="estimation.kinematics")
+        if sc.controller.reference == "intended":
+            raise ConfigError("the intended trajectory exists only in simulation", field="controller.reference")
+    p = sim.plant.params if known and isinstance(sim, Simulation) else device_params(sc)
     c = sc.controller
     freqs: tuple[float, ...] = ()
     phase: tuple[float, ...] = ()
@@ -183,6 +189,7 @@ def pipeline_config(sim: Simulation) -> PipelineConfig:
         )
     trajectory = None
     if c.reference == "intended":
+        assert isinstance(sim, Simulation)
         ex = sim.excitation
         trajectory = TrajectoryConfig(
             freq_hz=_nested(ex.ref_freq_hz), a=_nested(ex.ref_a), b=_nested(ex.ref_b), offset=tuple(map(float, ex.ref_offset))

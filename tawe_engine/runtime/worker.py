@@ -285,7 +285,13 @@ class _Worker:
         gc.enable()
 
 
-def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfig, hb_conn: Connection | None = None) -> None:
+def _worker_main(
+    setup: Callable[[], Engine],
+    conn: Connection,
+    cfg: WorkerConfig,
+    hb_conn: Connection | None = None,
+    warm_up: Callable[[], Engine] | None = None,
+) -> None:
     if cfg.cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             allowed = sorted(os.sched_getaffinity(0))
@@ -301,7 +307,7 @@ def _worker_main(setup: Callable[[], Engine], conn: Connection, cfg: WorkerConfi
     engine: Engine | None = None
     try:
         if cfg.warm_up_cycles:
-            _warm_up(setup, cfg)
+            _warm_up(warm_up or setup, cfg)
         engine = setup()
         engine.start()
         ring = TelemetryRing(TELEMETRY.width, cfg.ring_capacity, tag=int(TELEMETRY.signature[:8], 16))
@@ -376,8 +382,13 @@ def _warm_up(setup: Callable[[], Engine], cfg: WorkerConfig) -> None:
 class EngineWorker:
     """Parent-side handle of one worker process (see the module docstring)."""
 
-    def __init__(self, setup: Callable[[], Engine], config: WorkerConfig | None = None) -> None:
+    def __init__(
+        self, setup: Callable[[], Engine], config: WorkerConfig | None = None, *, warm_up: Callable[[], Engine] | None = None
+    ) -> None:
+        """``warm_up`` builds the throwaway engine of the warm-up (default: ``setup``); on real
+        hardware it must be a simulated engine — the warm-up arms and runs it."""
         self.setup = setup
+        self.warm_up = warm_up
         self.config = config or WorkerConfig()
         self.process: mp.process.BaseProcess | None = None
         self.ring: TelemetryRing | None = None
@@ -407,7 +418,10 @@ class EngineWorker:
             os.environ[k] = "1"
         try:
             self.process = ctx.Process(
-                target=_worker_main, args=(self.setup, child, self.config, hb_recv), daemon=True, name="tawe-engine"
+                target=_worker_main,
+                args=(self.setup, child, self.config, hb_recv, self.warm_up),
+                daemon=True,
+                name="tawe-engine",
             )
             self.process.start()
             cfg = self.config

@@ -28,10 +28,22 @@ Array = NDArray[np.float64]
 
 
 class DynamixelServos(Lifecycle):
-    """Two XM430s in current mode; ``write(torque_nm)`` (2,) N·m → Goal Current."""
+    """Two XM430s. ``mode="current"``: ``write(torque_nm)`` (2,) N·m → Goal Current;
+    ``mode="position"`` (current-based position, sec. 6.3.2): ``write_position(q_rad)`` (2,) →
+    Goal Position, the servos' own loop acting within ``current_limit_a``."""
 
-    def __init__(self, bus: ServoBus, *, current_limit_a: tuple[float, float] = (1.0, 1.0), watchdog_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        bus: ServoBus,
+        *,
+        mode: str = "current",
+        current_limit_a: tuple[float, float] = (1.0, 1.0),
+        watchdog_s: float = 0.1,
+    ) -> None:
         super().__init__(f"servos {bus.config.port}")
+        if mode not in ("current", "position"):
+            raise DeviceFault(f"servo mode must be current or position, not {mode!r}")
+        self.mode = mode
         self.bus = bus
         self.current_limit_a = np.asarray(current_limit_a, dtype=float)
         self.watchdog_s = watchdog_s
@@ -41,23 +53,29 @@ class DynamixelServos(Lifecycle):
     def configure(self) -> None:
         if not self.bus.is_open:
             self.bus.open()
-        self.bus.configure(ServoConfig(mode=OperatingMode.CURRENT, current_limit_a=float(self.current_limit_a.max())))
+        op = OperatingMode.CURRENT if self.mode == "current" else OperatingMode.CURRENT_BASED_POSITION
+        self.bus.configure(ServoConfig(mode=op, current_limit_a=tuple(float(v) for v in self.current_limit_a)))
         self._kt[:] = [MODELS[self.bus.models[i]].torque_constant_nm_per_a for i in self.bus.config.ids]
         self._to(DeviceState.INACTIVE)
 
     def activate(self) -> None:
         if self.state is not DeviceState.INACTIVE:
             raise DeviceFault(f"{self.name}: activate from {self.state.value}")
-        self._amps[:] = 0.0
-        self.bus.write_current(self._amps)
+        if self.mode == "current":
+            self._amps[:] = 0.0
+            self.bus.write_current(self._amps)
+        else:
+            self.bus.read_feedback()
+            self.bus.write_position(self.bus.position_rad)  # torque on where the joints are
         self.bus.torque(True, watchdog_s=self.watchdog_s)
         self._to(DeviceState.ACTIVE)
 
     def deactivate(self) -> None:
         if self.state is DeviceState.ACTIVE:
             try:
-                self._amps[:] = 0.0
-                self.bus.write_current(self._amps)
+                if self.mode == "current":
+                    self._amps[:] = 0.0
+                    self.bus.write_current(self._amps)
             finally:
                 self.bus.torque(False)
         self._to(DeviceState.INACTIVE)
@@ -72,9 +90,17 @@ class DynamixelServos(Lifecycle):
 
     def write(self, torque_nm: Array) -> None:
         self.require_active("torque write")
+        if self.mode != "current":
+            raise DeviceFault(f"{self.name}: in position mode, torque write refused")
         np.divide(torque_nm, self._kt, out=self._amps)
         np.clip(self._amps, -self.current_limit_a, self.current_limit_a, out=self._amps)
         self.bus.write_current(self._amps)
+
+    def write_position(self, q_rad: Array) -> None:
+        self.require_active("position write")
+        if self.mode != "position":
+            raise DeviceFault(f"{self.name}: in current mode, position write refused")
+        self.bus.write_position(q_rad)
 
 
 class HardwareSensors(Lifecycle):
@@ -129,9 +155,17 @@ class HardwareSensors(Lifecycle):
 
 
 def make_hardware(
-    servo_port: str, board_port: str, *, calibration: EncoderCalibration | None = None, latency_ms: float = 1.0
+    servo_port: str,
+    board_port: str,
+    *,
+    calibration: EncoderCalibration | None = None,
+    latency_ms: float = 1.0,
+    servo_mode: str = "current",
+    current_limit_a: tuple[float, float] = (1.0, 1.0),
+    watchdog_s: float = 0.1,
 ) -> tuple[HardwareSensors, DynamixelServos]:
     """The pair of devices for the engine on real (or emulated) hardware."""
     bus = ServoBus(BusConfig(port=servo_port, latency_ms=latency_ms))
     board = SensorBoard(board_port, calibration or EncoderCalibration())
-    return HardwareSensors(board, bus), DynamixelServos(bus)
+    servos = DynamixelServos(bus, mode=servo_mode, current_limit_a=current_limit_a, watchdog_s=watchdog_s)
+    return HardwareSensors(board, bus), servos

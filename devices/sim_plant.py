@@ -10,7 +10,10 @@ Sensors, sampled at the start of each cycle from the plant state:
   docs/architecture.md), NaN while torque is off.
 
 Servos: torque commands are held over the next cycle (zero-order hold); with torque off the
-exoskeleton is worn but unpowered (zero torque). :meth:`SimulatedTawe.advance` steps the plant
+exoskeleton is worn but unpowered (zero torque). In position mode (``servo_mode="position"``,
+the XM430's current-based position mode) the goal angle is held and each plant step applies the
+servo's position loop as the emulator models it (devices/dxl/control_table.py: a horn PD whose
+current is clipped to ``current_limit_a``). :meth:`SimulatedTawe.advance` steps the plant
 ``plant_steps_per_cycle`` times (1 kHz under a 250 Hz cycle). Noise is drawn from a seeded
 generator in a fixed order, so runs are reproducible.
 """
@@ -22,7 +25,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from devices.dxl.control_table import POSITION_KD_NMS_RAD, POSITION_KP_NM_RAD
 from tawe_engine.dynamics.plant import Excitation, TawePlant
+from tawe_engine.errors import DeviceFault
 from tawe_engine.io import DeviceState, Lifecycle, SensorFrame
 
 __all__ = ["ENCODER_LSB_RAD", "XM430_TORQUE_CONSTANT_NM_A", "SimSensors", "SimServos", "SimulatedTawe"]
@@ -46,7 +51,13 @@ class SimulatedTawe:
         encoder_sigma_rad: float = ENCODER_LSB_RAD,
         gyro_sigma_rad_s: float = 0.01,
         accel_sigma_m_s2: float = 0.05,
+        servo_mode: str = "current",
+        current_limit_a: tuple[float, float] = (1.0, 1.0),
     ) -> None:
+        if servo_mode not in ("current", "position"):
+            raise DeviceFault(f"servo mode must be current or position, not {servo_mode!r}")
+        self.servo_mode = servo_mode
+        self.current_limit_a = np.asarray(current_limit_a, dtype=float)
         self.plant = plant
         self.excitation = excitation
         self.sub = plant_steps_per_cycle
@@ -63,7 +74,20 @@ class SimulatedTawe:
 
     def advance(self) -> None:
         """One cycle of plant time with the held servo command."""
-        u = self.servos.torque if self.servos.state is DeviceState.ACTIVE else np.zeros(2)
+        active = self.servos.state is DeviceState.ACTIVE
+        if self.servo_mode == "position" and active:
+            pl = self.plant
+            lim = self.current_limit_a * XM430_TORQUE_CONSTANT_NM_A
+            u = self.servos.torque
+            for _ in range(self.sub):  # the servo's loop runs faster than the host's cycle
+                np.subtract(self.servos.goal, pl.q[2:4], out=u)
+                u *= POSITION_KP_NM_RAD
+                u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
+                np.clip(u, -lim, lim, out=u)
+                pl.set_inputs(u_act=u)
+                pl.step(1)
+            return
+        u = self.servos.torque if active else np.zeros(2)
         self.plant.set_inputs(u_act=u)
         self.plant.step(self.sub)
 
@@ -139,12 +163,14 @@ class SimServos(Lifecycle):
         super().__init__("sim servos")
         self._owner = owner
         self.torque = np.zeros(2)
+        self.goal = np.zeros(2)
 
     def configure(self) -> None:
         self._to(DeviceState.INACTIVE)
 
     def activate(self) -> None:
         self.torque[:] = 0.0
+        self.goal[:] = self._owner.plant.q[2:4]  # torque on without a jump (as the XM430 does)
         self._to(DeviceState.ACTIVE)
 
     def deactivate(self) -> None:
@@ -157,4 +183,12 @@ class SimServos(Lifecycle):
 
     def write(self, torque_nm: Array) -> None:
         self.require_active("torque write")
+        if self._owner.servo_mode != "current":
+            raise DeviceFault("sim servos are in position mode: torque write refused")
         self.torque[:] = torque_nm
+
+    def write_position(self, q_rad: Array) -> None:
+        self.require_active("position write")
+        if self._owner.servo_mode != "position":
+            raise DeviceFault("sim servos are in current mode: position write refused")
+        self.goal[:] = q_rad

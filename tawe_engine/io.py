@@ -109,9 +109,13 @@ class SensorSource(Device, Protocol):
 
 
 class ActuatorSink(Device, Protocol):
-    """Servo torque commands, N·m, (2,) — only while ACTIVE (torque enabled)."""
+    """Servo commands — only while ACTIVE (torque enabled). A sink is configured for one kind:
+    ``write`` (torque, N·m, (2,)) in current mode, ``write_position`` (goal joint angles of the
+    actuated joints, rad, (2,)) in current-based position mode, where the servo's own position
+    loop acts within its current limits (sec. 6.3.2). The other kind is refused (DeviceFault)."""
 
     def write(self, torque_nm: Array) -> None: ...
+    def write_position(self, q_rad: Array) -> None: ...
 
 
 class TelemetrySink(Protocol):

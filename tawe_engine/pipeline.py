@@ -7,6 +7,12 @@
     y_vol               --reference planner (eq. 5.3)--> r, ṙ, r̈ (2,)   (or a prescribed trajectory)
     y, ẏ, r, ṙ, r̈      --controller (ch. 4)--> u_cmd (2,)  --safety supervisor--> u_out (2,)
 
+Servo position mode (``controller = "servo_position"``, the passive protocol of sec. 6.3.2): the
+VME runs on the servo joint angles q_exo[0:2] themselves, the planner keeps its reference inside
+``servo_reference``'s range, and the output is the servos' goal position (``goal``, rad) —
+the servos' own current-limited position loop does the rest. Armed (or paused) the goal is the
+present angle (no force); started, it blends from the present angle to r over the ramp-in.
+
 Stages are gated on their upstream (sec. 6.2.2): when the WKI rejects its step or the VME
 flags its input for more than ``upstream_stale_cycles`` cycles the controller *pauses* — zero
 output, adaptation frozen — and resumes when both are healthy again (events
@@ -91,13 +97,16 @@ class PipelineConfig:
     """Everything one cycle needs; validated once (each part validates its own fields)."""
 
     rate_hz: float = 250.0
-    controller: Literal["off", "pd", "smc", "iorac"] = "off"
+    controller: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
     control: ControllerConfig = DEFAULT_IORAC
     params: TaweParams = field(default_factory=TaweParams)
     wrist_model: str = "frtw"
     wki: WKIConfig = field(default_factory=WKIConfig)
     vme: str = "default"
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    servo_reference: ReferenceConfig = field(
+        default_factory=lambda: ReferenceConfig(lower_rad=(-1.2, -1.2), upper_rad=(1.2, 1.2))
+    )  # servo_position mode: the range of the servo joints' reference (rad)
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     tilt: TiltConfig = field(default_factory=TiltConfig)
     upstream_stale_cycles: int = 2
@@ -108,11 +117,16 @@ class PipelineConfig:
     trajectory: TrajectoryConfig | None = None  # prescribed r_y instead of the planner
 
     def __post_init__(self) -> None:
-        if self.controller not in ("off", "pd", "smc", "iorac"):
-            raise ConfigError("must be off, pd, smc or iorac", field="controller.kind")
+        if self.controller not in ("off", "pd", "smc", "iorac", "servo_position"):
+            raise ConfigError("must be off, pd, smc, iorac or servo_position", field="controller.kind")
         if not self.rate_hz > 0:
             raise ConfigError("must be positive", field="pipeline.rate_hz")
-        for name, sub in (("wki", self.wki.rate_hz), ("reference", self.reference.rate_hz), ("tilt", self.tilt.rate_hz)):
+        for name, sub in (
+            ("wki", self.wki.rate_hz),
+            ("reference", self.reference.rate_hz),
+            ("servo_reference", self.servo_reference.rate_hz),
+            ("tilt", self.tilt.rate_hz),
+        ):
             if abs(sub - self.rate_hz) > 1e-9:
                 raise ConfigError(f"must equal the cycle rate {self.rate_hz} Hz", field=f"{name}.rate_hz")
         if abs(self.control.dt * self.rate_hz - 1.0) > 1e-9:
@@ -147,6 +161,8 @@ class Pipeline:
         self._sl = TELEMETRY.slices
         self.u_cmd = np.zeros(2)
         self.u_out = np.zeros(2)
+        self.goal = np.zeros(2)  # servo_position mode: goal joint angles (rad)
+        self._q_servo = np.zeros(2)
         self.rho_dot = np.zeros(2)
         self._rho_prev = np.zeros(2)
         self.rho = self._rho_prev
@@ -169,7 +185,7 @@ class Pipeline:
         c = self.config
         self.wki = WristKinematicsIdentifier(c.wki)
         self.vme = make_vme(c.vme, fs=c.rate_hz, n_channels=2)
-        self.planner = ReferencePlanner(c.reference)
+        self.planner = ReferencePlanner(c.servo_reference if self.position_mode else c.reference)
         self.trajectory = None if c.trajectory is None else PrescribedTrajectory(c.trajectory, c.reference)
         self._have_rho = False
         self._wki_ok = not c.wki_adapt
@@ -178,9 +194,13 @@ class Pipeline:
         for ch, name in (("wki_c_xi", "c_xi"), ("wki_d_a1_m", "d_a1_m"), ("wki_d_a2_m", "d_a2_m"), ("wki_xi_a1", "xi_a1")):
             self.row[self._sl[ch]] = np.asarray(par[name], dtype=float)
 
+    @property
+    def position_mode(self) -> bool:
+        return self.config.controller == "servo_position"
+
     def _build_controller(self) -> None:
         c = self.config
-        if c.controller == "off":
+        if c.controller in ("off", "servo_position"):
             self.model, self.controller = None, None
             return
         self.model = TaweControlModel(c.params, WristModel(c.wrist_model))
@@ -199,7 +219,7 @@ class Pipeline:
     # ------------------------------------------------------------------ commands (between cycles)
     def command(self, name: str, *, cause: str = "operator") -> EngineState:
         """arm | disarm | start | stop | estop | clear_estop; raises IllegalTransition with the reason."""
-        if name == "arm" and self.controller is None:
+        if name == "arm" and self.controller is None and not self.position_mode:
             raise IllegalTransition('the controller is "off": there is nothing to arm')
         if name == "arm" and self.fault is not None:
             raise IllegalTransition(f"cannot arm while a safety check fails ({self.fault})")
@@ -291,6 +311,8 @@ class Pipeline:
         # validated: apply
         old = self.config
         self.config = new_cfg
+        if new_cfg.controller != old.controller and "servo_position" in (new_cfg.controller, old.controller):
+            self._build_estimators()  # the planner works in another space
         if new_cfg.controller != old.controller or (
             self.controller is not None and new_cfg.control.bmflc_freqs_hz != old.control.bmflc_freqs_hz
         ):
@@ -357,6 +379,7 @@ class Pipeline:
         state = self.sm.state
         row[sl["engine_state"]] = state.value
         row[sl["frame_seq"]] = frame.seq
+        row[sl["servo_current_a"]] = frame.servo_current_a
         row[sl["u_cmd_nm"]] = self.u_cmd
         row[sl["u_out_nm"]] = self.u_out
         row[sl["torque_enabled"]] = 1.0 if state.torque_enabled else 0.0
@@ -364,7 +387,28 @@ class Pipeline:
         row[sl["controller_paused"]] = 1.0 if self.paused else 0.0
         if self.controller is not None:
             row[sl["p_hat_hand_mass_kg"]] = self.controller.p_hat[0]
+        if self.position_mode:
+            if not self._servo_goal(ramp):
+                self.trip("nonfinite", {"stage": "servo_goal"})
+                row[sl["trip"]] = 1.0
+            row[sl["servo_goal_rad"]] = self.goal if self.sm.state.torque_enabled else np.nan
+            row[sl["engine_state"]] = self.sm.state.value
         return self.u_out
+
+    def _servo_goal(self, ramp: float) -> bool:
+        """servo_position mode: goal = q + ramp (r − q) while running, q (no force) otherwise,
+        inside the servo reference range. False if not finite."""
+        q, g = self._q_servo, self.goal
+        if self.sm.state is EngineState.RUNNING and not self.paused:
+            r = self.planner.r if self.trajectory is None else self.trajectory.r
+            np.subtract(r, q, out=g)
+            g *= ramp
+            g += q
+        else:
+            g[:] = q
+        rc = self.config.servo_reference
+        np.clip(g, rc.lower_rad, rc.upper_rad, out=g)
+        return _finite(g)
 
     @property
     def torque_enabled(self) -> bool:
@@ -403,7 +447,9 @@ class Pipeline:
             self.rho_dot[:] = self._rd_filter.step(self._rd_raw)
         self._rho_prev[:] = rho
         self.rho = self._rho_prev
-        y_vol = np.asarray(self.vme.step(rho))
+        if self.position_mode:
+            self._q_servo[:] = enc[0:2]
+        y_vol = np.asarray(self.vme.step(self._q_servo if self.position_mode else rho))
         vme_ok = not self.vme.flag
         if not _finite(self.rho_dot):
             return "nonfinite", {"stage": "rho_dot"}
@@ -420,7 +466,7 @@ class Pipeline:
             p = self.trajectory
             p.at(self.t)
         else:
-            healthy = self._wki_ok and vme_ok
+            healthy = vme_ok if self.position_mode else self._wki_ok and vme_ok
             if not self._have_rho:
                 self.planner.reset(y_vol)
                 self._have_rho = True

@@ -92,6 +92,8 @@ TELEMETRY = TelemetryLayout(
         Channel("controller_paused", "1"),
         Channel("trip", "1", 1, "1 on the cycle a safety trip happened"),
         Channel("p_hat_hand_mass_kg", "kg", 1, "IO-RAC estimate of the hand mass"),
+        Channel("servo_goal_rad", "rad", 2, "servo_position mode: goal joint angles written (NaN otherwise)"),
+        Channel("servo_current_a", "A", 2, "present servo current as measured (NaN when unknown or torque off)"),
         Channel("sim_rho_true_rad", "rad", 2, "simulation only: true wrist angles"),
         Channel("sim_rho_intended_rad", "rad", 2, "simulation only: the user's intended voluntary motion"),
         Channel("sim_u_tremor_nm", "N·m", 2, "simulation only: tremor torque"),

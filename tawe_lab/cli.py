@@ -31,6 +31,7 @@ def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
     from experiments import (
         arm4d,
         crosscheck,
+        hardware_passive,
         plant_checks,
         protocol_blocks,
         tawe_control,
@@ -55,6 +56,7 @@ def _experiments() -> dict[str, Callable[..., dict[str, Any]]]:
         "vme-tune": vme_studies.run_tune,
         "arm4d": arm4d.run,
         "tawe-control": tawe_control.run,
+        "hardware-passive": hardware_passive.run,
         "protocol-blocks": protocol_blocks.run,
     }
 

@@ -15,15 +15,24 @@ from devices.hardware import make_hardware
 from tawe_engine.pipeline import Pipeline
 from tawe_engine.runtime.engine import Engine
 from tawe_lab.scenario import parse_scenario
-from tawe_lab.sim import engine_for_scenario, pipeline_config
+from tawe_lab.sim import engine_for_scenario, pipeline_config, servo_mode
 
 __all__ = ["hardware_engine", "warm_up_engine"]
 
 
-def hardware_engine(scenario: dict[str, Any], servo_port: str, board_port: str) -> Engine:
+def hardware_engine(
+    scenario: dict[str, Any], servo_port: str, board_port: str, latency_ms: float = 1.0, watchdog_s: float = 0.1
+) -> Engine:
     """The scenario's pipeline (controller, estimation, safety) on the servo bus and sensor board."""
     sc = parse_scenario(scenario)
-    sensors, servos = make_hardware(servo_port, board_port)
+    sensors, servos = make_hardware(
+        servo_port,
+        board_port,
+        servo_mode=servo_mode(sc),
+        current_limit_a=sc.servos.current_limit_a,
+        latency_ms=latency_ms,
+        watchdog_s=watchdog_s,
+    )
     return Engine(Pipeline(pipeline_config(sc)), sensors, servos)
 
 

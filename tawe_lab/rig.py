@@ -76,6 +76,13 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
     from tawe_lab.scenario import parse_scenario
     from tawe_lab.sim import build_simulation
 
+    # The rig stands in for hardware that never waits for a scheduler: first core, high priority
+    # (best effort; the engine's worker takes the last core).
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        os.nice(-15)
+    except (OSError, AttributeError):
+        pass
     sim = build_simulation(parse_scenario(scenario))
     servo_m, servo_s, servo_path = open_pty()
     board_m, board_s, board_path = open_pty()
@@ -89,7 +96,7 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
     period = 1.0 / 250.0
     k_board = 0
     trace: list[list[float]] = []
-    conn.send(("ready", servo_path, board_path))
+    conn.send(("ready", servo_path, board_path, t0))
     servo_open = True
     try:
         while True:
@@ -108,7 +115,7 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
                         servo_open = False
                     else:
                         bus.apply(msg)
-                    conn.send("ok")
+                    conn.send(("ok", time.monotonic()))  # when it took effect (the clock is shared)
                 continue
             if servo_open and servo_m in r:
                 try:
@@ -151,13 +158,16 @@ class Rig:
     board_port: str
     conn: Connection
     process: Any
+    t0: float  # time.monotonic() at the rig's plant time 0 (the clock is shared by processes)
     trace: dict[str, np.ndarray] | None = None
 
-    def fault(self, cmd: FaultCommand) -> None:
+    def fault(self, cmd: FaultCommand) -> float:
+        """Inject a fault; returns the monotonic time at which the rig applied it."""
         self.conn.send(cmd)
         if not self.conn.poll(5.0):
             raise TimeoutError("rig did not acknowledge")
-        self.conn.recv()
+        _, t = self.conn.recv()
+        return float(t)
 
     def stop(self) -> dict[str, np.ndarray]:
         if self.trace is None:
@@ -184,8 +194,8 @@ def emulated_rig(scenario: dict[str, Any]) -> Iterator[Rig]:
     if not parent.poll(60.0):
         p.terminate()
         raise TimeoutError("rig did not start")
-    _, servo_path, board_path = parent.recv()
-    rig = Rig(servo_path, board_path, parent, p)
+    _, servo_path, board_path, t0 = parent.recv()
+    rig = Rig(servo_path, board_path, parent, p, t0)
     try:
         yield rig
     finally:

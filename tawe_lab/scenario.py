@@ -127,7 +127,7 @@ class ControllerSection(_Strict):
     ``bmflc_band_hz`` in steps of ``bmflc_step_hz``. Gains default to the TAWE IO-RAC of
     docs/control.md."""
 
-    kind: Literal["off", "pd", "smc", "iorac"] = "off"
+    kind: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
     active: bool = False
     exo_on_s: NonNegFloat = 2.0
     k_eps: tuple[PosFloat, PosFloat] = (4.0, 4.0)
@@ -156,6 +156,14 @@ class ControllerSection(_Strict):
         return self
 
 
+class ServoSection(_Strict):
+    """[servos]: the XM430s' Current Limit per servo (A). With ``controller.kind =
+    "servo_position"`` they run in current-based position mode and the limit is what bounds
+    their force (sec. 6.3.2 used 0.2 and 0.15 A); otherwise in current mode."""
+
+    current_limit_a: tuple[Annotated[float, Field(gt=0.0, le=3.2)], Annotated[float, Field(gt=0.0, le=3.2)]] = (1.0, 1.0)
+
+
 class SafetySection(_Strict):
     """[safety]: limits enforced by the engine's supervisor (DESIGN.md §6); may only be tighter
     than the hardware ceiling of 2 N·m."""
@@ -164,6 +172,15 @@ class SafetySection(_Strict):
     velocity_max_rad_s: PosFloat = 10.0
     ramp_s: NonNegFloat = 1.0
     heartbeat_timeout_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
+    stale_frame_cycles: Annotated[int, Field(ge=1, le=25)] = Field(
+        default=3, description="cycles without a new sensor frame that trip the engine (3 = 12 ms)"
+    )
+    corrupt_frame_cycles: Annotated[int, Field(ge=1, le=25)] = Field(
+        default=3, description="consecutive invalid sensor frames (CRC, range, device read errors) that trip the engine"
+    )
+    overrun_limit: Annotated[int, Field(ge=2, le=50)] = Field(
+        default=5, description="missed deadlines in a row that trip the engine (5 = 20 ms without a cycle on time)"
+    )
 
 
 class EstimationSection(_Strict):
@@ -229,6 +246,7 @@ class Scenario(_Strict):
     controller: ControllerSection = ControllerSection()
     noise: NoiseSection = NoiseSection()
     base_excitation: BaseExcitationSection = BaseExcitationSection()
+    servos: ServoSection = ServoSection()
     safety: SafetySection = SafetySection()
     estimation: EstimationSection = EstimationSection()
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -137,6 +137,11 @@ def build_simulation(sc: Scenario) -> Simulation:
     )
 
 
+def servo_mode(sc: Scenario) -> str:
+    """The servos' operating mode the scenario's controller needs."""
+    return "position" if sc.controller.kind == "servo_position" else "current"
+
+
 def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
     """The engine configuration a scenario asks for.
 
@@ -165,9 +170,10 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         freqs = tuple(float(lo + k * c.bmflc_step_hz) for k in range(n))
         if c.phase_compensation:
             phase = _nominal_wrist_inertia(p, c.wrist_model or sc.subject.wrist_model)
+    law: Literal["pd", "smc", "iorac"] = c.kind if c.kind in ("pd", "smc") else "iorac"  # type: ignore[assignment]
     control = replace(
         DEFAULT_IORAC,
-        kind=c.kind if c.kind != "off" else "iorac",
+        kind=law,
         dt=1.0 / fs,
         k_eps=c.k_eps,
         k_chi=c.k_chi,
@@ -209,6 +215,9 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
             velocity_max_rad_s=s.velocity_max_rad_s,
             ramp_s=s.ramp_s,
             heartbeat_timeout_s=s.heartbeat_timeout_s,
+            overrun_limit=s.overrun_limit,
+            stale_frame_cycles=s.stale_frame_cycles,
+            corrupt_frame_cycles=s.corrupt_frame_cycles,
         ),
         tilt=replace(PipelineConfig().tilt, rate_hz=fs),
         model_divisor=c.model_divisor,
@@ -241,6 +250,8 @@ def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engin
         encoder_sigma_rad=sim.encoder_sigma,
         gyro_sigma_rad_s=sim.gyro_sigma,
         accel_sigma_m_s2=sim.accel_sigma,
+        servo_mode=servo_mode(sc),
+        current_limit_a=sc.servos.current_limit_a,
     )
     pipe = Pipeline(config or pipeline_config(sim))
     return Engine(pipe, dev.sensors, dev.servos, plant=dev)
@@ -346,6 +357,9 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
         },
         "wki_rho_error_rms_rad": {d: float(np.sqrt(np.mean((est[seg, j] - rho[seg, j]) ** 2))) for j, d in enumerate(DOFS)},
         "max_abs_u_exo_nm": float(np.max(np.abs(u))),
+        "max_abs_servo_current_a": [float(v) for v in np.nanmax(np.abs(ch["servo_current_a"]), axis=0)]
+        if np.any(np.isfinite(ch["servo_current_a"]))
+        else [0.0, 0.0],
         "max_abs_u_user_nm": float(np.max(np.abs(ch["sim_u_user_nm"]))),
         "max_constraint_residual": float(np.max(ch["sim_constraint_residual"])),
         "cycle_us_p50": float(np.percentile(comp, 50) * 1e6),

@@ -53,7 +53,7 @@ from devices.dxl.control_table import (
 )
 from tawe_engine.errors import DeviceFault
 
-__all__ = ["BusConfig", "LowLatencyPort", "ServoBus", "ServoConfig", "latency_timer_ms"]
+__all__ = ["WATCHDOG_EXPIRED_BIT", "BusConfig", "LowLatencyPort", "ServoBus", "ServoConfig", "latency_timer_ms"]
 
 Array = NDArray[np.float64]
 
@@ -93,8 +93,10 @@ class LowLatencyPort(PortHandler):  # type: ignore[misc]
             try:
                 chunk = os.read(fd, length - len(buf))
             except OSError as err:
+                self.is_using = False  # the SDK would otherwise refuse every later transaction as "in use"
                 raise DeviceFault(f"servo bus {self.port_name}: read failed ({err.strerror}); cable unplugged?") from None
             if not chunk:
+                self.is_using = False
                 raise DeviceFault(f"servo bus {self.port_name}: the port closed (cable unplugged?)")
             buf += chunk
         return buf
@@ -103,16 +105,19 @@ class LowLatencyPort(PortHandler):  # type: ignore[misc]
         try:
             self.ser.reset_input_buffer()
         except Exception as err:  # termios.error, OSError
+            self.is_using = False
             raise DeviceFault(f"servo bus {self.port_name}: the port failed ({err}); cable unplugged?") from None
 
     def writePort(self, packet: list[int]) -> int:
         try:
             return int(self.ser.write(bytes(packet)))
         except OSError as err:
+            self.is_using = False
             raise DeviceFault(f"servo bus {self.port_name}: write failed ({err.strerror}); cable unplugged?") from None
 
 
 _ID, _LEN_L, _LEN_H, _INST, _ERR, _P0 = 4, 5, 6, 7, 8, 8
+WATCHDOG_EXPIRED_BIT = 1 << 8  # beyond the servo's own 8 error bits (reported by read_hw_errors)
 
 
 class CheckedPacketHandler(Protocol2PacketHandler):  # type: ignore[misc]
@@ -173,14 +178,19 @@ class ServoConfig:
     """What ``configure`` writes (torque off) and verifies by reading back."""
 
     mode: OperatingMode = OperatingMode.CURRENT
-    current_limit_a: float = 1.0
+    current_limit_a: float | tuple[float, ...] = 1.0  # one for all servos, or one per servo
     min_position_rad: float | None = None  # position mode only (relative to the centre)
     max_position_rad: float | None = None
     watchdog_s: float = 0.1  # Bus Watchdog; 0 = off
 
     def __post_init__(self) -> None:
-        if not 0 < self.current_limit_a <= 1193 * CURRENT_UNIT_A:
+        lims = self.current_limit_a if isinstance(self.current_limit_a, tuple) else (self.current_limit_a,)
+        if not all(0 < v <= 1193 * CURRENT_UNIT_A for v in lims):
             raise DeviceFault(f"current_limit_a must be in (0, {1193 * CURRENT_UNIT_A:.2f}] A")
+
+    def limit_for(self, k: int) -> float:
+        c = self.current_limit_a
+        return float(c[k] if isinstance(c, tuple) else c)
         if not (self.watchdog_s == 0 or WATCHDOG_UNIT_S <= self.watchdog_s <= 127 * WATCHDOG_UNIT_S):
             raise DeviceFault("watchdog_s must be 0 (off) or 0.02…2.54 s")
 
@@ -221,7 +231,10 @@ class ServoBus:
         self._read = GroupSyncRead(self.port, self.ph, FEEDBACK_START, FEEDBACK_LEN)
         for i in config.ids:
             self._read.addParam(i)
-        self._read_hw = GroupSyncRead(self.port, self.ph, *Item.HARDWARE_ERROR_STATUS)
+        # Hardware Error Status (70) through Bus Watchdog (98) in one sync read: both are needed
+        # at the status rate, and an expired watchdog is silent otherwise (sync writes get no reply)
+        self._hw_span = Item.BUS_WATCHDOG[0] - Item.HARDWARE_ERROR_STATUS[0] + 1
+        self._read_hw = GroupSyncRead(self.port, self.ph, Item.HARDWARE_ERROR_STATUS[0], self._hw_span)
         for i in config.ids:
             self._read_hw.addParam(i)
         self._write_current = GroupSyncWrite(self.port, self.ph, *Item.GOAL_CURRENT)
@@ -308,13 +321,13 @@ class ServoBus:
     def configure(self, cfg: ServoConfig) -> None:
         """Torque off, then return delay 0, mode, current limit, position limits, watchdog; read back."""
         self.check_models()
-        for i in self.config.ids:
+        for k, i in enumerate(self.config.ids):
             self.write(i, Item.TORQUE_ENABLE, 0)
             self.write(i, Item.BUS_WATCHDOG, 0)  # also clears an expired watchdog
             want = {
                 Item.RETURN_DELAY_TIME: 0,
                 Item.OPERATING_MODE: int(cfg.mode),
-                Item.CURRENT_LIMIT: round(cfg.current_limit_a / CURRENT_UNIT_A),
+                Item.CURRENT_LIMIT: round(cfg.limit_for(k) / CURRENT_UNIT_A),
             }
             if cfg.min_position_rad is not None:
                 want[Item.MIN_POSITION_LIMIT] = POSITION_CENTRE + round(cfg.min_position_rad / POSITION_UNIT_RAD)
@@ -386,7 +399,9 @@ class ServoBus:
             raise DeviceFault(f"servo bus: sync write failed: {self.ph.getTxRxResult(res)}")
 
     def read_hw_errors(self) -> int:
-        """OR of every servo's Hardware Error Status, in one sync read (cheap enough for the cycle)."""
+        """OR of every servo's Hardware Error Status, plus ``WATCHDOG_EXPIRED_BIT`` when a servo's
+        Bus Watchdog has expired (it then refuses goals: the host lost contact too long), in one
+        sync read (cheap enough for the cycle at the status rate)."""
         self.stats.transactions += 1
         res = self._read_hw.txRxPacket()
         if res != COMM_SUCCESS:
@@ -396,7 +411,11 @@ class ServoBus:
         bits = 0
         for i in self.config.ids:
             d = self._read_hw.data_dict[i]
-            bits |= d[0] if d else 0
+            if len(d) != self._hw_span:
+                raise DeviceFault(f"servo {i}: short status in the hardware error read")
+            bits |= d[0]
+            if d[-1] == 0xFF:
+                bits |= WATCHDOG_EXPIRED_BIT
         return bits
 
     def read_status(self) -> dict[int, dict[str, object]]:

@@ -25,6 +25,8 @@ __all__ = [
     "CURRENT_UNIT_A",
     "HW_ERROR_BITS",
     "MODELS",
+    "POSITION_KD_NMS_RAD",
+    "POSITION_KP_NM_RAD",
     "POSITION_UNIT_RAD",
     "VELOCITY_UNIT_RAD_S",
     "WATCHDOG_UNIT_S",
@@ -85,6 +87,12 @@ VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0
 CURRENT_UNIT_A = 2.69e-3
 VOLTAGE_UNIT_V = 0.1
 WATCHDOG_UNIT_S = 0.020
+
+# The position modes as seen from the horn: an equivalent PD (N·m/rad, N·m·s/rad) whose output
+# current is limited by Current Limit — a model of the firmware's position loop with its default
+# gains, not the firmware's own gain units. The emulator and the simulated servos both use it.
+POSITION_KP_NM_RAD = 8.0
+POSITION_KD_NMS_RAD = 0.3
 
 # Hardware Error Status (70), e-Manual §2.4.27: bit -> meaning
 HW_ERROR_BITS = {

@@ -34,6 +34,8 @@ from devices.dxl.control_table import (
     EEPROM_END,
     MODELS,
     POSITION_CENTRE,
+    POSITION_KD_NMS_RAD,
+    POSITION_KP_NM_RAD,
     POSITION_UNIT_RAD,
     TABLE_SIZE,
     VELOCITY_UNIT_RAD_S,
@@ -48,10 +50,6 @@ __all__ = ["Coupling", "EmulatedServo", "FaultCommand", "ServoBusEmulator", "ser
 # read-only items: model number, firmware, Registered Instruction, Hardware Error Status, and
 # everything from Realtime Tick (120) on (the present values)
 READ_ONLY = {0, 1, 6, 69, 70, *range(120, TABLE_SIZE)}
-# The position modes' PD at the horn (an equivalent of the firmware's default position gains,
-# not the firmware's own units): stiff enough that the Current Limit is what bounds the torque.
-POSITION_KP_NM_RAD = 8.0
-POSITION_KD_NMS_RAD = 0.3
 
 
 class Coupling(Protocol):
@@ -274,10 +272,18 @@ class ServoBusEmulator:
 
     def handle(self, p: Packet, t: float) -> list[bytes]:
         self.packets += 1
-        self.advance(t)
         targets = list(self.servos.values()) if p.dxl_id == BROADCAST_ID else [s for s in [self.servos.get(p.dxl_id)] if s]
-        for s in targets:
-            s.last_packet_t = t
+        ids = (
+            p.params[4:]
+            if p.inst == Inst.SYNC_READ
+            else p.params[4 :: 1 + (p.params[2] | p.params[3] << 8)]
+            if p.inst == Inst.SYNC_WRITE and len(p.params) >= 4
+            else b""
+        )
+        for s in targets + [self.servos[i] for i in ids if i in self.servos]:
+            s.last_packet_t = t  # before the watchdog check: a packet that waited in the buffer while this
+            # emulator was descheduled still counts as the host talking (a real servo never stalls)
+        self.advance(t)
         out: list[bytes] = []
         if p.inst == Inst.PING:
             for s in sorted(targets, key=lambda s: s.dxl_id):

@@ -172,6 +172,17 @@ def _chunks(db: DbSession, run_id: int) -> Iterator[np.ndarray]:
     return iter_chunks(db, run_id)
 
 
+def _same_layout(run: Run) -> None:
+    """Samples are decoded with this version's telemetry layout: refuse a run stored with another
+    one rather than label its columns wrongly."""
+    if run.layout_signature and run.layout_signature != TELEMETRY.signature:
+        raise HTTPException(
+            409,
+            f"run {run.id} was recorded with telemetry layout {run.layout_signature}; this version reads"
+            f" {TELEMETRY.signature} (export it with the version that recorded it)",
+        )
+
+
 @router.get("/{run_id}/samples")
 def samples(
     run_id: int,
@@ -185,6 +196,7 @@ def samples(
     null), streamed chunk by chunk so a large download never holds the interpreter for long (the
     engine's heartbeat thread lives in this process)."""
     run = get_run(run_id, db, _)
+    _same_layout(run)
     end = run.sample_count if stop is None else min(stop, run.sample_count)
     head = json.dumps({"run_id": run_id, "start": start, "stop": end, "every": every, "columns": TELEMETRY.column_names()})
     chunks = list(_chunks(db, run_id))
@@ -216,7 +228,7 @@ def export(
 ) -> StreamingResponse | Response:
     """Every sample of the run: CSV (one header line, one line per sample) or Parquet (one
     float64 column per channel element, the same names)."""
-    get_run(run_id, db, _)
+    _same_layout(get_run(run_id, db, _))
     if format == "parquet":
         import pyarrow as pa
         import pyarrow.parquet as pq

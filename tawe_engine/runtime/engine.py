@@ -97,7 +97,10 @@ class Engine:
             elif not want and st is DeviceState.ACTIVE:
                 self.servos.deactivate()
             if self.servos.state is DeviceState.ACTIVE:
-                self.servos.write(u)
+                if pl.position_mode:
+                    self.servos.write_position(pl.goal)
+                else:
+                    self.servos.write(u)
         except TaweError as err:
             pl.trip("device", {"device": "servos", "error": str(err)})
             try:

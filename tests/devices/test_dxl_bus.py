@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from dynamixel_sdk import COMM_SUCCESS
 
-from devices.dxl.bus import BusConfig, ServoBus, ServoConfig
+from devices.dxl.bus import WATCHDOG_EXPIRED_BIT, BusConfig, ServoBus, ServoConfig
 from devices.dxl.control_table import CURRENT_UNIT_A, MODELS, Item, OperatingMode
 from devices.dxl.emulator import EmulatedServo, FaultCommand
 from devices.emulate import Emulator, emulated_servos
@@ -114,6 +114,7 @@ def test_the_bus_watchdog_stops_the_servos_when_the_host_stops_writing(bus: Serv
     time.sleep(0.2)  # the host goes silent
     bus.read_feedback()
     assert bus.read(1, Item.BUS_WATCHDOG) == 255
+    assert bus.read_hw_errors() & WATCHDOG_EXPIRED_BIT  # reported with the error bits: the engine trips
     assert abs(bus.current_a[0]) < CURRENT_UNIT_A and abs(bus.velocity_rad_s[0]) < 0.05  # stopped
     with pytest.raises(DeviceFault, match="refused"):
         bus.write(1, Item.GOAL_CURRENT, 10)

@@ -101,6 +101,20 @@ def test_minimal_contract_and_every_sample_exported(client: TestClient) -> None:
     assert part["rows"][1][1] - part["rows"][0][1] == 10
     refused = c.post(f"/runs/{rid}/start", headers=h())
     assert (refused.status_code == 409 and "not the engine's active run" in refused.json()["detail"]) or "stopped" in refused.text
+    # a run recorded with another telemetry layout is refused, not exported under wrong column names
+    from sqlmodel import Session as DbS
+
+    from db.models import Run
+
+    with DbS(c.app.state.db) as db:  # type: ignore[attr-defined]
+        row = db.get(Run, rid)
+        assert row is not None and row.layout_signature == TELEMETRY.signature
+        row.layout_signature = "0123456789abcdef"
+        db.add(row)
+        db.commit()
+    for url in (f"/runs/{rid}/export?format=csv", f"/runs/{rid}/samples"):
+        r = c.get(url, headers=h())
+        assert r.status_code == 409 and "telemetry layout 0123456789abcdef" in r.json()["detail"]
 
 
 def test_estop_aborts_with_the_reason(client: TestClient) -> None:

@@ -4,12 +4,13 @@ determinism (tawe_engine.pipeline, tawe_engine.runtime.engine)."""
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from tawe_engine.errors import ConfigError
+from tawe_engine.errors import ConfigError, DeviceFault
 from tawe_engine.runtime.engine import Engine, run_headless
 from tawe_engine.states import EngineState, IllegalTransition
 from tawe_engine.telemetry import TELEMETRY
@@ -17,6 +18,7 @@ from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import build_engine, build_simulation
 
 SL = TELEMETRY.slices
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def scenario(**controller: Any) -> dict[str, Any]:
@@ -243,3 +245,49 @@ def test_identified_kinematics_update_the_wki() -> None:
     x0 = eng.pipeline.wki.x.copy()
     run_headless(eng, 100)
     assert not np.array_equal(eng.pipeline.wki.x, x0)
+
+
+def _position_engine(**controller: Any) -> Engine:
+    sc = scenario(kind="servo_position", **controller)
+    sc["servos"] = {"current_limit_a": [0.2, 0.15]}
+    return build_engine(build_simulation(parse_scenario(sc)))
+
+
+def test_servo_position_mode_follows_the_joints_when_armed_and_tracks_the_vme_when_started() -> None:
+    eng = _position_engine(exo_on_s=2.0)
+    res = run_headless(eng, 1500, schedule={5: [("command", "arm")], 500: [("command", "start")]})
+    ch = res.channels()
+    armed = (ch["engine_state"] == EngineState.ARMED.value) & (np.arange(1500) > 10)
+    running = ch["t_s"] > 3.5  # past the 1 s ramp-in
+    q = ch["encoders_rad"][:, 0:2]
+    # armed: the goal is the present angle (the servos act as dampers only: their velocity gain,
+    # and the stiffness on a one-cycle-old angle), so there is no pull toward any position
+    np.testing.assert_allclose(ch["servo_goal_rad"][armed], q[armed], atol=1e-12)
+    # running: the goal is the planner's reference, which follows the VME of the servo angles
+    np.testing.assert_allclose(ch["servo_goal_rad"][running], ch["r_rad"][running], atol=1e-12)
+    assert np.sqrt(np.mean((ch["r_rad"][running] - q[running]) ** 2)) < np.radians(1.0)
+    # the current limits hold (the servos' own loop clips at 0.2 and 0.15 A)
+    cur = np.abs(ch["servo_current_a"][running])
+    assert np.nanmax(cur[:, 0]) <= 0.2 + 1e-9 and np.nanmax(cur[:, 1]) <= 0.15 + 1e-9
+    assert np.all(np.isnan(ch["servo_goal_rad"][ch["engine_state"] == EngineState.IDLE.value]))
+    assert not [e for e in res.events if e["kind"] == "trip"]
+
+
+def test_passive_position_example_suppresses_tremor_against_exo_off() -> None:
+    from tawe_lab.scenario import load_scenario
+    from tawe_lab.sim import run_simulation
+
+    s = run_simulation(load_scenario(ROOT / "examples" / "passive_position.toml", duration_s=15.0)).summary
+    red = s["tremor_power_reduction"]
+    assert red["wfe"] > 0.4 and red["rud"] > 0.3  # measured 0.58 / 0.45 over 40 s
+    assert s["voluntary_tracking_rms_rad"]["wfe"] <= s["baseline_voluntary_tracking_rms_rad"]["wfe"]
+    assert s["max_abs_servo_current_a"][0] <= 0.2 and s["max_abs_servo_current_a"][1] <= 0.15
+
+
+def test_a_sink_refuses_the_other_kind_of_command() -> None:
+    eng = _position_engine(exo_on_s=0.5)
+    eng.start()
+    eng.servos.activate()
+    with pytest.raises(DeviceFault, match="position mode"):
+        eng.servos.write(np.zeros(2))
+    eng.servos.deactivate()

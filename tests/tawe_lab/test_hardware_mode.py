@@ -1,0 +1,31 @@
+"""Hardware mode end to end: the engine's worker on the real drivers (dynamixel-sdk, pyserial)
+against the emulated rig (plant behind the XM430 and sensor-board emulators, another process);
+the passive position protocol runs, then the servo cable is pulled mid-run."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from experiments.hardware_passive import T_ON, _rig_run, _scenario
+from tawe_engine.states import EngineState
+
+
+def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state() -> None:
+    sc = _scenario(60.0)
+    r = _rig_run(sc, T_ON + 5.0, arm=True, unplug_at=T_ON + 3.0)
+    tel = r["telemetry"]
+    st = tel["engine_state"]
+    run = st == EngineState.RUNNING.value
+    assert run.sum() > 250  # > 1 s running on the wall clock
+    # while running the goal positions were written and the servos' currents stayed in their limits
+    assert np.all(np.isfinite(tel["servo_goal_rad"][run]))
+    cur = np.abs(tel["servo_current_a"][run])
+    assert np.nanmax(cur[:, 0]) <= 0.2 + 0.003 and np.nanmax(cur[:, 1]) <= 0.15 + 0.003  # limits ± one 2.69 mA unit
+    assert np.all(np.diff(tel["frame_seq"][run]) >= 0) and tel["frame_seq"][run][-1] > tel["frame_seq"][run][0] + 200
+    # the rig's servos moved the joints the goals asked for (the trace is the plant's truth)
+    assert np.abs(r["trace"]["u_servo_nm"]).max() > 0.01
+    # the cable: the engine latched ESTOP with a device or frame fault, soon after the pty closed
+    trips = [e for e in r["events"] if e["kind"] == "trip"]
+    assert trips and trips[0]["cause"] in ("device", "corrupt_frame")
+    assert st[-1] == EngineState.ESTOP.value
+    assert r["unplug_to_estop_s"] is not None and r["unplug_to_estop_s"] < 0.5

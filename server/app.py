@@ -32,6 +32,7 @@ __all__ = ["Settings", "create_app"]
 class Settings:
     db_url: str = "sqlite:///tawe.db"
     mode: str = "sim"
+    ports: tuple[str, str] | None = None  # hardware mode: (servo bus, sensor board)
     admin_token: str | None = None
     worker_factory: Callable[[dict[str, Any]], Any] = field(default=default_worker_factory)
     on_admin_token: Callable[[str], None] | None = None  # called once with a generated admin token
@@ -101,7 +102,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "mode": "sim",
                 "devices": [{"name": "simulated TAWE plant", "kind": "sim", "servos": 2, "encoders": 6, "imu": 1}],
             }
-        return {"mode": settings.mode, "devices": []}
+        servo, board = settings.ports or ("?", "?")
+        return {
+            "mode": settings.mode,
+            "devices": [
+                {"name": "servo bus (2 × XM430, Dynamixel Protocol 2.0)", "kind": "servos", "port": servo},
+                {"name": "sensor board (6 encoders + IMU, 250 Hz)", "kind": "sensors", "port": board},
+            ],
+        }
 
     @app.websocket("/ws/runs/{run_id}/telemetry")
     async def telemetry(ws: WebSocket, run_id: int, hz: float = 30.0) -> None:

@@ -145,9 +145,13 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     from server.app import Settings, create_app
 
+    hardware: tuple[str, str] | None = None
     if args.hardware is not None:
-        print("tawe serve: --hardware is not available yet (issue 7); use --sim", file=sys.stderr)
-        return EXIT_INPUT
+        ports = [p for p in args.hardware.split(",") if p]
+        if len(ports) != 2:
+            print("tawe serve: --hardware needs SERVO_PORT,BOARD_PORT (e.g. /dev/ttyUSB0,/dev/ttyACM0)", file=sys.stderr)
+            return EXIT_INPUT
+        hardware = (ports[0], ports[1])
 
     def show_token(tok: str) -> None:
         print(
@@ -157,6 +161,12 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         )
 
     settings = Settings.from_env(db_url=args.db, on_admin_token=show_token)
+    if hardware is not None:
+        from dataclasses import replace
+
+        from tawe_lab.hardware import hardware_worker_factory
+
+        settings = replace(settings, mode="hardware", ports=hardware, worker_factory=hardware_worker_factory(*hardware))
     app = create_app(settings)
     print(
         f"tawe serve: TAWE Lab in {settings.mode} mode on http://{args.host}:{args.port}/ (API docs: /docs), database {settings.db_url}",
@@ -213,7 +223,7 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("serve", help="the lab service (REST API, live telemetry)")
     mode = v.add_mutually_exclusive_group()
     mode.add_argument("--sim", action="store_true", help="simulated plant (the default)")
-    mode.add_argument("--hardware", metavar="PORTS", default=None, help="real devices (not available yet)")
+    mode.add_argument("--hardware", metavar="SERVO,BOARD", default=None, help="real devices: the U2D2 and the sensor board ports")
     v.add_argument("--host", default="127.0.0.1")
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default=None, metavar="URL", help="SQLAlchemy URL (default: TAWE_DB_URL or sqlite:///tawe.db)")

@@ -9,15 +9,18 @@ the simulated plant.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 from devices.hardware import make_hardware
 from tawe_engine.pipeline import Pipeline
 from tawe_engine.runtime.engine import Engine
+from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import engine_for_scenario, pipeline_config, servo_mode
 
-__all__ = ["hardware_engine", "warm_up_engine"]
+__all__ = ["hardware_engine", "hardware_worker_factory", "warm_up_engine"]
 
 
 def hardware_engine(
@@ -38,3 +41,19 @@ def hardware_engine(
 
 def warm_up_engine(scenario: dict[str, Any]) -> Engine:
     return engine_for_scenario(scenario)
+
+
+def hardware_worker_factory(
+    servo_port: str, board_port: str, *, config: WorkerConfig | None = None, watchdog_s: float = 0.1
+) -> Callable[[dict[str, Any]], EngineWorker]:
+    """The service's worker factory in hardware mode (``tawe serve --hardware SERVO,BOARD``):
+    every run's engine on these two ports, warmed up on the simulated plant."""
+
+    def make(scenario: dict[str, Any]) -> EngineWorker:
+        return EngineWorker(
+            functools.partial(hardware_engine, scenario, servo_port, board_port, watchdog_s=watchdog_s),
+            config or WorkerConfig(),
+            warm_up=functools.partial(warm_up_engine, scenario),
+        )
+
+    return make

@@ -3,6 +3,8 @@ trips, and a fuzzed stream parser that never invents a packet."""
 
 from __future__ import annotations
 
+from typing import Any
+
 from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -66,3 +68,73 @@ def test_noise_yields_only_what_it_literally_contains(noise: bytes) -> None:
     for p in out:  # a packet can only come out if its exact bytes, CRC included, are in the stream
         assert encode(p.dxl_id, p.inst, p.params, error=p.error) in noise
     assert len(parser.buf) <= max(3, len(noise))
+
+
+# ---------------------------------------------------------------- the driver's status handling
+class _Wire:
+    """An in-memory serial line for the driver: whatever the test queued is what the servo said."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = bytearray(data)
+
+    def read(self, n: int) -> bytes:
+        out = bytes(self.data[:n])
+        del self.data[:n]
+        return out
+
+
+def _bus_on(wire: _Wire) -> Any:
+    from devices.dxl.bus import BusConfig, ServoBus
+
+    bus = ServoBus(BusConfig(port="/dev/null-fuzz", retries=0, feedback_retries=0, latency_ms=0.2))
+    p = bus.port
+    p.readPort = wire.read  # type: ignore[method-assign]
+    p.writePort = lambda pkt: len(pkt)  # type: ignore[method-assign]
+    p.clearPort = lambda: None  # type: ignore[method-assign]
+    p.spin_ms = 0.0
+    return bus
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.binary(max_size=60), st.integers(0, 255), st.booleans(), st.binary(max_size=30), st.integers(0, 2))
+def test_a_read_returns_only_a_value_that_was_sent(pre: bytes, value: int, send: bool, post: bytes, dxl_id_off: int) -> None:
+    import time as _t
+
+    from devices.dxl.control_table import Item
+    from tawe_engine.errors import DeviceFault
+
+    sent = encode(1 + dxl_id_off, Inst.STATUS, bytes([value]), error=0) if send else b""
+    bus = _bus_on(_Wire(pre + sent + post))
+    t0 = _t.monotonic()
+    try:
+        got = bus.read(1, Item.HARDWARE_ERROR_STATUS)
+    except DeviceFault:
+        got = None
+    assert _t.monotonic() - t0 < 1.0  # no hang
+    if got is not None:  # accepted: it must be the packet sent, from the servo asked, of the right shape
+        assert send and dxl_id_off == 0 and got == value
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.binary(max_size=40), min_size=2, max_size=2),
+    st.lists(st.binary(min_size=10, max_size=10), min_size=2, max_size=2),
+    st.booleans(),
+)
+def test_the_feedback_sync_read_takes_only_complete_packets_from_the_servos_asked(
+    garbage: list[bytes], data: list[bytes], truncate: bool
+) -> None:
+    from tawe_engine.errors import DeviceFault
+
+    pk = [encode(i + 1, Inst.STATUS, data[i], error=0) for i in range(2)]
+    if truncate:
+        pk[1] = pk[1][:-3]
+    bus = _bus_on(_Wire(garbage[0] + pk[0] + garbage[1] + pk[1]))
+    try:
+        bus.read_feedback()
+        ok = True
+    except DeviceFault:
+        ok = False
+    if ok:
+        assert not truncate
+        assert bus._read.data_dict[1] == list(data[0]) and bus._read.data_dict[2] == list(data[1])

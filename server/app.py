@@ -13,17 +13,22 @@ import sys
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi.responses import RedirectResponse
+from fastapi.staticfiles import StaticFiles
 from sqlmodel import Session
 
 from db.engine import init_db, make_engine
 from db.models import AuditLog
 from server.auth import bootstrap_admin, lookup
-from server.routers import runs, sessions, sets, subjects
+from server.routers import me, runs, scenarios, sessions, sets, subjects
 from server.supervisor import RunSupervisor, default_worker_factory
 from tawe_engine.telemetry import TELEMETRY
+
+WEB_DIR = Path(__file__).resolve().parents[1] / "web"
 
 __all__ = ["Settings", "create_app"]
 
@@ -69,8 +74,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             db.dispose()
 
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan)
-    for r in (subjects.router, sessions.router, sets.router, runs.router):
+    for r in (subjects.router, sessions.router, sets.router, runs.router, me.router, scenarios.router):
         app.include_router(r)
+    # the dashboard (web/, no CDN: everything it loads is served from here)
+    app.mount("/ui", StaticFiles(directory=WEB_DIR, html=True), name="ui")
+
+    @app.get("/", include_in_schema=False)
+    def root() -> RedirectResponse:
+        return RedirectResponse("/ui/")
 
     @app.middleware("http")
     async def audit(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:

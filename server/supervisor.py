@@ -94,6 +94,7 @@ class RunSupervisor:
     def __init__(self, db: Engine, worker_factory: Callable[[dict[str, Any]], EngineWorker] = default_worker_factory) -> None:
         self.db = db
         self.worker_factory = worker_factory
+        self.last_estop_safe_mono = 0.0  # when the last e-stop was acknowledged by the engine
         self.active: _Active | None = None
         self._lock = threading.RLock()
 
@@ -127,6 +128,7 @@ class RunSupervisor:
                     act.worker.estop(reason or f"operator ({by})")
                 except WorkerError:
                     pass  # a dead worker has no torque either; the run ends aborted regardless
+                self.last_estop_safe_mono = time.monotonic()  # the engine is safe from here on
                 self._end(act, "abort", f"e-stop by {by}" + (f": {reason}" if reason else ""))
                 return act.sm.state
             if not act.sm.allowed(name):

@@ -28,12 +28,14 @@ def _free_port() -> int:
 
 
 @contextmanager
-def service_process(token: str, *, start_timeout_s: float = 60.0) -> Iterator[str]:
-    """Yield the service's base URL once /health answers; ``token`` is its admin token."""
+def service_process(token: str, *, start_timeout_s: float = 60.0, db_url: str | None = None) -> Iterator[str]:
+    """Yield the service's base URL once /health answers; ``token`` is its admin token; the
+    database is ``db_url`` or a fresh SQLite file in a temporary directory."""
     with tempfile.TemporaryDirectory() as tmp:
         port = _free_port()
         env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
-        cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", f"sqlite:///{tmp}/service.db"]
+        db = db_url or f"sqlite:///{tmp}/service.db"
+        cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", db]
         proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             url = f"http://127.0.0.1:{port}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import time
 from collections.abc import Iterator
 from typing import Annotated, Any
 
@@ -146,9 +147,14 @@ def stop(run_id: int, db: DbSession, sup: Sup, who: Operator) -> Run:
 
 
 @router.post("/{run_id}/estop", response_model=RunPublic)
-def estop(run_id: int, db: DbSession, sup: Sup, who: Operator, body: EstopBody | None = None) -> Run:
-    """E-stop: torque off at once, the run aborted with the reason (any role that can operate)."""
-    return _command(run_id, "estop", db, sup, who, reason=body.reason if body else "")
+def estop(run_id: int, db: DbSession, sup: Sup, who: Operator, response: Response, body: EstopBody | None = None) -> Run:
+    """E-stop: torque off at once, the run aborted with the reason (any role that can operate).
+    The header ``X-TAWE-After-Safe-Ms`` says how long this request took after the engine had
+    acknowledged (its torque already off): the rest is ending the run (the last chunk, the state)."""
+    run = _command(run_id, "estop", db, sup, who, reason=body.reason if body else "")
+    if sup.last_estop_safe_mono:
+        response.headers["X-TAWE-After-Safe-Ms"] = f"{(time.monotonic() - sup.last_estop_safe_mono) * 1e3:.1f}"
+    return run
 
 
 @router.post("/{run_id}/markers", status_code=201)

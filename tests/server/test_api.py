@@ -243,3 +243,16 @@ def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClie
         assert closed.value.code == 4401
     health = c.get("/health").json()
     assert health["status"] == "ok" and health["active_run"] is None
+
+
+def test_me_examples_and_schema_for_the_dashboard(client: TestClient) -> None:
+    c = client
+    assert c.get("/me", headers=h()).json() == {"name": "admin", "role": "admin"}
+    assert c.get("/me").status_code == 401
+    ex = {e["name"]: e for e in c.get("/scenarios/examples", headers=h()).json()}
+    assert {"active_fixed", "active_sweep", "passive", "passive_position"} <= set(ex)
+    assert ex["passive_position"]["scenario"]["controller"]["kind"] == "servo_position"
+    schema = c.get("/scenarios/schema", headers=h()).json()
+    assert "servo_position" in schema["$defs"]["ControllerSection"]["properties"]["kind"]["enum"]
+    ui = c.get("/", follow_redirects=True)
+    assert ui.status_code == 200 and 'data-testid="estop"' in ui.text and "cdn" not in ui.text.lower()

@@ -1,0 +1,14 @@
+"""``/me``: who the bearer token belongs to (the dashboard disables controls for viewers)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from server.deps import Viewer
+
+router = APIRouter(prefix="/me", tags=["auth"])
+
+
+@router.get("")
+def me(who: Viewer) -> dict[str, str]:
+    return {"name": who.name, "role": who.role}

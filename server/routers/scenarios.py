@@ -1,0 +1,32 @@
+"""``/scenarios``: the shipped example scenarios and the scenario JSON schema (the dashboard's
+new-run form is derived from it; validation is the same as for ``POST /runs``)."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter
+
+from server.deps import Viewer
+from tawe_lab.scenario import scenario_json_schema
+
+router = APIRouter(prefix="/scenarios", tags=["scenarios"])
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+@router.get("/examples")
+def examples(_: Viewer) -> list[dict[str, Any]]:
+    """``[{"name", "description", "scenario"}]``, one per ``examples/*.toml``."""
+    out = []
+    for p in sorted(EXAMPLES.glob("*.toml")):
+        text = p.read_text(encoding="utf-8")
+        first = next((ln.lstrip("# ").strip() for ln in text.splitlines() if ln.startswith("#")), "")
+        out.append({"name": p.stem, "description": first, "scenario": tomllib.loads(text)})
+    return out
+
+
+@router.get("/schema")
+def schema(_: Viewer) -> dict[str, object]:
+    return scenario_json_schema()

@@ -1,0 +1,122 @@
+"""The dashboard in Debian's headless Chromium driven by Playwright, against ``tawe serve`` in
+its own process (sim mode, a fresh SQLite file): sign in, create a subject, start a 10 s
+simulated run, watch the live chart change, press E-STOP on the keyboard, see the run aborted;
+a viewer token sees the console with every control disabled. Screenshots are kept in
+results/screenshots/ (and the live console one in docs/img/ when TAWE_DOCS_SCREENSHOT=1)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import Page, expect, sync_playwright
+
+from tawe_lab.serve_process import service_process
+
+ROOT = Path(__file__).resolve().parents[2]
+SHOTS = ROOT / "results" / "screenshots"
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+TOKEN = "dashboard-test-admin-token"
+
+
+@pytest.fixture(scope="module")
+def db_url(tmp_path_factory: pytest.TempPathFactory) -> str:
+    return f"sqlite:///{tmp_path_factory.mktemp('db') / 'tawe.db'}"
+
+
+@pytest.fixture(scope="module")
+def base_url(db_url: str) -> Iterator[str]:
+    with service_process(TOKEN, db_url=db_url) as url:
+        yield url
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox"])
+        yield b
+        b.close()
+
+
+def sign_in(page: Page, base_url: str, token: str) -> None:
+    page.goto(f"{base_url}/ui/")
+    page.get_by_test_id("token").fill(token)
+    page.get_by_test_id("login").click()
+    expect(page.locator("#who")).to_contain_text("(")
+
+
+def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: object) -> None:
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
+    sign_in(page, base_url, TOKEN)
+    assert TOKEN not in page.url  # the token stays out of URLs
+    page.get_by_test_id("subject-code").fill("P-WEB-1")
+    page.get_by_test_id("add-subject").click()
+    expect(page.locator("tbody")).to_contain_text("P-WEB-1")
+    page.goto(f"{base_url}/ui/#/new")
+    page.get_by_test_id("run-example").select_option("active_fixed")
+    page.get_by_test_id("field-run-duration_s").fill("10")
+    page.get_by_test_id("field-run-duration_s").dispatch_event("change")
+    sc = json.loads(page.get_by_test_id("scenario-json").input_value())
+    assert sc["run"]["duration_s"] == 10 and sc["controller"]["kind"] == "iorac"
+    page.get_by_test_id("create-run").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
+    # keyboard only from here: a = arm, s = start, Escape = E-STOP
+    page.locator("body").click()
+    for key, state in (("a", "armed"), ("s", "running")):
+        deadline_ms = 60_000 if key == "a" else 10_000  # the first arm waits for the worker's warm-up
+        for _ in range(deadline_ms // 500):
+            page.keyboard.press(key)
+            try:
+                expect(page.get_by_test_id("run-state")).to_have_text(state, timeout=500)
+                break
+            except AssertionError:
+                continue
+        expect(page.get_by_test_id("run-state")).to_have_text(state)
+    chart = page.get_by_test_id("live-chart")
+    page.wait_for_function("() => Number(document.querySelector('[data-testid=live-chart]').dataset.frames) > 30", timeout=10_000)
+    n1 = int(chart.get_attribute("data-frames") or 0)
+    page.wait_for_timeout(1000)
+    n2 = int(chart.get_attribute("data-frames") or 0)
+    assert n2 > n1 + 10  # frames keep arriving (≈ 30 per second)
+    page.screenshot(path=str(SHOTS / "live_console.png"))
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "live_console.png"))
+    expect(page.get_by_test_id("estop")).to_be_enabled()
+    page.keyboard.press("Escape")
+    expect(page.get_by_test_id("run-state")).to_have_text("aborted", timeout=5_000)
+    el = page.get_by_test_id("estop-latency")
+    safe_ms, total_ms = float(el.inner_text()), float(el.get_attribute("data-total-ms") or "nan")
+    assert 0 < safe_ms <= total_ms  # reported, not judged here (no wall-clock asserts in tests)
+    (SHOTS / "estop_latency.json").write_text(json.dumps({"key_to_engine_safe_ms": safe_ms, "request_total_ms": total_ms}) + "\n")
+    page.get_by_test_id("events").wait_for()
+    expect(page.get_by_test_id("events")).to_contain_text("trip", timeout=5_000)
+    page.screenshot(path=str(SHOTS / "after_estop.png"))
+    page.close()
+
+
+def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser: object, db_url: str) -> None:
+    import urllib.request
+
+    # a viewer token, issued over the database of the running service
+    from sqlmodel import create_engine
+
+    from server.auth import issue_token
+
+    viewer = issue_token(create_engine(db_url), "watcher", "viewer")
+    page = browser.new_page()  # type: ignore[attr-defined]
+    sign_in(page, base_url, viewer)
+    expect(page.locator("#who")).to_contain_text("read only")
+    expect(page.get_by_test_id("add-subject")).to_be_disabled()
+    req = urllib.request.Request(f"{base_url}/runs", headers={"Authorization": f"Bearer {TOKEN}"})
+    runs = json.loads(urllib.request.urlopen(req).read())
+    page.goto(f"{base_url}/ui/#/run/{runs[-1]['id']}")
+    for tid in ("arm", "start", "stop", "estop"):
+        expect(page.get_by_test_id(tid)).to_be_disabled()
+    expect(page.get_by_test_id("live-chart")).to_be_visible()
+    page.screenshot(path=str(SHOTS / "viewer_console.png"))
+    page.close()

@@ -38,6 +38,7 @@ class Settings:
     db_url: str = "sqlite:///tawe.db"
     mode: str = "sim"
     ports: tuple[str, str] | None = None  # hardware mode: (servo bus, sensor board)
+    viewer_port: int | None = None  # the viser 3D view on this port (None: no 3D view)
     admin_token: str | None = None
     worker_factory: Callable[[dict[str, Any]], Any] = field(default=default_worker_factory)
     on_admin_token: Callable[[str], None] | None = None  # called once with a generated admin token
@@ -66,10 +67,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             settings.on_admin_token(tok)
         app.state.db = db
         app.state.settings = settings
-        app.state.supervisor = RunSupervisor(db, settings.worker_factory)
+        app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory)
+        app.state.viewer = None
+        if settings.viewer_port is not None:
+            from server.viewer import LiveViewer
+
+            app.state.viewer = LiveViewer(settings.viewer_port, sup.latest_for_view)
+            app.state.viewer.start()
         try:
             yield
         finally:
+            if app.state.viewer is not None:
+                app.state.viewer.stop()
             await asyncio.to_thread(app.state.supervisor.shutdown)
             db.dispose()
 
@@ -104,6 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "active_run": None if act is None or act.sm.state.final else {"id": act.run_id, "state": act.sm.state.value},
             "engine_alive": bool(act is not None and act.worker.alive),
             "telemetry_layout": TELEMETRY.signature,
+            "viewer_port": settings.viewer_port,
         }
 
     @app.get("/devices", tags=["service"])

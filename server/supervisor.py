@@ -86,6 +86,10 @@ class _Active:
         self.drain_lock = threading.Lock()  # one drain at a time (writer thread or the ending request)
         self.writer: ChunkWriter | None = None
         self.last_flush = time.monotonic()
+        self.scenario: dict[str, Any] = {}
+        self.simulated = True
+        self.view_reader: Any = None  # the 3D view's own ring reader
+        self.view_row: Any = None
 
 
 class RunSupervisor:
@@ -97,6 +101,22 @@ class RunSupervisor:
         self.last_estop_safe_mono = 0.0  # when the last e-stop was acknowledged by the engine
         self.active: _Active | None = None
         self._lock = threading.RLock()
+
+    def latest_for_view(self) -> tuple[Any, dict[str, Any] | None]:
+        """For the 3D view: the newest telemetry row of the live run (from the ring, not the
+        writer) and its scenario in simulation; (None, None) when no run is live."""
+        act = self.active
+        if act is None or act.sm.state.final:
+            return None, None
+        if act.view_reader is None:
+            ring = act.worker.ring
+            if ring is None:
+                return None, None
+            act.view_reader = ring.reader()
+        rows, _ = act.view_reader.read()
+        if rows.shape[0]:
+            act.view_row = rows[-1].copy()
+        return act.view_row, act.scenario if act.simulated else None
 
     # ------------------------------------------------------------------ lifecycle
     def create(self, run_id: int, scenario: dict[str, Any], parameters: dict[str, Any], duration_s: float | None) -> None:
@@ -113,6 +133,8 @@ class RunSupervisor:
                 worker.kill()
                 raise
             act = _Active(run_id, worker, duration_s)
+            act.scenario = scenario
+            act.simulated = self.worker_factory is default_worker_factory
             self.active = act
             act.thread = threading.Thread(target=self._writer, args=(act,), name=f"tawe-run-{run_id}", daemon=True)
             act.thread.start()

@@ -160,7 +160,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    settings = Settings.from_env(db_url=args.db, on_admin_token=show_token)
+    settings = Settings.from_env(db_url=args.db, on_admin_token=show_token, viewer_port=args.viewer_port or None)
     if hardware is not None:
         from dataclasses import replace
 
@@ -227,6 +227,7 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--host", default="127.0.0.1")
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default=None, metavar="URL", help="SQLAlchemy URL (default: TAWE_DB_URL or sqlite:///tawe.db)")
+    v.add_argument("--viewer-port", type=int, default=8081, metavar="P", help="the viser 3D view's port (0: none)")
     v.set_defaults(func=_cmd_serve)
     d = sub.add_parser("devices", help="servo bus and sensor board: scan, self-test (with --emulate: byte-level emulators)")
     d.add_argument("action", choices=("scan", "selftest"))

@@ -28,14 +28,18 @@ def _free_port() -> int:
 
 
 @contextmanager
-def service_process(token: str, *, start_timeout_s: float = 60.0, db_url: str | None = None) -> Iterator[str]:
+def service_process(
+    token: str, *, start_timeout_s: float = 60.0, db_url: str | None = None, with_viewer: bool = False
+) -> Iterator[str]:
     """Yield the service's base URL once /health answers; ``token`` is its admin token; the
-    database is ``db_url`` or a fresh SQLite file in a temporary directory."""
+    database is ``db_url`` or a fresh SQLite file in a temporary directory; ``with_viewer``
+    starts the viser 3D view on a free port (/health tells which)."""
     with tempfile.TemporaryDirectory() as tmp:
         port = _free_port()
         env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
         db = db_url or f"sqlite:///{tmp}/service.db"
-        cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", db]
+        viewer = str(_free_port()) if with_viewer else "0"
+        cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", db, "--viewer-port", viewer]
         proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             url = f"http://127.0.0.1:{port}"

@@ -217,6 +217,11 @@ const views = {
     const charts = h("div", { class: "charts", testid: "live-chart" });
     const timing = h("span", { testid: "timing" });
     const events = h("div", { id: "events", testid: "events" });
+    const hl = await (await fetch("/health")).json();
+    const viewer = hl.viewer_port
+      ? h("iframe", { testid: "viewer", src: `${location.protocol}//${location.hostname}:${hl.viewer_port}/`, title: "3D view",
+        style: "width:100%;height:480px;border:1px solid #d5dae0;border-radius:.3rem" })
+      : h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --viewer-port 0).");
     const exportBtn = fmt => h("button", { onclick: () => download(`/runs/${id}/export?format=${fmt}`, `run-${id}.${fmt}`) }, `Export ${fmt.toUpperCase()}`);
     const root = h("div", {},
       h("section", { class: "controls" }, h("h2", {}, `Run ${id}`),
@@ -228,6 +233,7 @@ const views = {
         } }, marker, h("button", { disabled: !canWrite() }, "Mark")),
         h("p", {}, timing), exportBtn("csv"), " ", exportBtn("parquet")),
       h("section", {}, h("h3", {}, "Wrist angles (deg): measured, voluntary estimate, reference · servo torques (N·m) against the limit"), charts),
+      h("section", {}, h("h3", {}, "3D view: forearm, hand and the exoskeleton at the live state (viser)"), viewer),
       h("section", {}, h("h3", {}, "Events"), events));
 
     // charts: a 10 s window at 30 Hz, redrawn on animation frames

@@ -1,6 +1,6 @@
 """The dashboard in Debian's headless Chromium driven by Playwright, against ``tawe serve`` in
 its own process (sim mode, a fresh SQLite file): sign in, create a subject, start a 10 s
-simulated run, watch the live chart change, press E-STOP on the keyboard, see the run aborted;
+simulated run (40 s, e-stopped long before), watch the live chart change and the 3D view render, press E-STOP on the keyboard, see the run aborted;
 a viewer token sees the console with every control disabled. Screenshots are kept in
 results/screenshots/ (and the live console one in docs/img/ when TAWE_DOCS_SCREENSHOT=1)."""
 
@@ -30,14 +30,17 @@ def db_url(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 @pytest.fixture(scope="module")
 def base_url(db_url: str) -> Iterator[str]:
-    with service_process(TOKEN, db_url=db_url) as url:
+    with service_process(TOKEN, db_url=db_url, with_viewer=True) as url:
         yield url
 
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[object]:
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox"])
+        # software WebGL for the 3D view: there is no GPU here
+        b = p.chromium.launch(
+            executable_path=CHROMIUM, headless=True, args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+        )
         yield b
         b.close()
 
@@ -59,10 +62,10 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     expect(page.locator("tbody")).to_contain_text("P-WEB-1")
     page.goto(f"{base_url}/ui/#/new")
     page.get_by_test_id("run-example").select_option("active_fixed")
-    page.get_by_test_id("field-run-duration_s").fill("10")
+    page.get_by_test_id("field-run-duration_s").fill("40")
     page.get_by_test_id("field-run-duration_s").dispatch_event("change")
     sc = json.loads(page.get_by_test_id("scenario-json").input_value())
-    assert sc["run"]["duration_s"] == 10 and sc["controller"]["kind"] == "iorac"
+    assert sc["run"]["duration_s"] == 40 and sc["controller"]["kind"] == "iorac"
     page.get_by_test_id("create-run").click()
     expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
     # keyboard only from here: a = arm, s = start, Escape = E-STOP
@@ -83,6 +86,14 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     page.wait_for_timeout(1000)
     n2 = int(chart.get_attribute("data-frames") or 0)
     assert n2 > n1 + 10  # frames keep arriving (≈ 30 per second)
+    # the 3D view renders in its frame (viser's own client, served by the service's viser server)
+    page.get_by_test_id("viewer").scroll_into_view_if_needed()
+    viewer = page.frame_locator('[data-testid="viewer"]')
+    expect(viewer.locator("canvas").first).to_be_visible(timeout=20_000)
+    expect(viewer.get_by_text("exoskeleton links")).to_be_attached(timeout=20_000)  # its GUI: connected
+    page.wait_for_timeout(1500)
+    page.screenshot(path=str(SHOTS / "viewer_3d.png"))
+    page.evaluate("window.scrollTo(0, 0)")
     page.screenshot(path=str(SHOTS / "live_console.png"))
     if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
         page.screenshot(path=str(ROOT / "docs" / "img" / "live_console.png"))

@@ -60,6 +60,7 @@ class Engine:
         self._truth = {k: self.row[sl[k]] for k in sl if k.startswith("sim_")}
         self._sl = sl
         self.started = False
+        self._last_read_error = ""
 
     def start(self) -> None:
         """Configure the devices: sensors readable, servos inactive (torque off)."""
@@ -85,9 +86,12 @@ class Engine:
         fr = self.frame
         try:
             new = self.sensors.read(fr)
+            self._last_read_error = ""
         except TaweError as err:
             new, fr.valid = True, False
-            pl.events.append(_device_event(pl.t, "sensors", err))
+            if str(err) != self._last_read_error:  # one event per new error, not one per cycle
+                pl.events.append(_device_event(pl.t, "sensors", err))
+                self._last_read_error = str(err)
         u = pl.cycle(fr, new, period_s, heartbeat_age_s, overrun_streak)
         try:
             want = pl.torque_enabled

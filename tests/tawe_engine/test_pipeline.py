@@ -291,3 +291,23 @@ def test_a_sink_refuses_the_other_kind_of_command() -> None:
     with pytest.raises(DeviceFault, match="position mode"):
         eng.servos.write(np.zeros(2))
     eng.servos.deactivate()
+
+
+def test_a_failing_sensor_source_trips_with_one_event_not_one_per_cycle() -> None:
+    eng = engine()
+    real = eng.sensors.read
+    calls = {"n": 0}
+
+    def flaky(frame: Any) -> bool:
+        calls["n"] += 1
+        if 20 <= calls["n"] < 60:
+            raise DeviceFault("sensor board: the port closed (cable unplugged?)")
+        return real(frame)
+
+    eng.sensors.read = flaky  # type: ignore[method-assign]
+    running(eng)
+    res = run_headless(eng, 100)
+    reads = [e for e in res.events if e["kind"] == "device" and e["cause"] == "read_error"]
+    trips = [e for e in res.events if e["kind"] == "trip"]
+    assert len(reads) == 1 and "cable" in reads[0]["values"]["error"]
+    assert trips and trips[0]["cause"] == "corrupt_frame"  # invalid frames in a row → safe state

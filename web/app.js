@@ -218,10 +218,16 @@ const views = {
     const timing = h("span", { testid: "timing" });
     const events = h("div", { id: "events", testid: "events" });
     const hl = await (await fetch("/health")).json();
-    const viewer = hl.viewer_port
-      ? h("iframe", { testid: "viewer", src: `${location.protocol}//${location.hostname}:${hl.viewer_port}/`, title: "3D view",
-        style: "width:100%;height:480px;border:1px solid #d5dae0;border-radius:.3rem" })
-      : h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --viewer-port 0).");
+    // the 3D view is loaded on request: without a GPU its software WebGL costs a core or more,
+    // which on a small lab PC is time the engine's loop may need
+    const viewer = h("div", {});
+    if (hl.viewer_port) {
+      const open = h("button", { testid: "show-viewer", onclick: () => {
+        viewer.replaceChildren(h("iframe", { testid: "viewer", src: `${location.protocol}//${location.hostname}:${hl.viewer_port}/`,
+          title: "3D view", style: "width:100%;height:480px;border:1px solid #d5dae0;border-radius:.3rem" }));
+      } }, "Show the 3D view");
+      viewer.append(open);
+    } else viewer.append(h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --viewer-port 0)."));
     const exportBtn = fmt => h("button", { onclick: () => download(`/runs/${id}/export?format=${fmt}`, `run-${id}.${fmt}`) }, `Export ${fmt.toUpperCase()}`);
     const root = h("div", {},
       h("section", { class: "controls" }, h("h2", {}, `Run ${id}`),

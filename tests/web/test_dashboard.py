@@ -1,6 +1,6 @@
 """The dashboard in Debian's headless Chromium driven by Playwright, against ``tawe serve`` in
 its own process (sim mode, a fresh SQLite file): sign in, create a subject, start a 10 s
-simulated run (40 s, e-stopped long before), watch the live chart change and the 3D view render, press E-STOP on the keyboard, see the run aborted;
+simulated run (40 s, e-stopped long before), watch the live chart change, press E-STOP, see the 3D view render, press E-STOP on the keyboard, see the run aborted;
 a viewer token sees the console with every control disabled. Screenshots are kept in
 results/screenshots/ (and the live console one in docs/img/ when TAWE_DOCS_SCREENSHOT=1)."""
 
@@ -66,6 +66,11 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     page.get_by_test_id("field-run-duration_s").dispatch_event("change")
     sc = json.loads(page.get_by_test_id("scenario-json").input_value())
     assert sc["run"]["duration_s"] == 40 and sc["controller"]["kind"] == "iorac"
+    # the UI is under test here, not the engine's timing: in CI the browser's software WebGL,
+    # the service and the engine share two cores, and the default 100 ms heartbeat and 5-miss
+    # overrun limit can trip the run before the test presses E-STOP
+    sc["safety"] = {**sc.get("safety", {}), "heartbeat_timeout_s": 0.5, "overrun_limit": 25, "stale_frame_cycles": 10}
+    page.get_by_test_id("scenario-json").fill(json.dumps(sc, indent=2))
     page.get_by_test_id("create-run").click()
     expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
     # keyboard only from here: a = arm, s = start, Escape = E-STOP
@@ -86,14 +91,6 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     page.wait_for_timeout(1000)
     n2 = int(chart.get_attribute("data-frames") or 0)
     assert n2 > n1 + 10  # frames keep arriving (≈ 30 per second)
-    # the 3D view renders in its frame (viser's own client, served by the service's viser server)
-    page.get_by_test_id("viewer").scroll_into_view_if_needed()
-    viewer = page.frame_locator('[data-testid="viewer"]')
-    expect(viewer.locator("canvas").first).to_be_visible(timeout=20_000)
-    expect(viewer.get_by_text("exoskeleton links")).to_be_attached(timeout=20_000)  # its GUI: connected
-    page.wait_for_timeout(1500)
-    page.screenshot(path=str(SHOTS / "viewer_3d.png"))
-    page.evaluate("window.scrollTo(0, 0)")
     page.screenshot(path=str(SHOTS / "live_console.png"))
     if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
         page.screenshot(path=str(ROOT / "docs" / "img" / "live_console.png"))
@@ -107,6 +104,14 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     page.get_by_test_id("events").wait_for()
     expect(page.get_by_test_id("events")).to_contain_text("trip", timeout=5_000)
     page.screenshot(path=str(SHOTS / "after_estop.png"))
+    # the 3D view renders in its frame (viser's own client, served by the service's viser server)
+    page.get_by_test_id("show-viewer").click()
+    page.get_by_test_id("viewer").scroll_into_view_if_needed()
+    viewer = page.frame_locator('[data-testid="viewer"]')
+    expect(viewer.locator("canvas").first).to_be_visible(timeout=20_000)
+    expect(viewer.get_by_text("exoskeleton links")).to_be_attached(timeout=20_000)  # its GUI: connected
+    page.wait_for_timeout(1500)
+    page.screenshot(path=str(SHOTS / "viewer_3d.png"))
     page.close()
 
 

@@ -169,7 +169,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         settings = replace(settings, mode="hardware", ports=hardware, worker_factory=hardware_worker_factory(*hardware))
     app = create_app(settings)
     print(
-        f"tawe serve: TAWE Lab in {settings.mode} mode on http://{args.host}:{args.port}/ (API docs: /docs), database {settings.db_url}",
+        f"tawe serve: TAWE Lab in {settings.mode} mode on http://{args.host}:{args.port}/ (dashboard: /ui/, API docs: /docs"
+        + (f", 3D view on port {settings.viewer_port}" if settings.viewer_port else "")
+        + f"), database {settings.db_url}",
         file=sys.stderr,
         flush=True,
     )

@@ -49,6 +49,16 @@ def rows_until(reader: Any, pred: Any, timeout_s: float) -> np.ndarray:
     return np.vstack(out) if out else np.empty((0, TELEMETRY.width))
 
 
+def wait_for_trip(w: EngineWorker, timeout_s: float = 3.0) -> list[dict[str, Any]]:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        trips = [e for e in w.events() if e["kind"] == "trip"]
+        if trips:
+            return trips
+        time.sleep(0.05)
+    return []
+
+
 def test_commands_and_estop_act_on_the_next_cycle() -> None:
     w = worker()
     try:
@@ -69,8 +79,8 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
         assert np.all(rows[cyc >= rep["cycle"]][:, SL["u_out_nm"]] == 0.0)
         with pytest.raises(WorkerError, match="cannot start while estop"):
             w.command("start")
-        ev = w.events()
-        assert any(e["kind"] == "trip" and e["cause"] == "estop" and e["values"]["reason"] == "test" for e in ev)
+        ev = wait_for_trip(w)
+        assert any(e["cause"] == "estop" and e["values"]["reason"] == "test" for e in ev)
         assert w.update_parameters({"controller.k_chi": [0.3, 0.3]})["state"] == "estop"
         with pytest.raises(WorkerError, match="unknown parameter"):
             w.update_parameters({"controller.nope": 1})
@@ -95,7 +105,7 @@ def test_heartbeat_loss_reaches_the_safe_state_within_100_ms() -> None:
         w.suspend_heartbeat()
         rows = rows_until(rd, lambda r: np.any(r[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value), 3.0)
         assert np.any(rows[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value)
-        trip = next(e for e in w.events() if e["kind"] == "trip")
+        trip = wait_for_trip(w)[0]
         assert trip["cause"] == "heartbeat"
         limit = 0.1
         # tripped on the first cycle whose heartbeat age exceeded the 100 ms limit: one cycle
@@ -122,7 +132,9 @@ def test_a_hung_service_is_caught_within_the_hang_timeout() -> None:
         dt = time.monotonic() - t0
         assert np.any(rows[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value)
         assert 0.9 < dt < 1.8, dt
-        assert next(e for e in w.events() if e["kind"] == "trip")["cause"] == "heartbeat"
+        # the events reach this process with the worker's next flush (every stats interval)
+        trips = wait_for_trip(w)
+        assert trips and trips[0]["cause"] == "heartbeat"
     finally:
         w.stop()
 

@@ -200,7 +200,7 @@ class BusConfig:
     port: str
     ids: tuple[int, ...] = (1, 2)
     baud: int = 1_000_000
-    retries: int = 2  # configuration and status transactions
+    retries: int = 5  # configuration and status transactions (not in the cycle: riding out a stall is fine)
     feedback_retries: int = 1  # the per-cycle sync read: one retry fits the cycle, more would not
     latency_ms: float = 1.0
     models: tuple[int, ...] = tuple(MODELS)  # accepted model numbers
@@ -273,6 +273,7 @@ class ServoBus:
             self.stats.transactions += 1
             if attempt:
                 self.stats.retries += 1
+                time.sleep(0.002 * attempt)  # back off: a late reply lands in the buffer, not in the next try
                 self.port.clearPort()
             *val, res, err = fn()  # type: ignore[operator]
             if res == COMM_SUCCESS:

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from devices.crc import Crc16
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import DeviceState, Lifecycle, SensorFrame
 
@@ -63,25 +64,12 @@ G0 = 9.80665
 _BODY = struct.Struct("<BBII6H3h3hBB")  # version .. reserved (36 bytes)
 
 
-def _crc_table() -> list[int]:
-    t = []
-    for i in range(256):
-        c = i << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        t.append(c & 0xFFFF)
-    return t
-
-
-_TABLE = _crc_table()
+_CRC = Crc16(0x1021, 0xFFFF)
 
 
 def crc16_ccitt(data: bytes | bytearray | memoryview) -> int:
     """CRC-16/CCITT-FALSE: polynomial 0x1021, initial 0xFFFF, no reflection, no final XOR."""
-    crc = 0xFFFF
-    for b in bytes(data):
-        crc = ((crc << 8) ^ _TABLE[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
-    return crc
+    return _CRC(data)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from devices.dxl.control_table import MODELS
-from devices.dxl.emulator import EmulatedServo, FaultCommand, ServoBusEmulator
+from devices.dxl.emulator import EmulatedServo, FaultCommand, ServoBusEmulator, hold_reply
 from devices.dxl.protocol import PacketParser
 from devices.pty import open_pty
 from devices.sensor_board import EncoderCalibration, encode_frame
@@ -125,10 +125,7 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
                 for pkt in parser.feed(data):
                     out = bus.handle(pkt, time.monotonic())
                     if out:
-                        d = bus.response_delay(out)
-                        end = time.perf_counter() + d
-                        while time.perf_counter() < end:
-                            pass
+                        hold_reply(bus.response_delay(out), True)
                         os.write(servo_m, b"".join(out))
             bus.advance(now)  # the plant runs on the wall clock whether or not the host talks
             if now >= next_board:

@@ -45,7 +45,7 @@ from devices.dxl.control_table import (
 )
 from devices.dxl.protocol import BROADCAST_ID, Inst, Packet, PacketParser, StatusError, encode
 
-__all__ = ["Coupling", "EmulatedServo", "FaultCommand", "ServoBusEmulator", "serve"]
+__all__ = ["Coupling", "EmulatedServo", "FaultCommand", "ServoBusEmulator", "hold_reply", "serve"]
 
 # read-only items: model number, firmware, Registered Instruction, Hardware Error Status, and
 # everything from Realtime Tick (120) on (the present values)
@@ -405,7 +405,7 @@ def serve(
                     if out:
                         d = bus.response_delay(out)
                         if d > 0:
-                            _wait(d, spin)
+                            hold_reply(d, spin)
                         os.write(master_fd, b"".join(out))
                         if trace is not None:
                             trace.append((pkt.inst, now, t_rx, time.monotonic()))
@@ -416,7 +416,7 @@ def serve(
     return {"packets": bus.packets, "crc_errors": parser.crc_errors}
 
 
-def _wait(d: float, spin: bool) -> None:
+def hold_reply(d: float, spin: bool) -> None:
     """Hold the reply for d seconds: short waits (the wire time) spin, since sleep() overshoots
     them by its timer slack; long ones (injected delays) sleep unless ``spin``."""
     if not spin and d > 0.002:

@@ -18,6 +18,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+from devices.crc import Crc16
+
 __all__ = [
     "BROADCAST_ID",
     "Inst",
@@ -58,24 +60,12 @@ class StatusError:
     ALERT = 0x80
 
 
-def _crc_table() -> list[int]:
-    table = []
-    for i in range(256):
-        c = i << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x8005) if c & 0x8000 else (c << 1)
-        table.append(c & 0xFFFF)
-    return table
-
-
-_TABLE = _crc_table()
+_CRC = Crc16(0x8005, 0)
 
 
 def crc16(data: bytes | bytearray, crc: int = 0) -> int:
     """CRC-16 with polynomial 0x8005, MSB first, initial value ``crc``."""
-    for b in data:
-        crc = ((crc << 8) ^ _TABLE[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
-    return crc
+    return _CRC(data, crc)
 
 
 def stuff(body: bytes) -> bytes:

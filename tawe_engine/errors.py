@@ -29,6 +29,7 @@ class ConfigError(TaweError, ValueError):
 
     def __init__(self, message: str, *, field: str | None = None) -> None:
         self.field = field
+        self.message = message  # without the field (an API names the field apart)
         super().__init__(f"{field}: {message}" if field else message)
 
 

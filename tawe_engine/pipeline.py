@@ -46,7 +46,7 @@ regressor's kinematics) every that many cycles and reuses them in between (DESIG
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -68,7 +68,15 @@ from tawe_engine.safety import Event, SafetyLimits, SafetySupervisor
 from tawe_engine.states import ENGINE_TRANSITIONS, EngineState, IllegalTransition, StateMachine
 from tawe_engine.telemetry import TELEMETRY
 
-__all__ = ["DEFAULT_IORAC", "HAND_P_LOWER", "HAND_P_UPPER", "Pipeline", "PipelineConfig"]
+__all__ = [
+    "DEFAULT_IORAC",
+    "HAND_P_LOWER",
+    "HAND_P_UPPER",
+    "Pipeline",
+    "PipelineConfig",
+    "config_with_changes",
+    "parameter_catalogue",
+]
 
 Array = NDArray[np.float64]
 
@@ -248,66 +256,10 @@ class Pipeline:
         self.events.append(Event(self.t, "marker", label))
 
     def update_parameters(self, changes: dict[str, Any]) -> None:
-        """Apply ``{"controller.k_chi": [..], "safety.torque_max_nm": 1.5, ...}`` atomically.
-
-        Everything is validated before anything changes. While torque is enabled, only controller
-        gains, the reference bandwidth and *tighter* safety limits are accepted; anything else is
-        refused with the reason (ConfigError naming the field)."""
-        c = self.config
-        armed = self.sm.state.torque_enabled
-        groups: dict[str, dict[str, Any]] = {}
-        for key, value in changes.items():
-            sec, _, name = key.partition(".")
-            if not name:
-                raise ConfigError("parameter names are section.field", field=key)
-            groups.setdefault(sec, {})[name] = tuple(value) if isinstance(value, list) else value
-        sections: dict[str, Any] = {
-            "controller": c.control,
-            "safety": c.safety,
-            "reference": c.reference,
-            "wki": c.wki,
-            "pipeline": c,
-        }
-        for sec, kv in groups.items():
-            if sec in sections:
-                _check_names(sections[sec], kv, sec, extra={"kind"} if sec == "controller" else set())
-        new_cfg = c
-        for sec, kv in groups.items():
-            if sec == "controller":
-                if armed and not set(kv) <= _LIVE_CONTROLLER:
-                    bad = sorted(set(kv) - _LIVE_CONTROLLER)
-                    raise ConfigError(
-                        f"cannot change {', '.join(bad)} while torque is enabled (disarm first)", field=f"controller.{bad[0]}"
-                    )
-                if "kind" in kv:
-                    new_cfg = replace(new_cfg, controller=kv.pop("kind"))
-                new_cfg = replace(new_cfg, control=_replace_checked(new_cfg.control, kv, "controller"))
-            elif sec == "safety":
-                lim = _replace_checked(new_cfg.safety, kv, "safety")
-                if armed:
-                    looser = lim.is_at_most_as_permissive_as(new_cfg.safety)
-                    if looser:
-                        raise ConfigError(f"cannot relax {', '.join(looser)} while torque is enabled", field="safety")
-                new_cfg = replace(new_cfg, safety=lim)
-            elif sec == "reference":
-                if armed and not set(kv) <= _LIVE_REFERENCE:
-                    raise ConfigError("only cutoff_hz may change while torque is enabled", field="reference")
-                new_cfg = replace(new_cfg, reference=_replace_checked(new_cfg.reference, kv, "reference"))
-            elif sec in ("wki", "vme", "pipeline"):
-                if armed:
-                    raise ConfigError(f"cannot change the {sec} stage while torque is enabled (disarm first)", field=sec)
-                if sec == "wki":
-                    new_cfg = replace(new_cfg, wki=_replace_checked(new_cfg.wki, kv, "wki"))
-                elif sec == "vme":
-                    if set(kv) != {"kind"}:
-                        raise ConfigError("only vme.kind exists", field="vme")
-                    make_vme(str(kv["kind"]), fs=c.rate_hz)  # validates the name
-                    new_cfg = replace(new_cfg, vme=str(kv["kind"]))
-                else:
-                    new_cfg = _replace_checked(new_cfg, kv, "pipeline")
-            else:
-                raise ConfigError("unknown section (controller, safety, reference, wki, vme, pipeline)", field=key)
-        new_cfg = replace(new_cfg)  # re-run the whole-config validation
+        """Apply ``{"controller.k_chi": [..], "safety.torque_max_nm": 1.5, ...}`` atomically:
+        everything is validated first (:func:`config_with_changes`, refusing what is unsafe while
+        torque is enabled), then the stages that changed are rebuilt or retuned."""
+        new_cfg = config_with_changes(self.config, changes, armed=self.sm.state.torque_enabled)
         # validated: apply
         old = self.config
         self.config = new_cfg
@@ -520,6 +472,101 @@ def _finite(*arrays: Array) -> bool:
     for a in arrays:
         total += float(a.sum())
     return math.isfinite(total)
+
+
+def config_with_changes(c: PipelineConfig, changes: dict[str, Any], *, armed: bool) -> PipelineConfig:
+    """``c`` with ``{"controller.k_chi": [..], "safety.torque_max_nm": 1.5, ...}`` applied, every
+    value validated (the config's own checks); raises ConfigError naming the field. With
+    ``armed`` (torque enabled) only controller gains, the reference bandwidth and *tighter* safety
+    limits are accepted. Pure: ``c`` is not changed (the service validates parameter sets with it)."""
+    groups: dict[str, dict[str, Any]] = {}
+    for key, value in changes.items():
+        sec, _, name = key.partition(".")
+        if not name:
+            raise ConfigError("parameter names are section.field", field=key)
+        groups.setdefault(sec, {})[name] = tuple(value) if isinstance(value, list) else value
+    sections: dict[str, Any] = {
+        "controller": c.control,
+        "safety": c.safety,
+        "reference": c.reference,
+        "wki": c.wki,
+        "pipeline": c,
+    }
+    for sec, kv in groups.items():
+        if sec in sections:
+            _check_names(sections[sec], kv, sec, extra={"kind"} if sec == "controller" else set())
+    new_cfg = c
+    for sec, kv in groups.items():
+        if sec == "controller":
+            if armed and not set(kv) <= _LIVE_CONTROLLER:
+                bad = sorted(set(kv) - _LIVE_CONTROLLER)
+                raise ConfigError(
+                    f"cannot change {', '.join(bad)} while torque is enabled (disarm first)", field=f"controller.{bad[0]}"
+                )
+            if "kind" in kv:
+                new_cfg = replace(new_cfg, controller=kv.pop("kind"))
+            new_cfg = replace(new_cfg, control=_replace_checked(new_cfg.control, kv, "controller"))
+        elif sec == "safety":
+            lim = _replace_checked(new_cfg.safety, kv, "safety")
+            if armed:
+                looser = lim.is_at_most_as_permissive_as(new_cfg.safety)
+                if looser:
+                    raise ConfigError(f"cannot relax {', '.join(looser)} while torque is enabled", field="safety")
+            new_cfg = replace(new_cfg, safety=lim)
+        elif sec == "reference":
+            if armed and not set(kv) <= _LIVE_REFERENCE:
+                raise ConfigError("only cutoff_hz may change while torque is enabled", field="reference")
+            new_cfg = replace(new_cfg, reference=_replace_checked(new_cfg.reference, kv, "reference"))
+        elif sec in ("wki", "vme", "pipeline"):
+            if armed:
+                raise ConfigError(f"cannot change the {sec} stage while torque is enabled (disarm first)", field=sec)
+            if sec == "wki":
+                new_cfg = replace(new_cfg, wki=_replace_checked(new_cfg.wki, kv, "wki"))
+            elif sec == "vme":
+                if set(kv) != {"kind"}:
+                    raise ConfigError("only vme.kind exists", field="vme")
+                make_vme(str(kv["kind"]), fs=c.rate_hz)  # validates the name
+                new_cfg = replace(new_cfg, vme=str(kv["kind"]))
+            else:
+                new_cfg = _replace_checked(new_cfg, kv, "pipeline")
+        else:
+            raise ConfigError("unknown section (controller, safety, reference, wki, vme, pipeline)", field=sec)
+    new_cfg = replace(new_cfg)  # re-run the whole-config validation
+    return new_cfg
+
+
+def parameter_catalogue(c: PipelineConfig) -> list[dict[str, Any]]:
+    """Every parameter :func:`config_with_changes` accepts, with its value in ``c``:
+    ``[{"key": "controller.k_chi", "value": [..], "live": True}, ...]`` (``live``: may change
+    while torque is enabled — safety limits only tighter). Values are plain JSON types."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, tuple | list):
+            return [plain(x) for x in v]
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        return v.item() if isinstance(v, np.generic) else v
+
+    out: list[dict[str, Any]] = [{"key": "controller.kind", "value": c.controller, "live": False}]
+    sections: dict[str, tuple[Any, set[str] | None]] = {
+        "controller": (c.control, _LIVE_CONTROLLER),
+        "safety": (c.safety, None),
+        "reference": (c.reference, _LIVE_REFERENCE),
+        "wki": (c.wki, set()),
+        "pipeline": (c, set()),
+    }
+    for sec, (obj, live) in sections.items():
+        for f in fields(obj):
+            v = getattr(obj, f.name)
+            if not f.init or f.name == "kind" or is_dataclass(v):
+                continue
+            if sec == "pipeline" and f.name in ("controller", "vme"):  # controller.kind, vme.kind
+                continue
+            if not isinstance(plain(v), int | float | str | bool | list | None):
+                continue
+            out.append({"key": f"{sec}.{f.name}", "value": plain(v), "live": live is None or f.name in live})
+    out.append({"key": "vme.kind", "value": c.vme, "live": False})
+    return out
 
 
 def _check_names(obj: Any, kv: dict[str, Any], section: str, extra: set[str] | None = None) -> None:

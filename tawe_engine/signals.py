@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["TREMOR_BAND_HZ", "QuasiPeriodic", "band_power", "quasi_periodic"]
+__all__ = ["TREMOR_BAND_HZ", "QuasiPeriodic", "band_power", "quasi_periodic", "windowed_band_power"]
 
 Array = NDArray[np.float64]
 TREMOR_BAND_HZ = (3.0, 12.0)
@@ -96,6 +96,27 @@ def band_power(x: Array, fs: float, band: tuple[float, float] = TREMOR_BAND_HZ) 
     freqs = np.fft.rfftfreq(n, 1.0 / fs)
     sel = (freqs >= band[0]) & (freqs <= band[1])
     return float(np.sum(psd[sel]) * (fs / n))
+
+
+def windowed_band_power(x: Array, fs: float, window_s: float, band: tuple[float, float] = TREMOR_BAND_HZ) -> tuple[Array, Array]:
+    """:func:`band_power` of each column of x (n, k) over consecutive, non-overlapping windows of
+    ``window_s``; windows holding a non-finite value give NaN. Returns (the windows' centre
+    sample index (m,), power (m, k)); a trailing part shorter than a window is left out."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 2:
+        raise ConfigError("need samples as rows (n, k)", field="windowed_band_power")
+    w = round(window_s * fs)
+    if w < 8:
+        raise ConfigError("the window must hold at least 8 samples", field="window_s")
+    m = x.shape[0] // w
+    centre = np.arange(m) * w + w / 2.0
+    power = np.full((m, x.shape[1]), np.nan)
+    for i in range(m):
+        seg = x[i * w : (i + 1) * w]
+        for j in range(x.shape[1]):
+            if np.all(np.isfinite(seg[:, j])):
+                power[i, j] = band_power(seg[:, j], fs, band)
+    return centre, power
 
 
 def synth_tremor_signal(

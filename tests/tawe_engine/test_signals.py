@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tawe_engine.errors import ConfigError
-from tawe_engine.signals import band_power, quasi_periodic
+from tawe_engine.signals import band_power, quasi_periodic, windowed_band_power
 
 
 def test_band_power_of_a_sinusoid() -> None:
@@ -25,3 +25,19 @@ def test_quasi_periodic_is_seeded_and_bounded() -> None:
     np.testing.assert_array_equal(ya, b(t))
     np.testing.assert_allclose(a.peak_bound, [0.4, 0.2])
     assert np.max(np.abs(ya[0])) <= 0.4 + 1e-12 and np.max(np.abs(ya[1])) <= 0.2 + 1e-12
+
+
+def test_windowed_band_power_follows_a_tremor_that_stops() -> None:
+    fs = 250.0
+    t = np.arange(int(6 * fs)) / fs
+    tremor = np.where(t < 3.0, 0.02 * np.sin(2 * np.pi * 5.0 * t), 0.0)  # 5 Hz, 0.02 rad, for 3 s
+    slow = 0.3 * np.sin(2 * np.pi * 0.2 * t)  # voluntary motion, outside the band
+    x = np.column_stack([tremor + slow, slow])
+    x[-10, 1] = np.nan
+    centre, p = windowed_band_power(x, fs, 1.0)
+    assert centre.tolist() == [125.0, 375.0, 625.0, 875.0, 1125.0, 1375.0]
+    # A²/2 while the tremor lasts (a 1 s window lets ~7 % of the slow motion leak into the band)
+    np.testing.assert_allclose(p[:3, 0], 0.02**2 / 2, rtol=0.1)
+    floor = 0.05 * 0.02**2 / 2  # leakage only, after the tremor stopped and on the tremor-free DOF
+    assert np.all(p[3:, 0] < floor) and np.all(p[:5, 1] < floor)
+    assert np.isnan(p[5, 1])  # the window with a NaN sample

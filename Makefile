@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: run test lint typecheck unit install clean browser
+.PHONY: run test lint typecheck unit install clean browser postgres test-postgres
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (Python 3.11 is required)"; exit 1; }
@@ -39,7 +39,18 @@ browser:
 unit: $(STAMP) browser
 	$(VENV)/bin/pytest
 
-test: lint typecheck unit
+# The database and service tests again on PostgreSQL (Debian's, installed with apt when missing):
+# tools/with_postgres.py starts a throwaway server on a unix socket and every test gets a fresh
+# database in it.
+postgres:
+	@ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || { \
+	  echo "make: installing postgresql (Debian) for the PostgreSQL tests"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null; }
+
+test-postgres: $(STAMP) postgres
+	$(PY) tools/with_postgres.py -- $(VENV)/bin/pytest tests/db tests/server
+
+test: lint typecheck unit test-postgres
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache

@@ -17,7 +17,9 @@ HERE = Path(__file__).resolve().parent
 def alembic_config(url: str) -> Config:
     cfg = Config()
     cfg.set_main_option("script_location", str(HERE / "migrations"))
-    cfg.set_main_option("sqlalchemy.url", url)
+    # the option goes through configparser interpolation: a URL-encoded password or socket path
+    # ("%2Ftmp") must have its '%' doubled
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
     return cfg
 
 

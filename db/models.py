@@ -12,13 +12,16 @@ from __future__ import annotations
 import math
 import re
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import field_validator
 from sqlalchemy import JSON, Column, LargeBinary, UniqueConstraint
 from sqlmodel import Field, SQLModel
 
 __all__ = [
+    "MAX_ID",
+    "PARAMETER_KEY",
+    "PARAMETER_SECTIONS",
     "ROLES",
     "ApiToken",
     "AuditLog",
@@ -41,13 +44,23 @@ __all__ = [
     "SubjectCreate",
     "SubjectPublic",
     "SubjectUpdate",
+    "TokenCreate",
+    "TokenIssued",
+    "TokenPublic",
     "User",
+    "UserCreate",
+    "UserPublic",
+    "UserUpdate",
     "json_safe",
     "utcnow",
 ]
 
+# ids are INTEGER columns: 32-bit on PostgreSQL, so the API accepts ids in [1, 2**31 - 1] only
+# (a larger one is a 422, not a database overflow)
+MAX_ID = 2**31 - 1
 ROLES = ("viewer", "operator", "admin")
-_CODE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+Role = Literal["viewer", "operator", "admin"]
+_CODE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 
 def utcnow() -> datetime:
@@ -72,7 +85,12 @@ def json_safe(v: Any) -> Any:
 
 
 class SubjectBase(SQLModel):
-    code: str = Field(min_length=1, max_length=64, description="pseudonymous code, no names")
+    code: str = Field(
+        min_length=1,
+        max_length=64,
+        description="pseudonymous code, no names",
+        schema_extra={"json_schema_extra": {"pattern": _CODE.pattern}},
+    )
     notes: str = Field(default="", max_length=2000)
 
 
@@ -92,7 +110,9 @@ class SubjectCreate(SubjectBase):
 
 
 class SubjectUpdate(SQLModel):
-    notes: str | None = Field(default=None, max_length=2000)
+    """Fields left out are kept (null is not a value: 422)."""
+
+    notes: str = Field(default="", max_length=2000)
 
 
 class SubjectPublic(SubjectBase):
@@ -112,11 +132,13 @@ class Session(SessionBase, table=True):
 
 
 class SessionCreate(SessionBase):
-    pass
+    subject_id: int = Field(ge=1, le=MAX_ID)
 
 
 class SessionUpdate(SQLModel):
-    notes: str | None = Field(default=None, max_length=2000)
+    """Fields left out are kept (null is not a value: 422)."""
+
+    notes: str = Field(default="", max_length=2000)
 
 
 class SessionPublic(SessionBase):
@@ -140,9 +162,17 @@ class ParameterSet(SQLModel, table=True):
     created_at: datetime = Field(default_factory=utcnow)
 
 
+# keys of a parameter set: "section.field" (server.routers.sets checks the section)
+PARAMETER_SECTIONS = ("controller", "safety", "reference", "wki", "vme", "pipeline")
+PARAMETER_KEY = rf"^({'|'.join(PARAMETER_SECTIONS)})\.[A-Za-z_][A-Za-z0-9_]*$"
+
+
 class ParameterSetCreate(SQLModel):
     name: str = Field(min_length=1, max_length=64)
-    values: dict[str, Any]
+    values: dict[str, Any] = Field(
+        description='engine parameter changes, {"controller.k_chi": [..], ...}',
+        schema_extra={"json_schema_extra": {"propertyNames": {"pattern": PARAMETER_KEY}}},
+    )
 
 
 class ParameterSetPublic(SQLModel):
@@ -166,7 +196,7 @@ class SafetyLimitsSet(SQLModel, table=True):
 
 
 class SafetyLimitsCreate(SQLModel):
-    subject_id: int
+    subject_id: int = Field(ge=1, le=MAX_ID)
     limits: dict[str, Any]
 
 
@@ -202,10 +232,10 @@ class Run(SQLModel, table=True):
 
 
 class RunCreate(SQLModel):
-    session_id: int
+    session_id: int = Field(ge=1, le=MAX_ID)
     scenario: dict[str, Any] = Field(default_factory=dict, description="the scenario TOML as JSON (docs/scenario.md)")
-    parameter_set_id: int | None = None
-    safety_limits_id: int | None = None
+    parameter_set_id: int | None = Field(default=None, ge=1, le=MAX_ID)
+    safety_limits_id: int | None = Field(default=None, ge=1, le=MAX_ID)
 
 
 class RunPublic(SQLModel):
@@ -258,14 +288,63 @@ class User(SQLModel, table=True):
     created_at: datetime = Field(default_factory=utcnow)
 
 
+class UserCreate(SQLModel):
+    name: str = Field(
+        min_length=1,
+        max_length=64,
+        description="an account name (a person or a script), no patient data",
+        schema_extra={"json_schema_extra": {"pattern": _CODE.pattern}},
+    )
+    role: Role = "viewer"
+
+    @field_validator("name")
+    @classmethod
+    def _plain(cls, v: str) -> str:
+        if not _CODE.fullmatch(v):
+            raise ValueError("use letters, digits, '_', '.' or '-' only")
+        return v
+
+
+class UserUpdate(SQLModel):
+    role: Role | None = None
+
+
+class UserPublic(SQLModel):
+    id: int
+    name: str
+    role: str
+    created_at: datetime
+    active_tokens: int = 0
+
+
 class ApiToken(SQLModel, table=True):
-    """Only the SHA-256 of a token is stored."""
+    """Only the SHA-256 of a token is stored; the token itself is shown once, when issued."""
 
     id: int | None = Field(default=None, primary_key=True)
     user_id: int = Field(foreign_key="user.id", index=True)
     token_sha256: str = Field(index=True, unique=True)
+    label: str = Field(default="", max_length=64)
     created_at: datetime = Field(default_factory=utcnow)
     revoked: bool = False
+    revoked_at: datetime | None = None
+
+
+class TokenCreate(SQLModel):
+    user_id: int = Field(ge=1, le=MAX_ID)
+    label: str = Field(default="", max_length=64, description="what the token is for, e.g. 'block-design script'")
+
+
+class TokenPublic(SQLModel):
+    id: int
+    user_id: int
+    label: str
+    created_at: datetime
+    revoked: bool
+    revoked_at: datetime | None
+
+
+class TokenIssued(TokenPublic):
+    token: str = Field(description="the bearer token: shown this once, only its SHA-256 is stored")
 
 
 class AuditLog(SQLModel, table=True):

@@ -24,7 +24,8 @@ from sqlmodel import Session
 from db.engine import init_db, make_engine
 from db.models import AuditLog
 from server.auth import bootstrap_admin, lookup
-from server.routers import me, runs, scenarios, sessions, sets, subjects
+from server.errors import AUTH_ERRORS
+from server.routers import me, runs, scenarios, sessions, sets, subjects, tokens, users
 from server.supervisor import RunSupervisor, default_worker_factory
 from tawe_engine.telemetry import TELEMETRY
 
@@ -83,8 +84,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             db.dispose()
 
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan)
-    for r in (subjects.router, sessions.router, sets.router, runs.router, me.router, scenarios.router):
-        app.include_router(r)
+    routers = (subjects, sessions, sets, runs, users, tokens, me, scenarios)
+    for r in routers:
+        app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token
     # the dashboard (web/, no CDN: everything it loads is served from here)
     app.mount("/ui", StaticFiles(directory=WEB_DIR, html=True), name="ui")
 
@@ -162,7 +164,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     return
                 rows, _ = reader.read()
                 if rows.shape[0]:  # the newest frame only: a slow client skips frames
-                    await ws.send_text(_frame_json(run_id, rows[-1], names))
+                    await ws.send_text(_frame_json(run_id, rows[-1], names, sup.live_band_power(run_id)))
                 await asyncio.sleep(period)
         except WebSocketDisconnect:
             return
@@ -170,15 +172,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def _frame_json(run_id: int, row: Any, names: list[str]) -> str:
+def _frame_json(run_id: int, row: Any, names: list[str], band: Any = None) -> str:
     """One telemetry frame as JSON, {channel: value or list}, NaN as null — built with one
-    json.dumps of plain lists (cheap: the service process also carries the engine's heartbeat)."""
+    json.dumps of plain lists (cheap: the service process also carries the engine's heartbeat).
+    ``band``: the supervisor's live tremor-band power, sent as ``tremor_band_power_rad2`` (of y)
+    and ``true_tremor_band_power_rad2`` (simulation)."""
     vals = row.tolist()
     frame = {}
     for n in names:
         sl = TELEMETRY.slices[n]
         v = vals[sl.start : sl.stop]
         frame[n] = v[0] if len(v) == 1 else v
+    if band is not None:
+        b = band.tolist()
+        frame["tremor_band_power_rad2"], frame["true_tremor_band_power_rad2"] = b[:2], b[2:]
     return json.dumps({"run_id": run_id, "active": True, "frame": frame}, allow_nan=True).replace("NaN", "null")
 
 

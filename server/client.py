@@ -7,8 +7,10 @@
     lab.arm(run["id"]); lab.start(run["id"])
     lab.wait_for_state(run["id"], {"completed", "aborted", "failed"})
     data = lab.samples(run["id"], every=1)             # {"columns": [...], "rows": [[...], ...]}
+    tok = lab.issue_token(lab.create_user("script.b", "operator")["id"], "block design")
 
-Errors come back as :class:`LabError` with the HTTP status and the service's message.
+Errors come back as :class:`LabError` with the HTTP status and the service's message (a 422
+as ``field.path: message`` per problem).
 """
 
 from __future__ import annotations
@@ -28,11 +30,15 @@ class LabError(RuntimeError):
 
 
 class LabClient:
-    def __init__(self, base_url: str, token: str, *, timeout_s: float = 30.0) -> None:
-        self._http = httpx.Client(base_url=base_url.rstrip("/"), headers={"Authorization": f"Bearer {token}"}, timeout=timeout_s)
+    def __init__(self, base_url: str, token: str, *, timeout_s: float = 30.0, http: httpx.Client | None = None) -> None:
+        """``http``: an httpx client to send through instead (tests pass FastAPI's TestClient)."""
+        self._auth = {"Authorization": f"Bearer {token}"}
+        self._own = http is None
+        self._http = http or httpx.Client(base_url=base_url.rstrip("/"), timeout=timeout_s)
 
     def close(self) -> None:
-        self._http.close()
+        if self._own:
+            self._http.close()
 
     def __enter__(self) -> LabClient:
         return self
@@ -41,12 +47,14 @@ class LabClient:
         self.close()
 
     def _call(self, method: str, path: str, **kw: Any) -> Any:
-        r = self._http.request(method, path, **kw)
+        r = self._http.request(method, path, headers=self._auth, **kw)
         if r.status_code >= 400:
             try:
                 detail = r.json().get("detail", r.text)
             except ValueError:
                 detail = r.text
+            if isinstance(detail, list):  # a 422: one {"loc", "msg"} per problem
+                detail = "; ".join(f"{'.'.join(str(p) for p in e.get('loc', []))}: {e.get('msg', '')}" for e in detail)
             raise LabError(r.status_code, str(detail))
         return r.json() if r.headers.get("content-type", "").startswith("application/json") else r.text
 
@@ -81,6 +89,19 @@ class LabClient:
             "safety_limits_id": safety_limits_id,
         }
         return dict(self._call("POST", "/runs", json=body))
+
+    def me(self) -> dict[str, Any]:
+        return dict(self._call("GET", "/me"))
+
+    def create_user(self, name: str, role: str = "viewer") -> dict[str, Any]:
+        return dict(self._call("POST", "/users", json={"name": name, "role": role}))
+
+    def issue_token(self, user_id: int, label: str = "") -> str:
+        """A new bearer token for the user (yourself, or anyone if you are an admin)."""
+        return str(self._call("POST", "/tokens", json={"user_id": user_id, "label": label})["token"])
+
+    def revoke_token(self, token_id: int) -> dict[str, Any]:
+        return dict(self._call("POST", f"/tokens/{token_id}/revoke"))
 
     def run(self, run_id: int) -> dict[str, Any]:
         return dict(self._call("GET", f"/runs/{run_id}"))

@@ -6,13 +6,15 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Query, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlmodel import Session
 
+from db.models import MAX_ID
 from server.auth import Principal, lookup, role_at_least
 from server.supervisor import RunSupervisor
 
-__all__ = ["Admin", "DbSession", "Operator", "Viewer", "get_db", "get_supervisor", "require"]
+__all__ = ["Admin", "DbSession", "Operator", "PathId", "QueryId", "Viewer", "get_db", "get_supervisor", "require"]
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -21,6 +23,9 @@ def get_db(request: Request) -> Iterator[Session]:
 
 
 DbSession = Annotated[Session, Depends(get_db)]
+# a resource id in the path or a query (db.models.MAX_ID: ids beyond it are a 422)
+PathId = Annotated[int, Path(ge=1, le=MAX_ID)]
+QueryId = Annotated[int | None, Query(ge=1, le=MAX_ID)]
 
 
 def get_supervisor(request: Request) -> RunSupervisor:
@@ -28,15 +33,16 @@ def get_supervisor(request: Request) -> RunSupervisor:
     return sup
 
 
-def require(role: str) -> Callable[[Request], Principal]:
-    def dep(request: Request) -> Principal:
-        auth = request.headers.get("authorization", "")
-        scheme, _, token = auth.partition(" ")
-        if scheme.lower() != "bearer" or not token:
+_bearer = HTTPBearer(auto_error=False, description="an API token: Authorization: Bearer <token>")
+
+
+def require(role: str) -> Callable[..., Principal]:
+    def dep(request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> Principal:
+        if cred is None or not cred.credentials.strip():
             raise HTTPException(
                 401, "missing bearer token (Authorization: Bearer <token>)", headers={"WWW-Authenticate": "Bearer"}
             )
-        who = lookup(request.app.state.db, token.strip())
+        who = lookup(request.app.state.db, cred.credentials.strip())
         if who is None:
             raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
         request.state.principal = who  # known even when refused: the audit log names the caller

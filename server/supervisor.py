@@ -31,10 +31,14 @@ from sqlmodel import Session
 from db.models import Event, Run, json_safe, utcnow
 from db.samples import CHUNK_ROWS, ChunkWriter
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
+from tawe_engine.signals import band_power
 from tawe_engine.states import EngineState, StateMachine
 from tawe_engine.telemetry import TELEMETRY
 
 __all__ = ["RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]
+
+
+LIVE_BAND_S = 2.0  # window of the live tremor-band power
 
 
 class RunState(Enum):
@@ -88,6 +92,11 @@ class _Active:
         self.last_flush = time.monotonic()
         self.scenario: dict[str, Any] = {}
         self.simulated = True
+        self.samples_dropped = 0  # rows the ring overwrote before the writer read them
+        # the last LIVE_BAND_S of the wrist angles [y wfe, y rud, true wfe, true rud] and their
+        # tremor-band power (the live console's chart), refreshed with every drain
+        self.recent = np.full((int(LIVE_BAND_S * 250), 4), np.nan)
+        self.band_power = np.full(4, np.nan)
         self.view_reader: Any = None  # the 3D view's own ring reader
         self.view_row: Any = None
 
@@ -221,7 +230,8 @@ class RunSupervisor:
         stats = act.worker.stop(close_ring=False)
         self._drain(act, final=True)
         act.worker.close_ring()
-        self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=stats)
+        timing = {**stats, "samples_dropped": act.samples_dropped}
+        self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
 
     def _writer(self, act: _Active) -> None:
         while not act.stop_flag.wait(0.2):
@@ -244,7 +254,10 @@ class RunSupervisor:
             if not act.lock.acquire(timeout=0.05):  # a request is ending the run right now
                 return
             try:
-                if not act.sm.state.final:
+                if w.finished_cleanly and act.sm.state is RunState.RUNNING:
+                    # it ran its WorkerConfig.max_cycles (simulated-clock runs) and ended cleanly
+                    self._end(act, "complete", f"the engine ran its {w.config.max_cycles} cycles")
+                elif not act.sm.state.final:
                     reason = "the engine worker died" + (f": {w.fatal.strip().splitlines()[-1]}" if w.fatal else "")
                     act.sm.fire("fail")
                     act.stop_flag.set()
@@ -294,14 +307,23 @@ class RunSupervisor:
         if act.writer is None:
             act.writer = ChunkWriter(self.db, act.run_id, cycle_col=TELEMETRY.slices["cycle"].start)
         ring = act.worker.ring
+        lost = 0
         if ring is not None:
             if not hasattr(act, "reader"):
                 act.reader = ring.reader(from_start=True)  # type: ignore[attr-defined]
+            before = act.reader.dropped  # type: ignore[attr-defined]
             rows, _ = act.reader.read()  # type: ignore[attr-defined]
             if rows.shape[0]:
                 act.latest = rows[-1].copy()
                 act.writer.add(rows)
+                self._live_band_power(act, rows)
+            lost = act.reader.dropped - before  # type: ignore[attr-defined]
         events = act.worker.events(clear=True)
+        if lost:  # the ring overran this reader: never silent
+            act.samples_dropped += lost
+            events.append(
+                {"t_s": float(act.latest[0]), "kind": "data", "cause": "samples dropped", "values": {"rows": int(lost)}}
+            )
         now = time.monotonic()
         w = act.writer
         if w.buffered >= CHUNK_ROWS or events or (final and w.buffered) or (w.buffered and now - act.last_flush >= 1.0):
@@ -318,6 +340,23 @@ class RunSupervisor:
                 ]
             )
             act.last_flush = now
+
+    @staticmethod
+    def _live_band_power(act: _Active, rows: np.ndarray) -> None:
+        sl = TELEMETRY.slices
+        new = np.hstack([rows[:, sl["rho_rad"]], rows[:, sl["sim_rho_true_rad"]]])[-act.recent.shape[0] :]
+        act.recent = np.vstack([act.recent[new.shape[0] :], new])
+        for j in range(4):
+            col = act.recent[:, j]
+            act.band_power[j] = band_power(col, 250.0) if np.all(np.isfinite(col)) else np.nan
+
+    def live_band_power(self, run_id: int) -> np.ndarray | None:
+        """[y wfe, y rud, true wfe, true rud] tremor-band power (rad²) over the last LIVE_BAND_S
+        of the live run (NaN until that much is recorded; the true angles in simulation only)."""
+        act = self.active
+        if act is None or act.run_id != run_id:
+            return None
+        return act.band_power.copy()
 
     def _update_run(self, run_id: int, **fields: Any) -> None:
         with Session(self.db) as s:

@@ -290,92 +290,184 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
     }
 
 
-def bench_persist(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
-    """The run writer (db.samples.ChunkWriter, as the service's supervisor uses it) on a
-    simulated clock: one hour at 250 Hz (10 min with ``quick``) of full telemetry rows
-    (tawe_engine.telemetry, 71 channels) into a fresh SQLite file, fed in 50-row batches as the
-    supervisor drains the ring, then read back and checked row by row."""
-    import tempfile
-
+def _new_run(db: Any, scenario: dict[str, Any]) -> int:
+    """A subject, a session and a run row in a fresh database; the run's id."""
     from sqlmodel import Session
 
-    from db.engine import init_db, make_engine
     from db.models import Run, Subject
     from db.models import Session as LabSession
-    from db.samples import ChunkWriter, iter_chunks
+
+    with Session(db) as s:
+        subj = Subject(code="bench")
+        s.add(subj)
+        s.commit()
+        s.refresh(subj)
+        ses = LabSession(subject_id=subj.id or 0)
+        s.add(ses)
+        s.commit()
+        s.refresh(ses)
+        run = Run(session_id=ses.id or 0, scenario=scenario)
+        s.add(run)
+        s.commit()
+        s.refresh(run)
+        return run.id or 0
+
+
+def _stored(db: Any, run_id: int, cyc: int) -> dict[str, Any]:
+    """Read a run's chunks back: rows stored, cycle gaps or duplicates, checksum, sample_count."""
+    from sqlmodel import Session
+
+    from db.models import Run
+    from db.samples import iter_chunks
+
+    stored, expected_next, gaps, total = 0, 0, 0, 0.0
+    with Session(db) as s:
+        for rows in iter_chunks(s, run_id):
+            c = rows[:, cyc].astype(np.int64)
+            gaps += int(c[0] != expected_next) + int(np.any(np.diff(c) != 1))
+            expected_next = int(c[-1]) + 1
+            stored += rows.shape[0]
+            total += float(np.nansum(rows))
+        run = s.get(Run, run_id)
+        assert run is not None
+        return {"stored": stored, "gaps": gaps, "sum": total, "run": run.model_dump()}
+
+
+def _persist_writer(url: str, seconds: float, prog: Any) -> dict[str, Any]:
+    """db.samples.ChunkWriter alone, fed synthetic full-width rows in 50-row batches."""
+    from db.engine import init_db, make_engine
+    from db.samples import ChunkWriter
+    from tawe_engine.telemetry import TELEMETRY
+
+    n = int(seconds * 250)
+    width = TELEMETRY.width
+    cyc = TELEMETRY.slices["cycle"].start
+    template = np.random.default_rng(0).normal(size=(250, width))
+    db = make_engine(url)
+    init_db(db)
+    run_id = _new_run(db, {})
+    w = ChunkWriter(db, run_id, cycle_col=cyc)
+    t_write = 0.0
+    checksum = 0.0
+    for k in range(0, n, 50):
+        rows = template[(k % 250) : (k % 250) + 50].copy()
+        rows[:, cyc] = np.arange(k, k + 50)
+        checksum += float(rows.sum())
+        t0 = time.perf_counter()
+        w.add(rows)
+        if w.buffered >= 250:
+            w.flush()
+        t_write += time.perf_counter() - t0
+        if k % 25000 == 0:
+            prog(k / n)
+    t0 = time.perf_counter()
+    w.flush()
+    t_write += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    back = _stored(db, run_id, cyc)
+    t_read = time.perf_counter() - t0
+    db.dispose()
+    return {
+        "what": "ChunkWriter alone: synthetic telemetry rows at 250 Hz (simulated clock), 250-row chunks, read back",
+        "simulated_seconds": seconds,
+        "channels": width,
+        "samples_written": n,
+        "samples_stored": back["stored"],
+        "run_sample_count": back["run"]["sample_count"],
+        "samples_lost": n - back["stored"],
+        "gaps_or_duplicates": back["gaps"],
+        "content_equal": bool(abs(back["sum"] - checksum) <= 1e-6 * max(1.0, abs(checksum))),
+        "samples_per_s": n / t_write,
+        "ratio_to_250_hz": n / t_write / 250.0,
+        "read_samples_per_s": back["stored"] / t_read,
+    }
+
+
+def _persist_service_run(url: str, seconds: float, prog: Any) -> dict[str, Any]:
+    """A whole run through the service's path on a simulated clock: the RunSupervisor with a
+    headless engine worker (full pipeline, plant at 1 kHz, no sleeping) that runs exactly
+    ``seconds`` × 250 cycles, its writer thread draining the shared-memory ring into the
+    database as in ``tawe serve``; then every row read back."""
+    import tomllib
+
+    from db.engine import init_db, make_engine
+    from server.supervisor import RunSupervisor
+    from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
+    from tawe_engine.telemetry import TELEMETRY
+    from tawe_lab.sim import engine_for_scenario
+
+    n = round(seconds * 250)
+    cyc = TELEMETRY.slices["cycle"].start
+    scenario = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "active_fixed.toml").read_text())
+    scenario["run"]["duration_s"] = seconds
+    scenario.setdefault("safety", {})["heartbeat_timeout_s"] = 0.5  # the writer is under test, not this VM's stalls
+
+    def factory(sc: dict[str, Any]) -> EngineWorker:
+        return EngineWorker(functools.partial(engine_for_scenario, sc), WorkerConfig(mode="headless", max_cycles=n))
+
+    db = make_engine(url)
+    init_db(db)
+    run_id = _new_run(db, scenario)
+    sup = RunSupervisor(db, factory)
+    t0 = time.perf_counter()
+    sup.create(run_id, scenario, {}, None)
+    sup.command(run_id, "arm", by="bench")
+    sup.command(run_id, "start", by="bench")
+    while sup.is_live(run_id):
+        time.sleep(0.5)
+        latest = sup.active.latest if sup.active is not None else None
+        if latest is not None and np.isfinite(latest[cyc]):
+            prog(float(latest[cyc]) / n)
+    wall = time.perf_counter() - t0
+    back = _stored(db, run_id, cyc)
+    sup.shutdown()
+    db.dispose()
+    run = back["run"]
+    return {
+        "what": "a run through server.supervisor.RunSupervisor: headless engine worker (active_fixed scenario), "
+        "ring -> writer thread -> database, read back",
+        "simulated_seconds": seconds,
+        "cycles_run": n,
+        "state": run["state"],
+        "reason": run["reason"],
+        "samples_stored": back["stored"],
+        "run_sample_count": run["sample_count"],
+        "samples_lost": n - back["stored"],
+        "samples_dropped_by_ring": run["timing"].get("samples_dropped"),
+        "gaps_or_duplicates": back["gaps"],
+        "wall_s": wall,
+        "realtime_factor": seconds / wall,
+    }
+
+
+def bench_persist(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """Persistence of a run's telemetry at 250 Hz on a simulated clock, one hour (10 min with
+    ``quick``) each: (1) the writer alone, for its throughput; (2) a whole run through the
+    service's supervisor with a headless engine worker, for every sample stored."""
+    import tempfile
+
     from tawe_engine.telemetry import TELEMETRY
 
     prog = progress or (lambda d, t: None)
     seconds = 600.0 if quick else 3600.0
-    n = int(seconds * 250)
-    width = TELEMETRY.width
-    cyc = TELEMETRY.slices["cycle"].start
-    rng = np.random.default_rng(0)
-    template = rng.normal(size=(250, width))
     with tempfile.TemporaryDirectory() as tmp:
-        url = f"sqlite:///{tmp}/persist.db"
-        db = make_engine(url)
-        init_db(db)
-        with Session(db) as s:
-            subj = Subject(code="bench")
-            s.add(subj)
-            s.commit()
-            s.refresh(subj)
-            ses = LabSession(subject_id=subj.id or 0)
-            s.add(ses)
-            s.commit()
-            s.refresh(ses)
-            run = Run(session_id=ses.id or 0, scenario={})
-            s.add(run)
-            s.commit()
-            s.refresh(run)
-            run_id = run.id or 0
-        w = ChunkWriter(db, run_id, cycle_col=cyc)
-        t_write = 0.0
-        checksum = 0.0
-        for k in range(0, n, 50):
-            rows = template[(k % 250) : (k % 250) + 50].copy()
-            rows[:, cyc] = np.arange(k, k + 50)
-            checksum += float(rows.sum())
-            t0 = time.perf_counter()
-            w.add(rows)
-            if w.buffered >= 250:
-                w.flush()
-            t_write += time.perf_counter() - t0
-            if k % 25000 == 0:
-                prog(k / n * 0.8, 1.0)
-        t0 = time.perf_counter()
-        w.flush()
-        t_write += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        stored, expected_next, gaps, back = 0, 0, 0, 0.0
-        with Session(db) as s:
-            for rows in iter_chunks(s, run_id):
-                c = rows[:, cyc].astype(np.int64)
-                gaps += int(c[0] != expected_next) + int(np.any(np.diff(c) != 1))
-                expected_next = int(c[-1]) + 1
-                stored += rows.shape[0]
-                back += float(rows.sum())
-            count = s.get(Run, run_id).sample_count  # type: ignore[union-attr]
-        t_read = time.perf_counter() - t0
-        prog(1.0, 1.0)
-        size = Path(f"{tmp}/persist.db").stat().st_size
-        db.dispose()
+        writer = _persist_writer(f"sqlite:///{tmp}/writer.db", seconds, lambda f: prog(0.1 * f, 1.0))
+        size = Path(f"{tmp}/writer.db").stat().st_size
+        service = _persist_service_run(f"sqlite:///{tmp}/service.db", seconds, lambda f: prog(0.1 + 0.9 * f, 1.0))
+    prog(1.0, 1.0)
     return {
         "bench": "persist",
-        "what": "ChunkWriter: simulated-clock run at 250 Hz into SQLite (WAL), 250-row chunks, then read back",
+        "what": "run telemetry into SQLite (WAL) on a simulated clock at 250 Hz: the writer alone, then a whole run through the supervisor",
         "simulated_seconds": seconds,
-        "channels": width,
-        "samples_written": n,
-        "samples_stored": stored,
-        "run_sample_count": count,
-        "samples_lost": n - stored,
-        "gaps_or_duplicates": gaps,
-        "content_equal": bool(abs(back - checksum) <= 1e-6 * max(1.0, abs(checksum))),
-        "samples_per_s": n / t_write,
-        "ratio_to_250_hz": n / t_write / 250.0,
-        "read_samples_per_s": stored / t_read,
-        "db_bytes_per_sample": size / max(1, stored),
+        "channels": TELEMETRY.width,
+        "samples_written": writer["samples_written"],
+        "samples_stored": writer["samples_stored"],
+        "samples_lost": writer["samples_lost"],
+        "samples_per_s": writer["samples_per_s"],
+        "ratio_to_250_hz": writer["ratio_to_250_hz"],
+        "db_bytes_per_sample": size / max(1, writer["samples_stored"]),
+        "writer": writer,
+        "service_run": service,
         "goal_ratio_to_250_hz": 20.0,
         "machine": machine_info(),
     }

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["Scenario", "format_validation_error", "load_scenario", "parse_scenario", "scenario_json_schema"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "scenario_json_schema"]
 
 PosFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -259,24 +259,34 @@ class Scenario(_Strict):
         return self
 
 
-def format_validation_error(err: ValidationError, source: str) -> str:
-    """One line per problem, naming the dotted field path."""
-    lines = [f"{source}: invalid scenario"]
+class ScenarioError(ConfigError):
+    """An invalid scenario: ``problems`` is one (field path, message) per problem, the path as
+    a tuple of keys and list indices (``("tremor", 0, "freq_hz")``); the message has them all,
+    one line each."""
+
+    def __init__(self, source: str, problems: list[tuple[tuple[str | int, ...], str]]) -> None:
+        self.problems = problems
+        lines = [f"{source}: invalid scenario"]
+        lines += [f"  {'.'.join(str(p) for p in loc) or '(root)'}: {msg}" for loc, msg in problems]
+        super().__init__("\n".join(lines))
+
+
+def _problems(err: ValidationError) -> list[tuple[tuple[str | int, ...], str]]:
+    out: list[tuple[tuple[str | int, ...], str]] = []
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; see docs/scenario.md)"
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
+        out.append((tuple(e["loc"]), msg))
+    return out
 
 
 def parse_scenario(data: dict[str, object], source: str = "scenario") -> Scenario:
-    """Validate a scenario mapping; raises :class:`ConfigError` with field-named messages."""
+    """Validate a scenario mapping; raises :class:`ScenarioError` with field-named messages."""
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_validation_error(err, source)) from None
+        raise ScenarioError(source, _problems(err)) from None
 
 
 def load_scenario(path: str | Path, *, duration_s: float | None = None) -> Scenario:

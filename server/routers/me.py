@@ -10,5 +10,5 @@ router = APIRouter(prefix="/me", tags=["auth"])
 
 
 @router.get("")
-def me(who: Viewer) -> dict[str, str]:
-    return {"name": who.name, "role": who.role}
+def me(who: Viewer) -> dict[str, str | int]:
+    return {"name": who.name, "role": who.role, "user_id": who.user_id, "token_id": who.token_id}

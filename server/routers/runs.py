@@ -19,10 +19,12 @@ from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimi
 from db.models import Session as LabSession
 from db.samples import iter_chunks
 from server.auth import Principal
-from server.deps import DbSession, Operator, Viewer, get_supervisor
+from server.deps import DbSession, Operator, PathId, QueryId, Viewer, get_supervisor
+from server.errors import errors, invalid, invalid_many
 from server.routers.sets import safety_limits_from
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.errors import ConfigError
+from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
 from tawe_engine.telemetry import TELEMETRY
 
 router = APIRouter(prefix="/runs", tags=["runs"])
@@ -46,27 +48,27 @@ def _code_version() -> str:
         return "unknown"
 
 
-@router.post("", response_model=RunPublic, status_code=201)
+@router.post("", response_model=RunPublic, status_code=201, responses=errors(409))
 def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request: Request) -> Run:
-    from tawe_lab.scenario import parse_scenario
+    from tawe_lab.scenario import ScenarioError, parse_scenario
 
     if db.get(LabSession, body.session_id) is None:
-        raise HTTPException(422, f"session_id: no session {body.session_id}")
+        raise invalid("session_id", f"no session {body.session_id}")
     try:
         sc = parse_scenario(body.scenario, "scenario")
-    except ConfigError as err:
-        raise HTTPException(422, str(err)) from None
+    except ScenarioError as err:
+        raise invalid_many([(("body", "scenario", *loc), msg) for loc, msg in err.problems]) from None
     params: dict[str, Any] = {}
     ps = None
     if body.parameter_set_id is not None:
         ps = db.get(ParameterSet, body.parameter_set_id)
         if ps is None:
-            raise HTTPException(422, f"parameter_set_id: no parameter set {body.parameter_set_id}")
+            raise invalid("parameter_set_id", f"no parameter set {body.parameter_set_id}")
         params.update(ps.values)
     if body.safety_limits_id is not None:
         lim_row = db.get(SafetyLimitsSet, body.safety_limits_id)
         if lim_row is None:
-            raise HTTPException(422, f"safety_limits_id: no safety limits {body.safety_limits_id}")
+            raise invalid("safety_limits_id", f"no safety limits {body.safety_limits_id}")
         lim = safety_limits_from(lim_row.limits)
         params.update({f"safety.{k}": v for k, v in lim.as_dict().items()})
     run = Run(
@@ -90,8 +92,9 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
         run.state, run.reason = "failed", f"the engine did not start: {err}"
         db.add(run)
         db.commit()
-        status = 409 if isinstance(err, SupervisorError) else 422
-        raise HTTPException(status, run.reason) from None
+        if isinstance(err, SupervisorError):
+            raise HTTPException(409, run.reason) from None
+        raise invalid(f"scenario.{err.field}" if isinstance(err, ConfigError) and err.field else "scenario", run.reason) from None
     if ps is not None:
         ps.locked = True
         db.add(ps)
@@ -101,15 +104,15 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
 
 
 @router.get("", response_model=list[RunPublic])
-def list_runs(db: DbSession, _: Viewer, session_id: int | None = None) -> list[Run]:
+def list_runs(db: DbSession, _: Viewer, session_id: QueryId = None) -> list[Run]:
     q = select(Run).order_by(col(Run.id))
     if session_id is not None:
         q = q.where(Run.session_id == session_id)
     return list(db.exec(q).all())
 
 
-@router.get("/{run_id}", response_model=RunPublic)
-def get_run(run_id: int, db: DbSession, _: Viewer) -> Run:
+@router.get("/{run_id}", response_model=RunPublic, responses=errors(404))
+def get_run(run_id: PathId, db: DbSession, _: Viewer) -> Run:
     run = db.get(Run, run_id)
     if run is None:
         raise HTTPException(404, f"no run {run_id}")
@@ -131,23 +134,23 @@ def _command(run_id: int, name: str, db: DbSession, sup: RunSupervisor, who: Pri
     return get_run(run_id, db, who)
 
 
-@router.post("/{run_id}/arm", response_model=RunPublic)
-def arm(run_id: int, db: DbSession, sup: Sup, who: Operator) -> Run:
+@router.post("/{run_id}/arm", response_model=RunPublic, responses=errors(404, 409))
+def arm(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
     return _command(run_id, "arm", db, sup, who)
 
 
-@router.post("/{run_id}/start", response_model=RunPublic)
-def start(run_id: int, db: DbSession, sup: Sup, who: Operator) -> Run:
+@router.post("/{run_id}/start", response_model=RunPublic, responses=errors(404, 409))
+def start(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
     return _command(run_id, "start", db, sup, who)
 
 
-@router.post("/{run_id}/stop", response_model=RunPublic)
-def stop(run_id: int, db: DbSession, sup: Sup, who: Operator) -> Run:
+@router.post("/{run_id}/stop", response_model=RunPublic, responses=errors(404, 409))
+def stop(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
     return _command(run_id, "stop", db, sup, who)
 
 
-@router.post("/{run_id}/estop", response_model=RunPublic)
-def estop(run_id: int, db: DbSession, sup: Sup, who: Operator, response: Response, body: EstopBody | None = None) -> Run:
+@router.post("/{run_id}/estop", response_model=RunPublic, responses=errors(404, 409))
+def estop(run_id: PathId, db: DbSession, sup: Sup, who: Operator, response: Response, body: EstopBody | None = None) -> Run:
     """E-stop: torque off at once, the run aborted with the reason (any role that can operate).
     The header ``X-TAWE-After-Safe-Ms`` says how long this request took after the engine had
     acknowledged (its torque already off): the rest is ending the run (the last chunk, the state)."""
@@ -157,8 +160,8 @@ def estop(run_id: int, db: DbSession, sup: Sup, who: Operator, response: Respons
     return run
 
 
-@router.post("/{run_id}/markers", status_code=201)
-def add_marker(run_id: int, body: Marker, db: DbSession, sup: Sup, who: Operator) -> dict[str, Any]:
+@router.post("/{run_id}/markers", status_code=201, responses=errors(404, 409))
+def add_marker(run_id: PathId, body: Marker, db: DbSession, sup: Sup, who: Operator) -> dict[str, Any]:
     get_run(run_id, db, who)
     try:
         sup.marker(run_id, body.label)
@@ -167,8 +170,8 @@ def add_marker(run_id: int, body: Marker, db: DbSession, sup: Sup, who: Operator
     return {"run_id": run_id, "label": body.label}
 
 
-@router.get("/{run_id}/events")
-def list_events(run_id: int, db: DbSession, _: Viewer) -> list[dict[str, Any]]:
+@router.get("/{run_id}/events", responses=errors(404))
+def list_events(run_id: PathId, db: DbSession, _: Viewer) -> list[dict[str, Any]]:
     get_run(run_id, db, _)
     rows = db.exec(select(Event).where(Event.run_id == run_id).order_by(col(Event.id))).all()
     return [{"id": e.id, "t_s": e.t_s, "kind": e.kind, "cause": e.cause, "values": e.values} for e in rows]
@@ -189,9 +192,9 @@ def _same_layout(run: Run) -> None:
         )
 
 
-@router.get("/{run_id}/samples")
+@router.get("/{run_id}/samples", responses={**errors(404, 409), 200: {"content": {"application/json": {}}}})
 def samples(
-    run_id: int,
+    run_id: PathId,
     db: DbSession,
     _: Viewer,
     start: Annotated[int, Query(ge=0, description="first sample index")] = 0,
@@ -228,9 +231,64 @@ def samples(
     return StreamingResponse(body(), media_type="application/json")
 
 
-@router.get("/{run_id}/export", response_model=None)
+def _nulls(a: np.ndarray) -> list[list[float | None]]:
+    """Rows of floats with NaN as None (JSON null)."""
+    return [[float(v) if np.isfinite(v) else None for v in row] for row in a]
+
+
+class TremorPower(BaseModel):
+    run_id: int
+    window_s: float
+    band_hz: tuple[float, float]
+    t_s: list[float] = Field(description="engine time at each window's centre")
+    measured_rad2: list[list[float | None]] = Field(description="[wfe, rud] band power of y (the WKI's wrist angles) per window")
+    true_rad2: list[list[float | None]] | None = Field(description="the same of the true wrist angles (simulation only)")
+
+
+@router.get("/{run_id}/tremor", response_model=TremorPower, responses=errors(404, 409))
+def tremor(
+    run_id: PathId,
+    db: DbSession,
+    _: Viewer,
+    window_s: Annotated[float, Query(ge=0.5, le=60.0, description="window length")] = 2.0,
+) -> dict[str, Any]:
+    """Tremor-band (3-12 Hz) power of the wrist angles over consecutive windows of the whole run
+    (the run-history plot; the same estimate as `tawe sim`'s metrics, tawe_engine.signals)."""
+    run = get_run(run_id, db, _)
+    _same_layout(run)
+    sl = TELEMETRY.slices
+    cols = [sl["t_s"].start, *range(sl["rho_rad"].start, sl["rho_rad"].stop)]
+    cols += list(range(sl["sim_rho_true_rad"].start, sl["sim_rho_true_rad"].stop))
+    parts = [rows[:, cols] for rows in _chunks(db, run_id)]
+    data = np.vstack(parts) if parts else np.empty((0, len(cols)))
+    # the engine's nominal rate: its clock is cycle × nominal period
+    fs = 1.0 / float(np.median(np.diff(data[:, 0]))) if data.shape[0] > 1 else 250.0
+    if data.shape[0] >= max(8, round(window_s * fs)):
+        centre, power = windowed_band_power(data[:, 1:], fs, window_s)
+        t = np.interp(centre, np.arange(data.shape[0]), data[:, 0]).tolist()
+    else:
+        t, power = [], np.empty((0, 4))
+    has_true = bool(np.isfinite(power[:, 2:]).any())
+    return {
+        "run_id": run_id,
+        "window_s": window_s,
+        "band_hz": TREMOR_BAND_HZ,
+        "t_s": t,
+        "measured_rad2": _nulls(power[:, :2]),
+        "true_rad2": _nulls(power[:, 2:]) if has_true else None,
+    }
+
+
+@router.get(
+    "/{run_id}/export",
+    response_model=None,
+    responses={
+        **errors(404, 409),
+        200: {"content": {"text/csv": {}, "application/vnd.apache.parquet": {}}, "description": "every sample"},
+    },
+)
 def export(
-    run_id: int, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv|parquet)$")] = "csv"
+    run_id: PathId, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv|parquet)$")] = "csv"
 ) -> StreamingResponse | Response:
     """Every sample of the run: CSV (one header line, one line per sample) or Parquet (one
     float64 column per channel element, the same names)."""

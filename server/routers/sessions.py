@@ -7,7 +7,8 @@ from sqlmodel import col, select
 
 from db.models import Session as LabSession
 from db.models import SessionCreate, SessionPublic, SessionUpdate, Subject
-from server.deps import DbSession, Operator, Viewer
+from server.deps import DbSession, Operator, PathId, QueryId, Viewer
+from server.errors import errors, invalid
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 
@@ -15,7 +16,7 @@ router = APIRouter(prefix="/sessions", tags=["sessions"])
 @router.post("", response_model=SessionPublic, status_code=201)
 def create_session(body: SessionCreate, db: DbSession, _: Operator) -> LabSession:
     if db.get(Subject, body.subject_id) is None:
-        raise HTTPException(422, f"subject_id: no subject {body.subject_id}")
+        raise invalid("subject_id", f"no subject {body.subject_id}")
     ses = LabSession.model_validate(body)
     db.add(ses)
     db.commit()
@@ -24,23 +25,23 @@ def create_session(body: SessionCreate, db: DbSession, _: Operator) -> LabSessio
 
 
 @router.get("", response_model=list[SessionPublic])
-def list_sessions(db: DbSession, _: Viewer, subject_id: int | None = None) -> list[LabSession]:
+def list_sessions(db: DbSession, _: Viewer, subject_id: QueryId = None) -> list[LabSession]:
     q = select(LabSession).order_by(col(LabSession.id))
     if subject_id is not None:
         q = q.where(LabSession.subject_id == subject_id)
     return list(db.exec(q).all())
 
 
-@router.get("/{session_id}", response_model=SessionPublic)
-def get_session(session_id: int, db: DbSession, _: Viewer) -> LabSession:
+@router.get("/{session_id}", response_model=SessionPublic, responses=errors(404))
+def get_session(session_id: PathId, db: DbSession, _: Viewer) -> LabSession:
     ses = db.get(LabSession, session_id)
     if ses is None:
         raise HTTPException(404, f"no session {session_id}")
     return ses
 
 
-@router.patch("/{session_id}", response_model=SessionPublic)
-def update_session(session_id: int, body: SessionUpdate, db: DbSession, _: Operator) -> LabSession:
+@router.patch("/{session_id}", response_model=SessionPublic, responses=errors(404))
+def update_session(session_id: PathId, body: SessionUpdate, db: DbSession, _: Operator) -> LabSession:
     ses = get_session(session_id, db, _)
     ses.sqlmodel_update(body.model_dump(exclude_unset=True))
     db.add(ses)

@@ -7,12 +7,13 @@ from sqlalchemy.exc import IntegrityError
 from sqlmodel import col, select
 
 from db.models import Subject, SubjectCreate, SubjectPublic, SubjectUpdate
-from server.deps import DbSession, Operator, Viewer
+from server.deps import DbSession, Operator, PathId, Viewer
+from server.errors import errors
 
 router = APIRouter(prefix="/subjects", tags=["subjects"])
 
 
-@router.post("", response_model=SubjectPublic, status_code=201)
+@router.post("", response_model=SubjectPublic, status_code=201, responses=errors(409))
 def create_subject(body: SubjectCreate, db: DbSession, _: Operator) -> Subject:
     subj = Subject.model_validate(body)
     db.add(subj)
@@ -30,16 +31,16 @@ def list_subjects(db: DbSession, _: Viewer) -> list[Subject]:
     return list(db.exec(select(Subject).order_by(col(Subject.id))).all())
 
 
-@router.get("/{subject_id}", response_model=SubjectPublic)
-def get_subject(subject_id: int, db: DbSession, _: Viewer) -> Subject:
+@router.get("/{subject_id}", response_model=SubjectPublic, responses=errors(404))
+def get_subject(subject_id: PathId, db: DbSession, _: Viewer) -> Subject:
     subj = db.get(Subject, subject_id)
     if subj is None:
         raise HTTPException(404, f"no subject {subject_id}")
     return subj
 
 
-@router.patch("/{subject_id}", response_model=SubjectPublic)
-def update_subject(subject_id: int, body: SubjectUpdate, db: DbSession, _: Operator) -> Subject:
+@router.patch("/{subject_id}", response_model=SubjectPublic, responses=errors(404))
+def update_subject(subject_id: PathId, body: SubjectUpdate, db: DbSession, _: Operator) -> Subject:
     subj = get_subject(subject_id, db, _)
     subj.sqlmodel_update(body.model_dump(exclude_unset=True))
     db.add(subj)

@@ -400,7 +400,8 @@ class EngineWorker:
         self._events: list[dict[str, Any]] = []
         self._stats: dict[str, Any] = {}
         self.fatal: str | None = None
-        self.stopped = threading.Event()
+        self.stopped = threading.Event()  # the worker is gone (ended, crashed or killed)
+        self.finished_cleanly = False  # it said it ended (shutdown or max_cycles), devices safe
         self._ready = threading.Event()
         self._threads: list[threading.Thread] = []
         self._closing = False
@@ -590,6 +591,7 @@ class EngineWorker:
                     self._ready.set()
                 elif kind == "stopped":
                     self._stats = payload
+                    self.finished_cleanly = True
                     self.stopped.set()
                 self._cond.notify_all()
         self.stopped.set()

@@ -1,8 +1,7 @@
-"""Database: migrations match the models, WAL on SQLite, chunked samples round-trip."""
+"""Database: migrations match the models, WAL on SQLite, chunked samples round-trip; on SQLite
+by default and on PostgreSQL under ``make test-postgres``."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 from alembic.autogenerate import compare_metadata
@@ -15,20 +14,23 @@ from db.models import Run, Subject
 from db.models import Session as LabSession
 from db.samples import ChunkWriter, iter_chunks
 
+HEAD = "0002"
 
-def test_migrations_create_exactly_the_models_schema(tmp_path: Path) -> None:
-    eng = make_engine(f"sqlite:///{tmp_path / 'm.db'}")
+
+def test_migrations_create_exactly_the_models_schema(db_url: str) -> None:
+    eng = make_engine(db_url)
     init_db(eng)
     init_db(eng)  # idempotent at head
     with eng.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), SQLModel.metadata)
         assert diff == [], diff
-        assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
-        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0001"
+        if eng.dialect.name == "sqlite":
+            assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == HEAD
 
 
-def test_chunks_round_trip_and_count(tmp_path: Path) -> None:
-    eng = make_engine(f"sqlite:///{tmp_path / 's.db'}")
+def test_chunks_round_trip_and_count(db_url: str) -> None:
+    eng = make_engine(db_url)
     init_db(eng)
     with Session(eng) as s:
         subj = Subject(code="x")
@@ -53,3 +55,23 @@ def test_chunks_round_trip_and_count(tmp_path: Path) -> None:
         back = np.vstack(list(iter_chunks(s, rid)))
         assert s.get(Run, rid).sample_count == 1234  # type: ignore[union-attr]
     np.testing.assert_array_equal(back, rows)
+
+
+def test_upgrade_keeps_tokens_issued_before_labels_existed(db_url: str) -> None:
+    from db.migrate import upgrade
+    from server.auth import bootstrap_admin, hash_token, lookup
+
+    upgrade(db_url, "0001")
+    eng = make_engine(db_url)
+    with eng.begin() as conn:
+        conn.execute(text("""INSERT INTO "user" (name, role, created_at) VALUES ('old', 'operator', '2026-01-01')"""))
+        conn.execute(
+            text("INSERT INTO apitoken (user_id, token_sha256, created_at, revoked) VALUES (1, :h, '2026-01-01', false)"),
+            {"h": hash_token("old-token")},
+        )
+    init_db(eng)
+    who = lookup(eng, "old-token")
+    assert who is not None and (who.name, who.role) == ("old", "operator")
+    with eng.connect() as conn:
+        assert conn.execute(text("SELECT label, revoked_at FROM apitoken")).one() == ("", None)
+    assert bootstrap_admin(eng, None) is not None  # no admin yet: one is generated

@@ -7,9 +7,9 @@ import os
 import signal
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlmodel import Session, select
@@ -32,8 +32,8 @@ SCENARIO: dict[str, Any] = {
 
 
 @pytest.fixture
-def client(tmp_path: Path) -> Iterator[TestClient]:
-    app = create_app(Settings(db_url=f"sqlite:///{tmp_path / 'tawe.db'}", admin_token=ADMIN))
+def client(db_url: str) -> Iterator[TestClient]:
+    app = create_app(Settings(db_url=db_url, admin_token=ADMIN))
     with TestClient(app) as c:
         yield c
 
@@ -166,16 +166,29 @@ def test_bad_input_gets_a_clear_error(client: TestClient) -> None:
     c = client
     subj = c.post("/subjects", json={"code": "B-1"}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
-    r = c.post("/runs", json={"session_id": ses["id"], "scenario": {"run": {"duraton_s": 3}}}, headers=h())
-    assert r.status_code == 422 and "run.duraton_s: unknown key" in r.json()["detail"]
+
+    def problems(r: Any) -> list[tuple[tuple[Any, ...], str]]:
+        """Every 422, ours or pydantic's, has FastAPI's shape: one entry per field."""
+        assert r.status_code == 422, r.text
+        return [(tuple(e["loc"]), e["msg"]) for e in r.json()["detail"]]
+
+    r = c.post("/runs", json={"session_id": ses["id"], "scenario": {"run": {"duraton_s": 3}, "tremor": [{}]}}, headers=h())
+    assert problems(r) == [
+        (("body", "scenario", "run", "duraton_s"), "unknown key (check the spelling; see docs/scenario.md)"),
+        (("body", "scenario", "tremor", 0, "dof"), "Field required"),
+        (("body", "scenario", "tremor", 0, "freq_hz"), "Field required"),
+        (("body", "scenario", "tremor", 0, "amplitude_nm"), "Field required"),
+    ]
     r = c.post("/runs", json={"session_id": 999, "scenario": {}}, headers=h())
-    assert r.status_code == 422 and "no session 999" in r.json()["detail"]
+    assert problems(r) == [(("body", "session_id"), "no session 999")]
     r = c.post("/sessions", json={"subject_id": 12345}, headers=h())
-    assert r.status_code == 422
+    assert problems(r) == [(("body", "subject_id"), "no subject 12345")]
     r = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 3.0}}, headers=h())
-    assert r.status_code == 422 and "torque_max_nm" in r.json()["detail"]
+    [(loc, msg)] = problems(r)
+    assert loc == ("body", "limits", "torque_max_nm") and "must be in (0, 2.0] N·m" in msg
     r = c.post("/parameter-sets", json={"name": "g", "values": {"k_chi": [1, 1]}}, headers=h())
-    assert r.status_code == 422 and "section.field" in r.json()["detail"]
+    [(loc, msg)] = problems(r)
+    assert loc == ("body", "values", "k_chi") and "section.field" in msg
 
 
 def test_parameter_set_and_limits_apply_and_version(client: TestClient) -> None:
@@ -184,6 +197,12 @@ def test_parameter_set_and_limits_apply_and_version(client: TestClient) -> None:
     lim = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 1.2}}, headers=h()).json()
     lim2 = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 1.0}}, headers=h()).json()
     assert (lim["version"], lim2["version"]) == (1, 2)
+    cat = {p["key"]: p for p in c.get("/parameter-sets/catalogue", headers=h()).json()}
+    assert cat["controller.k_chi"]["live"] is True and cat["wki.model"]["live"] is False
+    assert cat["safety.torque_max_nm"]["value"] == 2.0
+    # a parameter set is validated by the engine's own checks when it is created
+    r = c.post("/parameter-sets", json={"name": "bad", "values": {"wki.model": "huge", "controller.k_chi": [1, 1]}}, headers=h())
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "values", "wki.model"]
     ps = c.post("/parameter-sets", json={"name": "soft", "values": {"controller.k_chi": [0.2, 0.2]}}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
     run = c.post(
@@ -227,7 +246,8 @@ def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClie
         ws.send_json({"token": ADMIN})
         f1 = ws.receive_json()["frame"]
         f2 = ws.receive_json()["frame"]
-        assert f2["cycle"] > f1["cycle"] and set(f1) == {ch.name for ch in TELEMETRY.channels}
+        assert f2["cycle"] > f1["cycle"]
+        assert set(f1) == {ch.name for ch in TELEMETRY.channels} | {"tremor_band_power_rad2", "true_tremor_band_power_rad2"}
     c.post(f"/runs/{rid}/arm", headers=h())
     c.post(f"/runs/{rid}/start", headers=h())
     final = ("stopped", "completed", "aborted", "failed")
@@ -236,6 +256,12 @@ def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClie
         run["reason"],
         c.get(f"/runs/{rid}/events", headers=h()).json(),
     )
+    # the run-history plot: tremor-band power over 1 s windows of the whole run
+    tp = c.get(f"/runs/{rid}/tremor?window_s=1", headers=h()).json()
+    assert len(tp["t_s"]) == run["sample_count"] // 250 and tp["band_hz"] == [3.0, 12.0]
+    true = np.array(tp["true_rad2"], dtype=float)
+    assert np.all(true[:, 0] > 10 * true[:, 1])  # the scenario's tremor is on WFE only
+    assert c.get(f"/runs/{rid}/tremor?window_s=0.1", headers=h()).status_code == 422
     with c.websocket_connect(f"/ws/runs/{rid}/telemetry") as ws:
         ws.send_json({"token": "wrong"})
         with pytest.raises(WebSocketDisconnect) as closed:
@@ -247,7 +273,7 @@ def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClie
 
 def test_me_examples_and_schema_for_the_dashboard(client: TestClient) -> None:
     c = client
-    assert c.get("/me", headers=h()).json() == {"name": "admin", "role": "admin"}
+    assert c.get("/me", headers=h()).json() == {"name": "admin", "role": "admin", "user_id": 1, "token_id": 1}
     assert c.get("/me").status_code == 401
     ex = {e["name"]: e for e in c.get("/scenarios/examples", headers=h()).json()}
     assert {"active_fixed", "active_sweep", "passive", "passive_position"} <= set(ex)

@@ -1,0 +1,136 @@
+"""/users and /tokens: accounts, roles, issuing and revoking bearer tokens (fresh database each)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlmodel import Session, select
+
+from db.models import ApiToken, AuditLog
+from server.app import Settings, create_app
+from server.client import LabClient, LabError
+
+ADMIN = "admin-token-for-user-tests"
+
+
+@pytest.fixture
+def client(db_url: str) -> Iterator[TestClient]:
+    with TestClient(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+        yield c
+
+
+def h(token: str = ADMIN) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def make_user(c: TestClient, name: str, role: str) -> tuple[int, str]:
+    r = c.post("/users", json={"name": name, "role": role}, headers=h())
+    assert r.status_code == 201, r.text
+    uid = r.json()["id"]
+    t = c.post("/tokens", json={"user_id": uid, "label": f"{name} laptop"}, headers=h())
+    assert t.status_code == 201, t.text
+    return uid, t.json()["token"]
+
+
+def test_admin_creates_users_whose_tokens_carry_their_role(client: TestClient) -> None:
+    c = client
+    uid, tok = make_user(c, "nurse.a", "operator")
+    assert c.get("/me", headers=h(tok)).json() == {"name": "nurse.a", "role": "operator", "user_id": uid, "token_id": 2}
+    # an operator may create subjects but not users
+    assert c.post("/subjects", json={"code": "P-1"}, headers=h(tok)).status_code == 201
+    r = c.post("/users", json={"name": "x", "role": "admin"}, headers=h(tok))
+    assert r.status_code == 403 and "admin role" in r.json()["detail"]
+    users = c.get("/users", headers=h()).json()
+    assert [(u["name"], u["role"], u["active_tokens"]) for u in users] == [("admin", "admin", 1), ("nurse.a", "operator", 1)]
+    assert c.post("/users", json={"name": "nurse.a"}, headers=h()).status_code == 409
+    # the token is shown once; the database holds its SHA-256 only
+    with Session(c.app.state.db) as s:  # type: ignore[attr-defined]
+        rows = s.exec(select(ApiToken)).all()
+        assert all(tok not in (r.token_sha256, r.label) for r in rows)
+        assert {r.label for r in rows} == {"TAWE_ADMIN_TOKEN", "nurse.a laptop"}
+    assert all("token" not in t for t in c.get("/tokens", headers=h()).json())
+
+
+def test_bad_input_names_the_field(client: TestClient) -> None:
+    r = client.post("/users", json={"name": "Dr Who", "role": "superuser"}, headers=h())
+    assert r.status_code == 422
+    locs = {tuple(e["loc"]) for e in r.json()["detail"]}
+    assert locs == {("body", "name"), ("body", "role")}
+    r = client.post("/tokens", json={"user_id": 999}, headers=h())
+    assert r.status_code == 404 and "no user 999" in r.json()["detail"]
+
+
+def test_revoked_tokens_stop_working_and_revoking_is_idempotent(client: TestClient) -> None:
+    c = client
+    uid, tok = make_user(c, "script", "operator")
+    tid = c.get("/me", headers=h(tok)).json()["token_id"]
+    first = c.post(f"/tokens/{tid}/revoke", headers=h(tok))  # a user may revoke their own token
+    assert first.status_code == 200 and first.json()["revoked"] is True and first.json()["revoked_at"]
+    r = c.get("/me", headers=h(tok))
+    assert r.status_code == 401 and "revoked" in r.json()["detail"]
+    assert c.post(f"/tokens/{tid}/revoke", headers=h()).json() == first.json()  # idempotent
+    assert c.get(f"/users/{uid}", headers=h()).json()["active_tokens"] == 0
+
+
+def test_users_manage_their_own_tokens_only(client: TestClient) -> None:
+    c = client
+    a_id, a_tok = make_user(c, "viewer.a", "viewer")
+    b_id, _b_tok = make_user(c, "viewer.b", "viewer")
+    # rotation: a viewer issues itself a new token and revokes the old one
+    new = c.post("/tokens", json={"user_id": a_id, "label": "rotated"}, headers=h(a_tok))
+    assert new.status_code == 201
+    old_id = c.get("/me", headers=h(a_tok)).json()["token_id"]
+    assert c.post(f"/tokens/{old_id}/revoke", headers=h(new.json()["token"])).status_code == 200
+    a2 = new.json()["token"]
+    assert [t["label"] for t in c.get("/tokens", headers=h(a2)).json()] == ["viewer.a laptop", "rotated"]
+    # but not another user's
+    assert c.post("/tokens", json={"user_id": b_id}, headers=h(a2)).status_code == 403
+    assert c.get(f"/tokens?user_id={b_id}", headers=h(a2)).status_code == 403
+    b_tid = c.get(f"/tokens?user_id={b_id}", headers=h()).json()[0]["id"]
+    assert c.post(f"/tokens/{b_tid}/revoke", headers=h(a2)).status_code == 403
+
+
+def test_the_last_admin_cannot_lock_everyone_out(client: TestClient) -> None:
+    c = client
+    admin = c.get("/me", headers=h()).json()
+    r = c.post(f"/tokens/{admin['token_id']}/revoke", headers=h())
+    assert r.status_code == 409 and "last active admin token" in r.json()["detail"]
+    r = c.patch(f"/users/{admin['user_id']}", json={"role": "viewer"}, headers=h())
+    assert r.status_code == 409 and "last admin" in r.json()["detail"]
+    # with a second admin both become possible
+    _, other = make_user(c, "admin.b", "admin")
+    assert c.post(f"/tokens/{admin['token_id']}/revoke", headers=h()).json()["revoked"] is True
+    assert c.get("/me", headers=h()).status_code == 401
+    assert c.patch(f"/users/{admin['user_id']}", json={"role": "operator"}, headers=h(other)).json()["role"] == "operator"
+    with Session(c.app.state.db) as s:  # type: ignore[attr-defined]
+        log = [(a.user, a.method, a.path, a.status) for a in s.exec(select(AuditLog)).all()]
+    assert ("admin", "POST", f"/tokens/{admin['token_id']}/revoke", 409) in log
+    assert ("admin.b", "PATCH", f"/users/{admin['user_id']}", 200) in log
+
+
+def test_the_env_admin_token_is_restored_at_start(db_url: str) -> None:
+    with TestClient(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+        admin = c.get("/me", headers=h()).json()
+        _, other = make_user(c, "admin.b", "admin")
+        c.post(f"/tokens/{admin['token_id']}/revoke", headers=h(other))
+        c.patch(f"/users/{admin['user_id']}", json={"role": "viewer"}, headers=h(other))
+        assert c.get("/me", headers=h()).status_code == 401
+    with TestClient(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+        assert c.get("/me", headers=h()).json() == admin
+
+
+def test_the_python_client_manages_users_and_reports_422_fields(client: TestClient) -> None:
+    lab = LabClient("http://testserver", ADMIN, http=client)
+    uid = lab.create_user("script.b", "operator")["id"]
+    tok = lab.issue_token(uid, "block design")
+    me = LabClient("http://testserver", tok, http=client).me()
+    assert (me["name"], me["role"]) == ("script.b", "operator")
+    with pytest.raises(LabError) as err:
+        lab.create_session(4242)
+    assert err.value.status == 422 and str(err.value) == "HTTP 422: body.subject_id: no subject 4242"
+    assert lab.revoke_token(me["token_id"])["revoked"] is True
+    with pytest.raises(LabError) as err:
+        LabClient("http://testserver", tok, http=client).me()
+    assert err.value.status == 401

@@ -246,6 +246,9 @@ class RunPublic(SQLModel):
     scenario: dict[str, Any]
     parameter_set_id: int | None
     safety_limits_id: int | None
+    snapshot: dict[str, Any] = Field(
+        default_factory=dict, description='what the run was started with: {"parameters": {"section.field": value}, "mode"}'
+    )
     created_by: str
     code_version: str
     reason: str

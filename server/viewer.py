@@ -24,6 +24,7 @@ from tawe_engine.geometry import quat_mul, quat_normalize
 from tawe_engine.kinematics.tawe_chain import build_tawe_tree
 from tawe_engine.kinematics.tree import TreeData, TreeModel, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
+from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 
 __all__ = ["LiveViewer"]
@@ -106,12 +107,20 @@ class LiveViewer:
         self.server = srv = viser.ViserServer(host=self.host, port=self.port, verbose=False)
         srv.scene.set_up_direction("+z")
 
-        @srv.on_client_connect
-        def _(client: Any) -> None:  # the model is ~0.3 m across: start close to it
-            client.camera.position = (0.32, -0.38, 0.22)
-            client.camera.look_at = (0.0, 0.08, 0.0)
-
         self.pose = _Pose(build_tawe_tree(device_params(parse_scenario({}))))
+        # the camera starts on the model: it looks at the centre of the arm and the linkage at
+        # rest (~0.17 m across) from ~0.27 m, a 50° field of view, slightly from above and the side
+        rest = self.pose.at(np.zeros(self.pose.tree.n_q))
+        pts = rest.p[[self.pose.tree.index[n] for n in ARM + EXO]]
+        centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+        eye = centre + np.array([0.16, -0.19, 0.11])
+
+        @srv.on_client_connect
+        def _(client: Any) -> None:
+            client.camera.fov = np.radians(50.0)
+            client.camera.position = tuple(eye)
+            client.camera.look_at = tuple(centre)
+
         g = srv.gui
         self.show_arm = g.add_checkbox("forearm and hand", True)
         self.show_exo = g.add_checkbox("exoskeleton links", True)
@@ -186,7 +195,8 @@ class LiveViewer:
                 self.arm_true.update(truth)
             else:
                 self.w1_true.visible = False
-        self.status.content = f"run state {int(row[SL['engine_state']][0])} · cycle {int(row[SL['cycle']][0])}"
+        state = EngineState(int(row[SL["engine_state"]][0])).name.lower()
+        self.status.content = f"engine {state} · cycle {int(row[SL['cycle']][0])}"
         self.frames_drawn += 1
 
     def _truth(self, scenario: dict[str, Any] | None) -> _Pose | None:

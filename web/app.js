@@ -31,7 +31,7 @@ function status(msg, bad = false) {
   f.className = bad ? "error" : "";
 }
 
-async function api(method, path, body) {
+async function api(method, path, body, structured = false) {
   const r = await fetch(path, {
     method,
     headers: { "Authorization": `Bearer ${S.token}`, ...(body ? { "Content-Type": "application/json" } : {}) },
@@ -39,7 +39,11 @@ async function api(method, path, body) {
   });
   if (r.status === 401) { logout("your token was refused — sign in again"); throw new Error("unauthorized"); }
   const data = r.headers.get("content-type")?.includes("json") ? await r.json() : await r.text();
-  if (!r.ok) throw new Error(detail(data));
+  if (!r.ok) {
+    const err = new Error(detail(data));
+    if (structured && data && Array.isArray(data.detail)) err.detail = data.detail;  // a 422: {loc, msg} per field
+    throw err;
+  }
   return data;
 }
 
@@ -107,6 +111,83 @@ async function pollHealth() {
 }
 setInterval(pollHealth, 500);
 
+// ------------------------------------------------------------------ charts
+// One table says what the run console plots; the live console and a finished run's plots are
+// the same charts fed from WebSocket frames or from the recorded samples.
+const deg = v => v == null ? null : v * 57.29578;
+const at = (f, k, i) => { const v = f[k]; return Array.isArray(v) ? v[i] : i === undefined ? v : null; };
+const rmsDeg = v => v == null ? null : Math.sqrt(v) * 57.29578;
+const norm3mm = v => Array.isArray(v) && v.every(x => x != null) ? Math.hypot(...v) * 1e3 : null;
+const CHARTS = [
+  { id: "angles", title: "Wrist angles (deg): measured y, voluntary estimate, reference", y: "deg", height: 240, series: [
+    ["WFE", "#1f77b4", f => deg(at(f, "rho_rad", 0))], ["RUD", "#d62728", f => deg(at(f, "rho_rad", 1))],
+    ["WFE vol.", "#1f77b4", f => deg(at(f, "y_vol_rad", 0)), [6, 4]], ["RUD vol.", "#d62728", f => deg(at(f, "y_vol_rad", 1)), [6, 4]],
+    ["WFE ref", "#7fb3df", f => deg(at(f, "r_rad", 0)), null, 1], ["RUD ref", "#eb9394", f => deg(at(f, "r_rad", 1)), null, 1]] },
+  { id: "tremor", title: "Tremor: 3–12 Hz RMS of the wrist angles over 2 s (deg); true angles in simulation", y: "deg RMS", height: 170, series: [
+    ["WFE", "#1f77b4", f => rmsDeg(at(f, "tremor_band_power_rad2", 0))], ["RUD", "#d62728", f => rmsDeg(at(f, "tremor_band_power_rad2", 1))],
+    ["WFE true", "#1f77b4", f => rmsDeg(at(f, "true_tremor_band_power_rad2", 0)), [2, 3]], ["RUD true", "#d62728", f => rmsDeg(at(f, "true_tremor_band_power_rad2", 1)), [2, 3]]] },
+  { id: "torque", title: "Servo torques (N·m) against the run's limit", y: "N·m", height: 170, series: [
+    ["servo 1", "#2ca02c", f => at(f, "u_out_nm", 0)], ["servo 2", "#9467bd", f => at(f, "u_out_nm", 1)],
+    ["+limit", "#c21818", (f, lim) => lim, [4, 4]], ["−limit", "#c21818", (f, lim) => -lim, [4, 4]]] },
+  { id: "wki", title: "WKI primary parameters: attachment offsets |d_a1|, |d_a2| (mm) and c_ξ", y: "mm", y2: "c_ξ", height: 170, series: [
+    ["|d_a1|", "#8c564b", f => norm3mm(f.wki_d_a1_m)], ["|d_a2|", "#e377c2", f => norm3mm(f.wki_d_a2_m)],
+    ["c_ξ", "#17becf", f => at(f, "wki_c_xi"), null, 1.5, "y2"]] },
+  { id: "timing", title: "Loop timing (µs, log scale): compute time and |start jitter| of each cycle; the period is 4000 µs", y: "µs", log: true, height: 150, series: [
+    ["compute", "#ff7f0e", f => f.compute_s == null ? null : Math.max(1, f.compute_s * 1e6)],
+    ["|jitter|", "#7f7f7f", f => f.jitter_s == null ? null : Math.max(1, Math.abs(f.jitter_s) * 1e6), null, 1],
+    ["period", "#c21818", () => 4000, [4, 4], 1]] },
+];
+
+function runCharts(container, limit, keep) {
+  const width = Math.min(1100, document.body.clientWidth - 80);
+  let marks = [];
+  const markLines = u => {  // markers, trips, start/stop as vertical lines (finished runs)
+    const { ctx, bbox } = u;
+    for (const m of marks) {
+      const x = u.valToPos(m.t_s, "x", true);
+      if (x < bbox.left || x > bbox.left + bbox.width) continue;
+      ctx.save();
+      ctx.strokeStyle = m.kind === "trip" ? "#c21818" : m.kind === "marker" ? "#b35900" : "#5b6570";
+      ctx.setLineDash([3, 3]);
+      ctx.beginPath(); ctx.moveTo(x, bbox.top); ctx.lineTo(x, bbox.top + bbox.height); ctx.stroke();
+      ctx.restore();
+    }
+  };
+  const plots = CHARTS.map(c => {
+    const el = h("div", { testid: `chart-${c.id}`, class: "chart" }, h("div", { class: "chart-title" }, c.title));
+    container.append(el);
+    const scales = { x: { time: false } };
+    const axes = [{}, { label: c.y }];
+    if (c.log) scales.y = { distr: 3 };
+    if (c.y2) { scales.y2 = { range: [-1.5, 1.5] }; axes.push({ scale: "y2", side: 1, label: c.y2, grid: { show: false } }); }
+    const series = [{}, ...c.series.map(([label, stroke, , dash, w, scale]) =>
+      ({ label, stroke, points: { show: false }, ...(dash ? { dash } : {}), ...(w ? { width: w } : {}), ...(scale ? { scale } : {}) }))];
+    const u = new uPlot({ width, height: c.height, series, axes, scales, cursor: { show: keep === Infinity }, legend: { live: keep === Infinity }, hooks: { draw: [markLines] } },
+      [[], ...c.series.map(() => [])], el);
+    return { c, u, data: [[], ...c.series.map(() => [])] };
+  });
+  let dirty = false, frames = 0;
+  container.dataset.frames = "0";
+  return {
+    push(f) {
+      for (const p of plots) {
+        p.data[0].push(f.t_s);
+        p.c.series.forEach(([, , get], k) => p.data[k + 1].push(get(f, limit) ?? null));
+        if (p.data[0].length > keep) for (const a of p.data) a.shift();
+      }
+      frames += 1;
+      dirty = true;
+    },
+    marks(ev) { marks = ev; dirty = true; },
+    draw() {
+      if (!dirty) return;
+      for (const p of plots) p.u.setData(p.data);
+      container.dataset.frames = String(frames);
+      dirty = false;
+    },
+  };
+}
+
 // ------------------------------------------------------------------ views
 const views = {
   login() {
@@ -151,8 +232,19 @@ const views = {
   },
 
   async new(params) {
-    const [subjects, examples, schema] = await Promise.all([api("GET", "/subjects"), api("GET", "/scenarios/examples"), api("GET", "/scenarios/schema")]);
+    const [subjects, examples, schema, psets] = await Promise.all([api("GET", "/subjects"), api("GET", "/scenarios/examples"),
+      api("GET", "/scenarios/schema"), api("GET", "/parameter-sets")]);
     const subj = h("select", { testid: "run-subject" }, subjects.map(s => h("option", { value: s.id, selected: String(s.id) === params.get("subject") }, s.code)));
+    const pset = h("select", { testid: "run-parameter-set" }, h("option", { value: "" }, "none (the scenario as it is)"),
+      psets.slice().reverse().map(p => h("option", { value: p.id }, `${p.name} v${p.version} — ${Object.keys(p.values).join(", ")}`)));
+    const limits = h("select", { testid: "run-safety-limits" });
+    const loadLimits = async () => {
+      const rows = subj.value ? await api("GET", `/safety-limits?subject_id=${subj.value}`) : [];
+      limits.replaceChildren(h("option", { value: "" }, "the scenario's [safety] (defaults)"),
+        ...rows.slice().reverse().map(r => h("option", { value: r.id }, `v${r.version} — torque ≤ ${r.limits.torque_max_nm} N·m`)));
+    };
+    subj.addEventListener("change", loadLimits);
+    await loadLimits();
     const ex = h("select", { testid: "run-example" }, examples.map(e => h("option", { value: e.name }, `${e.name} — ${e.description.slice(0, 80)}`)));
     const text = h("textarea", { testid: "scenario-json", spellcheck: "false" });
     const err = h("div", { class: "error", testid: "run-error" });
@@ -194,13 +286,16 @@ const views = {
       try { scenario = JSON.parse(text.value); } catch (e) { err.textContent = `scenario: not valid JSON (${e.message})`; return; }
       try {
         const ses = await api("POST", "/sessions", { subject_id: Number(subj.value) });
-        const run = await api("POST", "/runs", { session_id: ses.id, scenario });
+        const run = await api("POST", "/runs", { session_id: ses.id, scenario,
+          parameter_set_id: pset.value ? Number(pset.value) : null, safety_limits_id: limits.value ? Number(limits.value) : null });
         location.hash = `#/run/${run.id}`;
       } catch (e) { err.textContent = e.message; }
     };
     return h("section", {}, h("h2", {}, "New run"),
       h("form", { onsubmit: create },
         h("label", {}, "Subject"), subj, h("label", {}, "Scenario"), ex,
+        h("label", {}, "Parameter set (applied before arming; ", h("a", { href: "#/sets" }, "manage"), ")"), pset,
+        h("label", {}, "Safety limits of the subject (", h("a", { href: `#/sets?subject=${subj.value}` }, "manage"), ")"), limits,
         inputs.map(([, , el, lab]) => [lab, el]),
         h("label", {}, "Scenario (JSON; the same format as the TOML files, validated by the service)"), text,
         h("p", {}, h("button", { testid: "create-run", disabled: !canWrite() }, "Create run")), err));
@@ -208,13 +303,15 @@ const views = {
 
   async run(params, id) {
     const run = await api("GET", `/runs/${id}`);
-    const tmax = ((run.scenario.safety || {}).torque_max_nm) ?? 2.0;
+    // the torque limit in force: the run's safety limits / parameter set, else its scenario's
+    const tmax = ((run.snapshot || {}).parameters || {})["safety.torque_max_nm"] ?? ((run.scenario.safety || {}).torque_max_nm) ?? 2.0;
+    const live = !FINAL.includes(run.state);
     const btn = (name, label) => h("button", {
       testid: name, disabled: !canWrite(), title: `${label} (${{ arm: "a", start: "s", stop: "x" }[name]})`,
       onclick: async () => { try { showState((await api("POST", `/runs/${id}/${name}`)).state); } catch (e) { status(`${label}: ${e.message}`, true); } },
     }, label);
     const marker = h("input", { placeholder: "marker label", testid: "marker-label" });
-    const charts = h("div", { class: "charts", testid: "live-chart" });
+    const charts = h("div", { class: "charts", testid: "live-chart", "data-mode": live ? "live" : "history" });
     const timing = h("span", { testid: "timing" });
     const events = h("div", { id: "events", testid: "events" });
     const hl = await (await fetch("/health")).json();
@@ -228,7 +325,9 @@ const views = {
       } }, "Show the 3D view");
       viewer.append(open);
     } else viewer.append(h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --viewer-port 0)."));
-    const exportBtn = fmt => h("button", { onclick: () => download(`/runs/${id}/export?format=${fmt}`, `run-${id}.${fmt}`) }, `Export ${fmt.toUpperCase()}`);
+    const exportBtn = fmt => h("button", { testid: `export-${fmt}`, onclick: () => download(`/runs/${id}/export?format=${fmt}`, `run-${id}.${fmt}`) }, `Export ${fmt.toUpperCase()}`);
+    const sets = [run.parameter_set_id ? `parameter set ${run.parameter_set_id}` : "no parameter set",
+      run.safety_limits_id ? `safety limits ${run.safety_limits_id}` : "default safety limits"].join(" · ");
     const root = h("div", {},
       h("section", { class: "controls" }, h("h2", {}, `Run ${id}`),
         btn("arm", "Arm"), btn("start", "Start"), btn("stop", "Stop"),
@@ -237,68 +336,49 @@ const views = {
           ev.preventDefault();
           try { await api("POST", `/runs/${id}/markers`, { label: marker.value || "marker" }); marker.value = ""; } catch (e) { status(e.message, true); }
         } }, marker, h("button", { disabled: !canWrite() }, "Mark")),
-        h("p", {}, timing), exportBtn("csv"), " ", exportBtn("parquet")),
-      h("section", {}, h("h3", {}, "Wrist angles (deg): measured, voluntary estimate, reference · servo torques (N·m) against the limit"), charts),
+        h("p", { class: "muted" }, sets, " · ", timing), exportBtn("csv"), " ", exportBtn("parquet")),
+      h("section", {}, h("h3", {}, live ? "Live (the last 10 s, 30 frames a second)" : "The whole run (recorded samples; markers and trips as vertical lines)"), charts),
       h("section", {}, h("h3", {}, "3D view: forearm, hand and the exoskeleton at the live state (viser)"), viewer),
       h("section", {}, h("h3", {}, "Events"), events));
 
-    // charts: a 10 s window at 30 Hz, redrawn on animation frames
-    const N = 300;
-    const series = { t: [], wfe: [], rud: [], vwfe: [], vrud: [], rwfe: [], rrud: [], u1: [], u2: [], lim: [], nlim: [] };
-    const width = Math.min(1100, document.body.clientWidth - 80);
-    const deg = v => v == null ? null : v * 57.29578;
-    const angle = new uPlot({ width, height: 260, series: [{}, { label: "WFE", stroke: "#1f77b4", points: { show: false } }, { label: "RUD", stroke: "#d62728", points: { show: false } },
-      { label: "WFE vol.", stroke: "#1f77b4", points: { show: false }, dash: [6, 4] }, { label: "RUD vol.", stroke: "#d62728", points: { show: false }, dash: [6, 4] },
-      { label: "WFE ref", stroke: "#7fb3df", points: { show: false }, width: 1 }, { label: "RUD ref", stroke: "#eb9394", points: { show: false }, width: 1 }],
-      axes: [{}, { label: "deg" }], scales: { x: { time: false } }, cursor: { show: false } }, [[], [], [], [], [], [], []], charts);
-    const torque = new uPlot({ width, height: 180, series: [{}, { label: "servo 1", stroke: "#2ca02c", points: { show: false } }, { label: "servo 2", stroke: "#9467bd", points: { show: false } },
-      { label: "+limit", stroke: "#c21818", points: { show: false }, dash: [4, 4] }, { label: "−limit", stroke: "#c21818", points: { show: false }, dash: [4, 4] }],
-      axes: [{}, { label: "N·m" }], scales: { x: { time: false } }, cursor: { show: false } }, [[], [], [], [], []], charts);
-    let dirty = false, frames = 0;
-    charts.dataset.frames = "0";
-    const push = f => {
-      const v = (k, i) => (Array.isArray(f[k]) ? f[k][i] : f[k]);
-      const row = { t: f.t_s, wfe: deg(v("rho_rad", 0)), rud: deg(v("rho_rad", 1)), vwfe: deg(v("y_vol_rad", 0)), vrud: deg(v("y_vol_rad", 1)),
-        rwfe: deg(v("r_rad", 0)), rrud: deg(v("r_rad", 1)), u1: v("u_out_nm", 0), u2: v("u_out_nm", 1), lim: tmax, nlim: -tmax };
-      for (const k in series) { series[k].push(row[k]); if (series[k].length > N) series[k].shift(); }
-      frames += 1;
-      dirty = true;
+    const plots = runCharts(charts, tmax, live ? 300 : Infinity);
+    let raf = 0;
+    const draw = () => { plots.draw(); raf = requestAnimationFrame(draw); };
+    raf = requestAnimationFrame(draw);
+    const showTiming = f => {
       if (f.compute_s != null) timing.textContent = `cycle ${f.cycle} · compute ${(f.compute_s * 1e6).toFixed(0)} µs · period ${(f.period_s * 1e3).toFixed(2)} ms`;
     };
-    let raf = 0;
-    const draw = () => {
-      if (dirty) {
-        angle.setData([series.t, series.wfe, series.rud, series.vwfe, series.vrud, series.rwfe, series.rrud]);
-        torque.setData([series.t, series.u1, series.u2, series.lim, series.nlim]);
-        charts.dataset.frames = String(frames);
-        dirty = false;
-      }
-      raf = requestAnimationFrame(draw);
-    };
-    raf = requestAnimationFrame(draw);
 
     let ws = null;
-    const connect = () => {
+    if (live) {
       ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/runs/${id}/telemetry?hz=30`);
       ws.onopen = () => ws.send(JSON.stringify({ token: S.token }));
-      ws.onmessage = m => { const d = JSON.parse(m.data); if (d.frame) push(d.frame); };
-    };
-    if (!FINAL.includes(run.state)) connect();
-    else {  // a finished run: its recorded samples, decimated
-      const s = await api("GET", `/runs/${id}/samples?every=8`);
+      ws.onmessage = m => { const d = JSON.parse(m.data); if (d.frame) { plots.push(d.frame); showTiming(d.frame); } };
+    } else {  // a finished run: all of it, decimated to ≤ 3000 points, with its tremor power and events
+      const every = Math.max(1, Math.ceil(run.sample_count / 3000));
+      const [s, tp, ev] = await Promise.all([api("GET", `/runs/${id}/samples?every=${every}`),
+        api("GET", `/runs/${id}/tremor?window_s=2`), api("GET", `/runs/${id}/events`)]);
       const idx = Object.fromEntries(s.columns.map((c, i) => [c, i]));
-      for (const r of s.rows.slice(-N)) {
+      let w = 0;
+      for (const r of s.rows) {
         const f = {};
         for (const [c, i] of Object.entries(idx)) { const m = c.match(/^(.*)\[(\d)\]$/); if (m) (f[m[1]] = f[m[1]] || [])[+m[2]] = r[i]; else f[c] = r[i]; }
-        push(f);
+        while (w + 1 < tp.t_s.length && Math.abs(tp.t_s[w + 1] - f.t_s) < Math.abs(tp.t_s[w] - f.t_s)) w += 1;
+        if (tp.t_s.length && Math.abs(tp.t_s[w] - f.t_s) <= tp.window_s / 2) {
+          f.tremor_band_power_rad2 = tp.measured_rad2[w];
+          f.true_tremor_band_power_rad2 = tp.true_rad2 ? tp.true_rad2[w] : [null, null];
+        }
+        plots.push(f);
       }
+      plots.marks(ev.filter(e => e.kind === "marker" || e.kind === "trip" || (e.kind === "command" && ["start", "stop"].includes(e.cause))));
+      if (s.rows.length) showTiming(Object.fromEntries(s.columns.map((c, i) => [c, s.rows[s.rows.length - 1][i]])));
     }
     const poll = async () => {
       try {
         const r = await api("GET", `/runs/${id}`);
         showState(r.state);
         const ev = await api("GET", `/runs/${id}/events`);
-        events.replaceChildren(...ev.slice(-200).reverse().map(e => h("div", {}, `${(e.t_s ?? 0).toFixed(3)} s  ${e.kind}  ${e.cause}  ${JSON.stringify(e.values || {})}`)));
+        events.replaceChildren(...ev.slice(-200).reverse().map(e => h("div", { class: `ev ${e.kind}` }, `${(e.t_s ?? 0).toFixed(3)} s  ${e.kind}  ${e.cause}  ${JSON.stringify(e.values || {})}`)));
         if (FINAL.includes(r.state) && ws) { ws.close(); ws = null; }
       } catch (e) { /* shown by api() */ }
     };
@@ -306,6 +386,125 @@ const views = {
     const timer = setInterval(poll, 1000);
     S.view = () => { clearInterval(timer); cancelAnimationFrame(raf); if (ws) ws.close(); };
     return root;
+  },
+
+  async sets(params) {
+    // parameter sets and per-subject safety limits; the forms come from the API (the engine's
+    // parameter catalogue) and every 422 is shown next to the field it names
+    const [catalogue, psets, subjects] = await Promise.all([api("GET", "/parameter-sets/catalogue"), api("GET", "/parameter-sets"), api("GET", "/subjects")]);
+    const fmt = v => JSON.stringify(v);
+    const fieldErrors = (e, prefix) => {  // {key: message} from a 422's loc, for the fields under `prefix`
+      const out = {};
+      for (const d of (e.detail || [])) {
+        const loc = (d.loc || []).filter(x => x !== "body");
+        if (loc[0] === prefix) out[loc.slice(1).join(".") || "_"] = d.msg;
+      }
+      return out;
+    };
+    // ---- parameter sets
+    const psList = h("tbody", {}, psets.slice().reverse().map(p => h("tr", {},
+      h("td", {}, p.id), h("td", {}, `${p.name} v${p.version}`), h("td", {}, p.locked ? "locked (used by a run)" : ""),
+      h("td", { class: "mono" }, Object.entries(p.values).map(([k, v]) => `${k} = ${fmt(v)}`).join("\n")))));
+    const keys = h("datalist", { id: "param-keys" }, catalogue.map(c => h("option", { value: c.key }, c.live ? "may change while running" : "")));
+    const rows = h("div", { testid: "ps-rows" });
+    const psErr = h("div", { class: "error", testid: "ps-error" });
+    const addRow = (key = "", value = "") => {
+      const k = h("input", { list: "param-keys", placeholder: "section.field", value: key, class: "ps-key", size: 30 });
+      const v = h("input", { placeholder: "value (JSON)", value, class: "ps-value mono", size: 40 });
+      const err = h("div", { class: "error field-error" });
+      const hint = h("span", { class: "muted ps-hint" });
+      const describe = () => {  // the engine's default and whether it may change while running
+        const c = catalogue.find(c => c.key === k.value.trim());
+        v.placeholder = c ? `default ${fmt(c.value)}` : "value (JSON)";
+        hint.textContent = c ? (c.live ? " may change while running" : " only while disarmed") : k.value.trim() ? " not a known parameter" : "";
+      };
+      k.addEventListener("input", describe);
+      const row = h("div", { class: "ps-row" }, k, " = ", v, hint, " ", h("button", { type: "button", onclick: () => row.remove() }, "remove"), err);
+      row.dataset.key = key;
+      rows.append(row);
+      return row;
+    };
+    const psName = h("input", { testid: "ps-name", placeholder: "name, e.g. soft-gains" });
+    const psForm = h("form", {
+      onsubmit: async ev => {
+        ev.preventDefault();
+        psErr.textContent = "";
+        const values = {};
+        for (const row of rows.children) {
+          const k = row.querySelector(".ps-key"), v = row.querySelector(".ps-value"), err = row.querySelector(".field-error");
+          err.textContent = "";
+          row.dataset.key = k.value.trim();
+          if (!k.value.trim()) continue;
+          if (!v.value.trim()) { err.textContent = `enter a value (${v.placeholder})`; return; }
+          try { values[k.value.trim()] = JSON.parse(v.value); } catch (e) { err.textContent = "not valid JSON (a number, true/false, a list like [0.2, 0.2] or a quoted string)"; return; }
+        }
+        try {
+          await api("POST", "/parameter-sets", { name: psName.value.trim(), values }, true);
+          location.hash = "#/sets?saved=" + Date.now();
+        } catch (e) {
+          const errs = fieldErrors(e, "values");
+          let shown = false;
+          for (const row of rows.children) if (errs[row.dataset.key]) { row.querySelector(".field-error").textContent = errs[row.dataset.key]; shown = true; }
+          const rest = Object.entries(fieldErrors(e, "name")).map(([, m]) => `name: ${m}`);
+          psErr.textContent = rest.join("\n") || (shown ? "" : e.message);
+        }
+      },
+    }, h("label", {}, "Name"), psName, h("label", {}, "Parameters (keys from the engine's catalogue; the engine validates them)"), rows,
+      h("p", {}, h("button", { type: "button", testid: "ps-add-row", onclick: () => addRow() }, "Add a parameter"), " ",
+        h("button", { testid: "ps-save", disabled: !canWrite() }, "Save as a new version")), psErr, keys);
+    addRow();
+    // ---- safety limits of one subject
+    const subj = h("select", { testid: "limits-subject" }, subjects.map(x => h("option", { value: x.id, selected: String(x.id) === params.get("subject") }, x.code)));
+    const limList = h("tbody");
+    const defaults = Object.fromEntries(catalogue.filter(c => c.key.startsWith("safety.")).map(c => [c.key.slice(7), c.value]));
+    const limInputs = {};
+    const limFields = Object.entries(defaults).map(([name, v]) => {
+      const err = h("div", { class: "error field-error", testid: `limit-error-${name}` });
+      let inputs;
+      if (Array.isArray(v)) {  // range of motion: [[lo, hi] WFE, [lo, hi] RUD] in rad, edited in degrees
+        inputs = v.flat().map((x, k) => h("input", { type: "number", step: "0.5", value: (x * 57.29578).toFixed(1), size: 6,
+          testid: `limit-${name}-${k}`, title: ["WFE lower", "WFE upper", "RUD lower", "RUD upper"][k] + " (deg)" }));
+      } else inputs = [h("input", { type: "number", step: "any", value: v, testid: `limit-${name}` })];
+      limInputs[name] = inputs;
+      return h("div", { class: "limit" }, h("label", {}, name.replaceAll("_", " ") + (Array.isArray(v) ? " (deg: WFE lower, upper; RUD lower, upper)" : "")), inputs, err);
+    });
+    const limErr = h("div", { class: "error", testid: "limits-error" });
+    const loadLimits = async () => {
+      if (!subj.value) return;
+      const rows = await api("GET", `/safety-limits?subject_id=${subj.value}`);
+      limList.replaceChildren(...rows.slice().reverse().map(r => h("tr", {}, h("td", {}, r.id), h("td", {}, `v${r.version}`),
+        h("td", { class: "mono" }, Object.entries(r.limits).map(([k, v]) => `${k} = ${fmt(v)}`).join("  ")))));
+    };
+    subj.addEventListener("change", loadLimits);
+    const limForm = h("form", {
+      onsubmit: async ev => {
+        ev.preventDefault();
+        limErr.textContent = "";
+        for (const el of limForm.querySelectorAll(".field-error")) el.textContent = "";
+        const limits = {};
+        for (const [name, inputs] of Object.entries(limInputs)) {
+          const nums = inputs.map(i => Number(i.value));
+          limits[name] = Array.isArray(defaults[name]) ? [[nums[0] / 57.29578, nums[1] / 57.29578], [nums[2] / 57.29578, nums[3] / 57.29578]] : nums[0];
+        }
+        try {
+          await api("POST", "/safety-limits", { subject_id: Number(subj.value), limits }, true);
+          limErr.textContent = "";
+          status("safety limits saved as a new version");
+          await loadLimits();
+        } catch (e) {
+          const errs = fieldErrors(e, "limits");
+          for (const [name, msg] of Object.entries(errs)) { const el = $(`[data-testid="limit-error-${name}"]`, limForm); if (el) el.textContent = msg; else limErr.textContent += `${name}: ${msg}\n`; }
+          if (!Object.keys(errs).length) limErr.textContent = e.message;
+        }
+      },
+    }, h("label", {}, "Subject"), subj, h("div", { class: "limits" }, limFields),
+      h("p", {}, h("button", { testid: "limits-save", disabled: !canWrite() || !subjects.length }, "Save as a new version")), limErr);
+    await loadLimits();
+    return h("div", {},
+      h("section", {}, h("h2", {}, "Parameter sets"), h("table", {}, h("thead", {}, h("tr", {}, ["id", "name", "", "values"].map(c => h("th", {}, c)))), psList)),
+      h("section", {}, h("h3", {}, "New parameter set"), psForm),
+      h("section", {}, h("h2", {}, "Safety limits (per subject, versioned)"), limForm,
+        h("table", {}, h("thead", {}, h("tr", {}, ["id", "version", "limits (SI)"].map(c => h("th", {}, c)))), limList)));
   },
 
   async history() {

@@ -136,3 +136,83 @@ def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser
     expect(page.get_by_test_id("live-chart")).to_be_visible()
     page.screenshot(path=str(SHOTS / "viewer_console.png"))
     page.close()
+
+
+def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(base_url: str, browser: object) -> None:
+    import urllib.request
+
+    def get(path: str) -> object:
+        req = urllib.request.Request(f"{base_url}{path}", headers={"Authorization": f"Bearer {TOKEN}"})
+        return json.loads(urllib.request.urlopen(req).read())
+
+    page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
+    sign_in(page, base_url, TOKEN)
+    page.get_by_test_id("subject-code").fill("P-WEB-2")
+    page.get_by_test_id("add-subject").click()
+    expect(page.locator("tbody")).to_contain_text("P-WEB-2")
+    page.goto(f"{base_url}/ui/#/sets")
+    # a parameter set: a value the engine refuses is shown next to its row, then corrected
+    page.get_by_test_id("ps-name").fill("soft-gains")
+    row = page.locator(".ps-row").first
+    row.locator(".ps-key").fill("controller.k_chi")
+    expect(row.locator(".ps-value")).to_have_attribute("placeholder", "default [0.25,0.25]")  # from the engine's catalogue
+    expect(row.locator(".ps-hint")).to_have_text(" may change while running")
+    page.get_by_test_id("ps-add-row").click()
+    bad = page.locator(".ps-row").nth(1)
+    bad.locator(".ps-key").fill("wki.model")
+    bad.locator(".ps-value").fill('"huge"')
+    row.locator(".ps-value").fill("[0.2, 0.2]")
+    page.get_by_test_id("ps-save").click()
+    expect(bad.locator(".field-error")).to_contain_text("must be 'full' or 'simplified'")
+    expect(row.locator(".field-error")).to_have_text("")
+    bad.locator(".ps-value").fill('"simplified"')
+    page.get_by_test_id("ps-save").click()
+    expect(page.locator("table").first).to_contain_text("soft-gains v1")
+    # safety limits of the subject: out of range is shown at the field, then saved
+    page.get_by_test_id("limits-subject").select_option(label="P-WEB-2")
+    page.get_by_test_id("limit-torque_max_nm").fill("3")
+    page.get_by_test_id("limits-save").click()
+    expect(page.get_by_test_id("limit-error-torque_max_nm")).to_contain_text("must be in (0, 2.0] N·m")
+    page.get_by_test_id("limit-torque_max_nm").fill("1.5")
+    page.get_by_test_id("limit-overrun_limit").fill("25")  # this VM's stalls (see the first test)
+    page.get_by_test_id("limit-heartbeat_timeout_s").fill("0.5")
+    page.get_by_test_id("limits-save").click()
+    expect(page.get_by_test_id("limit-error-torque_max_nm")).to_have_text("")
+    page.screenshot(path=str(SHOTS / "parameters_and_limits.png"))
+    # a run with both, chosen on the new-run page
+    page.goto(f"{base_url}/ui/#/new")
+    page.get_by_test_id("run-subject").select_option(label="P-WEB-2")
+    page.get_by_test_id("run-example").select_option("active_fixed")
+    page.get_by_test_id("run-parameter-set").select_option(index=1)
+    expect(page.get_by_test_id("run-safety-limits")).to_contain_text("torque ≤ 1.5 N·m")
+    page.get_by_test_id("run-safety-limits").select_option(index=1)
+    page.get_by_test_id("field-run-duration_s").fill("8")
+    page.get_by_test_id("field-run-duration_s").dispatch_event("change")
+    page.get_by_test_id("create-run").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
+    rid = int(page.url.rsplit("/", 1)[1])
+    run = get(f"/runs/{rid}")
+    assert isinstance(run, dict) and run["parameter_set_id"] and run["safety_limits_id"]
+    page.get_by_test_id("arm").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("armed", timeout=60_000)
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("running", timeout=10_000)
+    # the live console's charts: angles, tremor power, torques, WKI, timing
+    for cid in ("angles", "tremor", "torque", "wki", "timing"):
+        expect(page.get_by_test_id(f"chart-{cid}").locator("canvas")).to_be_visible()
+    page.get_by_test_id("marker-label").fill("block 1")
+    page.get_by_test_id("marker-label").press("Enter")
+    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=30_000)
+    # its history: the whole run, the tremor power of every 2 s window, the events
+    page.goto(f"{base_url}/ui/#/history")
+    page.locator(f'a[href="#/run/{rid}"]').click()
+    charts = page.get_by_test_id("live-chart")
+    expect(charts).to_have_attribute("data-mode", "history")
+    page.wait_for_function("() => Number(document.querySelector('[data-testid=live-chart]').dataset.frames) > 100", timeout=10_000)
+    expect(page.get_by_test_id("events")).to_contain_text("block 1")
+    tremor = get(f"/runs/{rid}/tremor?window_s=2")
+    assert isinstance(tremor, dict) and len(tremor["t_s"]) >= 4
+    page.screenshot(path=str(SHOTS / "run_history.png"), full_page=True)
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "run_history.png"), full_page=True)
+    page.close()

@@ -19,7 +19,6 @@ import argparse
 import json
 import sys
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -27,25 +26,9 @@ import numpy as np
 
 from server.client import LabClient
 from tawe_engine.signals import band_power
+from tawe_lab.protocols import BLOCKS, SETTLE_S, block_scenario
 
 __all__ = ["BLOCKS", "run", "run_protocol"]
-
-ROOT = Path(__file__).resolve().parents[1]
-BLOCKS = ("off", "passive", "active", "passive", "active")
-SETTLE_S = 2.0
-
-
-def _scenario(kind: str, seconds: float, safety: dict[str, Any] | None) -> dict[str, Any]:
-    sc = tomllib.loads((ROOT / "examples" / "active_fixed.toml").read_text(encoding="utf-8"))
-    sc["run"]["duration_s"] = max(seconds, sc["controller"]["exo_on_s"] + 2.5)
-    ctl = sc["controller"]
-    ctl["kind"] = "off" if kind == "off" else "iorac"
-    ctl["active"] = kind == "active"
-    if kind != "active":
-        for k in ("bmflc_band_hz", "bmflc_step_hz", "gamma_inv_bmflc"):
-            ctl.pop(k, None)
-    sc.setdefault("safety", {}).update(safety or {})
-    return sc
 
 
 def run_protocol(
@@ -61,7 +44,7 @@ def run_protocol(
     ses = lab.create_session(subj["id"], notes="passive/active block design")
     rows_out: list[dict[str, Any]] = []
     for i, kind in enumerate(BLOCKS):
-        run = lab.create_run(ses["id"], _scenario(kind, block_s, safety))
+        run = lab.create_run(ses["id"], block_scenario(kind, block_s, safety))
         rid = run["id"]
         lab.marker(rid, f"block {i + 1}: {kind}")
         if kind == "off":

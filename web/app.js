@@ -216,7 +216,7 @@ const views = {
     const code = h("input", { testid: "subject-code", placeholder: "pseudonymous code, e.g. P-014" });
     const load = async () => {
       const rows = await api("GET", "/subjects");
-      list.replaceChildren(...rows.map(s => h("tr", {}, h("td", {}, s.code), h("td", {}, s.id),
+      list.replaceChildren(...rows.map(s => h("tr", {}, h("td", {}, h("a", { href: `#/subject/${s.id}`, testid: `subject-${s.code}` }, s.code)), h("td", {}, s.id),
         h("td", {}, h("a", { href: `#/new?subject=${s.id}` }, "new run")))));
     };
     const form = h("form", {
@@ -243,8 +243,16 @@ const views = {
       limits.replaceChildren(h("option", { value: "" }, "the scenario's [safety] (defaults)"),
         ...rows.slice().reverse().map(r => h("option", { value: r.id }, `v${r.version} — torque ≤ ${r.limits.torque_max_nm} N·m`)));
     };
-    subj.addEventListener("change", loadLimits);
-    await loadLimits();
+    const session = h("select", { testid: "run-session" });
+    const loadSessions = async () => {
+      const rows = subj.value ? await api("GET", `/sessions?subject_id=${subj.value}`) : [];
+      session.replaceChildren(h("option", { value: "" }, "a new session"),
+        ...rows.slice().reverse().map(x => h("option", { value: x.id }, `session ${x.id} · ${x.created_at.replace("T", " ").slice(0, 16)}${x.notes ? " · " + x.notes : ""}`)));
+    };
+    subj.addEventListener("change", () => { loadLimits(); loadSessions(); });
+    await Promise.all([loadLimits(), loadSessions()]);
+    const sessionId = async notes => session.value ? Number(session.value) : (await api("POST", "/sessions", { subject_id: Number(subj.value), notes })).id;
+    const setIds = () => ({ parameter_set_id: pset.value ? Number(pset.value) : null, safety_limits_id: limits.value ? Number(limits.value) : null });
     const ex = h("select", { testid: "run-example" }, examples.map(e => h("option", { value: e.name }, `${e.name} — ${e.description.slice(0, 80)}`)));
     const text = h("textarea", { testid: "scenario-json", spellcheck: "false" });
     const err = h("div", { class: "error", testid: "run-error" });
@@ -285,11 +293,23 @@ const views = {
       let scenario;
       try { scenario = JSON.parse(text.value); } catch (e) { err.textContent = `scenario: not valid JSON (${e.message})`; return; }
       try {
-        const ses = await api("POST", "/sessions", { subject_id: Number(subj.value) });
-        const run = await api("POST", "/runs", { session_id: ses.id, scenario,
-          parameter_set_id: pset.value ? Number(pset.value) : null, safety_limits_id: limits.value ? Number(limits.value) : null });
+        const run = await api("POST", "/runs", { session_id: await sessionId(""), scenario, ...setIds() });
         location.hash = `#/run/${run.id}`;
       } catch (e) { err.textContent = e.message; }
+    };
+    // a scripted protocol instead of one run: its blocks come from the service (tawe_lab.protocols)
+    const blockS = h("input", { type: "number", min: 5, max: 600, step: 1, value: 20, testid: "protocol-block-s", size: 5 });
+    const perr = h("div", { class: "error" });
+    const startProtocol = async ev => {
+      ev.preventDefault();
+      perr.textContent = "";
+      if (S.protocol && !S.protocol.done) { perr.textContent = "a protocol is running already"; return; }
+      try {
+        const [proto] = await api("GET", `/scenarios/protocols?block_s=${Number(blockS.value)}`);
+        const sid = await sessionId(proto.description);
+        runProtocol(proto, sid, setIds());
+        location.hash = "#/protocol";
+      } catch (e) { perr.textContent = e.message; }
     };
     return h("section", {}, h("h2", {}, "New run"),
       h("form", { onsubmit: create },
@@ -298,7 +318,38 @@ const views = {
         h("label", {}, "Safety limits of the subject (", h("a", { href: `#/sets?subject=${subj.value}` }, "manage"), ")"), limits,
         inputs.map(([, , el, lab]) => [lab, el]),
         h("label", {}, "Scenario (JSON; the same format as the TOML files, validated by the service)"), text,
-        h("p", {}, h("button", { testid: "create-run", disabled: !canWrite() }, "Create run")), err));
+        h("label", {}, "Session"), session,
+        h("p", {}, h("button", { testid: "create-run", disabled: !canWrite() }, "Create run")), err),
+      h("h3", {}, "Or run a protocol"),
+      h("form", { onsubmit: startProtocol },
+        h("p", {}, "Block design: exoskeleton off, then passive and active suppression alternating, one run per block, ",
+          "for the subject, session, parameter set and safety limits chosen above; each block armed and started by this page ",
+          "(E-STOP ends the protocol)."),
+        h("label", {}, "Block length (s)"), blockS, " ",
+        h("button", { testid: "start-protocol", disabled: !canWrite() }, "Start the protocol"), perr));
+  },
+
+  protocol() {
+    // the protocol runner's progress and, at the end, its summary (reduction of tremor power
+    // against the "off" block, from each run's GET /runs/{id}/tremor)
+    const st = S.protocol;
+    if (!st) return h("section", {}, h("h2", {}, "Protocol"), h("p", {}, "No protocol has been started in this tab. ", h("a", { href: "#/new" }, "Start one")));
+    const pct = v => v == null ? "—" : `${(100 * v).toFixed(1)} %`;
+    const body = h("tbody");
+    const head = h("p", { testid: "protocol-state" });
+    const render = () => {
+      head.textContent = st.done ? (st.stopped ? `ended at block ${st.at}: ${st.stopped}` : "completed") : `block ${st.at} of ${st.rows.length} running`;
+      body.replaceChildren(...st.rows.map(r => h("tr", {}, h("td", {}, r.block), h("td", {}, r.kind),
+        h("td", {}, r.run ? h("a", { href: `#/run/${r.run}` }, `run ${r.run}`) : ""), h("td", { testid: `protocol-block-${r.block}` }, r.state),
+        h("td", {}, r.reduction ? `${pct(r.reduction[0])} / ${pct(r.reduction[1])}` : ""),
+        h("td", {}, r.power ? r.power.map(p => p == null ? "—" : (Math.sqrt(p) * 57.29578).toFixed(3)).join(" / ") : ""))));
+    };
+    st.onUpdate = render;
+    render();
+    S.view = () => { st.onUpdate = null; };
+    return h("section", {}, h("h2", {}, `Protocol: ${st.proto.description}`), head,
+      h("table", { testid: "protocol-summary" }, h("thead", {}, h("tr", {}, ["block", "kind", "run", "state", "tremor power reduction vs off (wfe / rud)",
+        `tremor RMS after ${st.proto.settle_s} s (deg, wfe / rud)`].map(c => h("th", {}, c)))), body));
   },
 
   async run(params, id) {
@@ -386,6 +437,21 @@ const views = {
     const timer = setInterval(poll, 1000);
     S.view = () => { clearInterval(timer); cancelAnimationFrame(raf); if (ws) ws.close(); };
     return root;
+  },
+
+  async subject(params, id) {
+    // one subject: its sessions, each with its runs
+    const [subj, sessions, runs] = await Promise.all([api("GET", `/subjects/${id}`), api("GET", `/sessions?subject_id=${id}`), api("GET", "/runs")]);
+    const bySession = {};
+    for (const r of runs) (bySession[r.session_id] = bySession[r.session_id] || []).push(r);
+    return h("section", {}, h("h2", {}, `Subject ${subj.code}`), subj.notes ? h("p", {}, subj.notes) : "",
+      h("p", {}, h("a", { href: `#/new?subject=${subj.id}` }, "New run"), " · ", h("a", { href: `#/sets?subject=${subj.id}` }, "safety limits")),
+      sessions.length ? "" : h("p", { class: "muted" }, "No sessions yet."),
+      sessions.slice().reverse().map(ses => h("div", { class: "session", testid: `session-${ses.id}` },
+        h("h3", {}, `Session ${ses.id} · ${ses.created_at.replace("T", " ").slice(0, 16)}`, ses.notes ? ` · ${ses.notes}` : ""),
+        h("table", {}, h("tbody", {}, (bySession[ses.id] || []).map(r => h("tr", {},
+          h("td", {}, h("a", { href: `#/run/${r.id}` }, `run ${r.id}`)), h("td", {}, r.state), h("td", {}, `${r.sample_count} samples`),
+          h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))))));
   },
 
   async sets(params) {
@@ -516,6 +582,66 @@ const views = {
         h("td", {}, r.reason), h("td", {}, h("a", { href: `#/run/${r.id}` }, "open")))))));
   },
 };
+
+const sleep = ms => new Promise(r => setTimeout(r, ms));
+
+async function runProtocol(proto, sessionId, sets) {
+  const st = { proto, at: 0, done: false, stopped: "", onUpdate: null,
+    rows: proto.blocks.map(b => ({ block: b.block, kind: b.kind, run: null, state: "pending", power: null, reduction: null })) };
+  S.protocol = st;
+  const update = () => { if (st.onUpdate) st.onUpdate(); };
+  const waitFinal = async row => {
+    for (;;) {
+      const r = await api("GET", `/runs/${row.run}`);
+      row.state = r.state;
+      update();
+      if (FINAL.includes(r.state)) return r;
+      await sleep(500);
+    }
+  };
+  try {
+    for (const [i, b] of proto.blocks.entries()) {
+      const row = st.rows[i];
+      st.at = b.block;
+      const run = await api("POST", "/runs", { session_id: sessionId, scenario: b.scenario, ...sets });
+      row.run = run.id;
+      row.state = run.state;
+      update();
+      await api("POST", `/runs/${run.id}/markers`, { label: `block ${b.block}: ${b.kind}` });
+      if (b.kind === "off") {  // recorded with the exoskeleton off: never armed
+        const end = performance.now() + proto.block_s * 1000;
+        while (performance.now() < end) {
+          const r = await api("GET", `/runs/${run.id}`);
+          if (FINAL.includes(r.state)) break;
+          await sleep(500);
+        }
+        await api("POST", `/runs/${run.id}/stop`);
+      } else {
+        await api("POST", `/runs/${run.id}/arm`);
+        await api("POST", `/runs/${run.id}/start`);
+      }
+      const fin = await waitFinal(row);
+      if (fin.state === "aborted" || fin.state === "failed") { st.stopped = `${fin.state} (${fin.reason})`; break; }
+    }
+    // the summary: mean tremor-band power from settle_s after start (true angles in simulation)
+    for (const row of st.rows.filter(r => r.run)) {
+      const [tp, ev] = await Promise.all([api("GET", `/runs/${row.run}/tremor?window_s=2`), api("GET", `/runs/${row.run}/events`)]);
+      const start = ev.find(e => e.kind === "command" && e.cause === "start");
+      const t0 = (start ? start.t_s : (tp.t_s[0] ?? 0) - tp.window_s / 2) + proto.settle_s;
+      const series = tp.true_rad2 || tp.measured_rad2;
+      const keep = series.filter((_, k) => tp.t_s[k] - tp.window_s / 2 >= t0);
+      row.power = [0, 1].map(j => { const v = keep.map(p => p[j]).filter(x => x != null); return v.length ? v.reduce((a, b) => a + b, 0) / v.length : null; });
+    }
+    const off = st.rows.find(r => r.kind === "off" && r.power);
+    for (const row of st.rows) if (off && row.power) row.reduction = row.power.map((p, j) => p == null || !off.power[j] ? null : 1 - p / off.power[j]);
+  } catch (e) {
+    st.stopped = e.message;
+    status(`protocol: ${e.message}`, true);
+  } finally {
+    st.done = true;
+    update();
+  }
+}
 
 async function download(path, name) {  // with the Authorization header: the token never goes in a URL
   const r = await fetch(path, { headers: { "Authorization": `Bearer ${S.token}` } });

@@ -239,7 +239,7 @@ def _nulls(a: np.ndarray) -> list[list[float | None]]:
 class TremorPower(BaseModel):
     run_id: int
     window_s: float
-    band_hz: tuple[float, float]
+    band_hz: list[float] = Field(min_length=2, max_length=2, description="[low, high] Hz")
     t_s: list[float] = Field(description="engine time at each window's centre")
     measured_rad2: list[list[float | None]] = Field(description="[wfe, rud] band power of y (the WKI's wrist angles) per window")
     true_rad2: list[list[float | None]] | None = Field(description="the same of the true wrist angles (simulation only)")
@@ -272,7 +272,7 @@ def tremor(
     return {
         "run_id": run_id,
         "window_s": window_s,
-        "band_hz": TREMOR_BAND_HZ,
+        "band_hz": list(TREMOR_BAND_HZ),
         "t_s": t,
         "measured_rad2": _nulls(power[:, :2]),
         "true_rad2": _nulls(power[:, 2:]) if has_true else None,

@@ -1,15 +1,16 @@
-"""``/scenarios``: the shipped example scenarios and the scenario JSON schema (the dashboard's
+"""``/scenarios``: the shipped example scenarios, the scripted protocols and the scenario JSON schema (the dashboard's
 new-run form is derived from it; validation is the same as for ``POST /runs``)."""
 
 from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
 
 from server.deps import Viewer
+from tawe_lab.protocols import block_design
 from tawe_lab.scenario import scenario_json_schema
 
 router = APIRouter(prefix="/scenarios", tags=["scenarios"])
@@ -25,6 +26,15 @@ def examples(_: Viewer) -> list[dict[str, Any]]:
         first = next((ln.lstrip("# ").strip() for ln in text.splitlines() if ln.startswith("#")), "")
         out.append({"name": p.stem, "description": first, "scenario": tomllib.loads(text)})
     return out
+
+
+@router.get("/protocols")
+def protocols(
+    _: Viewer, block_s: Annotated[float, Query(ge=5.0, le=600.0, description="length of each block")] = 20.0
+) -> list[dict[str, Any]]:
+    """The scripted protocols the dashboard can run (``tawe_lab.protocols``), each a list of
+    blocks with the scenario of each."""
+    return [block_design(block_s)]
 
 
 @router.get("/schema")

@@ -202,17 +202,54 @@ def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(ba
         expect(page.get_by_test_id(f"chart-{cid}").locator("canvas")).to_be_visible()
     page.get_by_test_id("marker-label").fill("block 1")
     page.get_by_test_id("marker-label").press("Enter")
-    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=30_000)
+    expect(page.get_by_test_id("events")).to_contain_text("block 1", timeout=5_000)
+    page.wait_for_timeout(2500)  # a few seconds of suppression for the history's tremor windows
+    page.locator("h2").first.click()  # focus off the marker field: keys are commands again
+    page.keyboard.press("x")  # keyboard stop
+    expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=10_000)
     # its history: the whole run, the tremor power of every 2 s window, the events
     page.goto(f"{base_url}/ui/#/history")
     page.locator(f'a[href="#/run/{rid}"]').click()
     charts = page.get_by_test_id("live-chart")
     expect(charts).to_have_attribute("data-mode", "history")
-    page.wait_for_function("() => Number(document.querySelector('[data-testid=live-chart]').dataset.frames) > 100", timeout=10_000)
+    page.wait_for_function(
+        "() => Number(document.querySelector('[data-testid=live-chart]').dataset.frames) > 100", timeout=10_000
+    )
     expect(page.get_by_test_id("events")).to_contain_text("block 1")
-    tremor = get(f"/runs/{rid}/tremor?window_s=2")
-    assert isinstance(tremor, dict) and len(tremor["t_s"]) >= 4
+    tremor, done = get(f"/runs/{rid}/tremor?window_s=2"), get(f"/runs/{rid}")
+    assert isinstance(tremor, dict) and isinstance(done, dict)
+    assert len(tremor["t_s"]) == done["sample_count"] // 500 > 0  # one per 2 s window
     page.screenshot(path=str(SHOTS / "run_history.png"), full_page=True)
     if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
         page.screenshot(path=str(ROOT / "docs" / "img" / "run_history.png"), full_page=True)
+    page.close()
+
+
+def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser: object) -> None:
+    page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
+    sign_in(page, base_url, TOKEN)
+    page.get_by_test_id("subject-code").fill("P-WEB-3")
+    page.get_by_test_id("add-subject").click()
+    expect(page.locator("tbody")).to_contain_text("P-WEB-3")
+    page.goto(f"{base_url}/ui/#/new")
+    page.get_by_test_id("run-subject").select_option(label="P-WEB-3")
+    page.get_by_test_id("protocol-block-s").fill("5")
+    page.get_by_test_id("start-protocol").click()
+    expect(page.get_by_test_id("protocol-state")).to_contain_text("block 1 of 5", timeout=30_000)
+    expect(page.get_by_test_id("protocol-state")).to_have_text("completed", timeout=240_000)
+    for b in range(1, 6):
+        expect(page.get_by_test_id(f"protocol-block-{b}")).to_have_text("stopped" if b == 1 else "completed")
+    rows = page.get_by_test_id("protocol-summary").locator("tbody tr")
+    expect(rows).to_have_count(5)
+    # the passive and active blocks reduce the tremor against the "off" block
+    for b in (2, 3, 4, 5):
+        red = rows.nth(b - 1).locator("td").nth(4).inner_text()
+        wfe = float(red.split("%")[0])
+        assert 50.0 < wfe < 100.0, (b, red)
+    page.screenshot(path=str(SHOTS / "protocol.png"))
+    # the subject's page: one session holding the five runs
+    page.goto(f"{base_url}/ui/#/subjects")
+    page.get_by_test_id("subject-P-WEB-3").click()
+    expect(page.locator(".session")).to_have_count(1)
+    expect(page.locator(".session tbody tr")).to_have_count(5)
     page.close()

@@ -1,0 +1,47 @@
+"""Scripted protocols as data: what each block of a protocol runs. The example protocol script
+(experiments/protocol_blocks.py, over REST) and the dashboard's protocol runner
+(``GET /scenarios/protocols``) both take their blocks from here.
+
+The block design (sec. 6.3 in spirit): exoskeleton off, then passive and active suppression
+alternating, each block one run of ``examples/active_fixed.toml`` with that block's controller."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+__all__ = ["BLOCKS", "SETTLE_S", "block_design", "block_scenario"]
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCKS = ("off", "passive", "active", "passive", "active")
+SETTLE_S = 2.0  # the first seconds after start (ramp-in, transients) are left out of a block's metrics
+
+
+def block_scenario(kind: str, seconds: float, safety: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The scenario of one block: ``kind`` off | passive | active, ``seconds`` long."""
+    if kind not in ("off", "passive", "active"):
+        raise ValueError(f"block kind must be off, passive or active, not {kind!r}")
+    sc = tomllib.loads((ROOT / "examples" / "active_fixed.toml").read_text(encoding="utf-8"))
+    sc["run"]["duration_s"] = max(seconds, sc["controller"]["exo_on_s"] + 2.5)
+    ctl = sc["controller"]
+    ctl["kind"] = "off" if kind == "off" else "iorac"
+    ctl["active"] = kind == "active"
+    if kind != "active":
+        for k in ("bmflc_band_hz", "bmflc_step_hz", "gamma_inv_bmflc"):
+            ctl.pop(k, None)
+    sc.setdefault("safety", {}).update(safety or {})
+    return sc
+
+
+def block_design(block_s: float = 20.0, safety: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``{"name", "description", "block_s", "settle_s", "blocks": [{"block", "kind", "scenario"}]}``;
+    an "off" block is recorded without arming (stopped after ``block_s``), the others are armed,
+    started and end by their duration."""
+    return {
+        "name": "passive-active-blocks",
+        "description": "exoskeleton off, then passive and active suppression alternating (one run per block)",
+        "block_s": block_s,
+        "settle_s": SETTLE_S,
+        "blocks": [{"block": i + 1, "kind": k, "scenario": block_scenario(k, block_s, safety)} for i, k in enumerate(BLOCKS)],
+    }

@@ -45,6 +45,17 @@ def browser() -> Iterator[object]:
         b.close()
 
 
+def api(base_url: str, path: str, body: dict[str, object] | None = None) -> object:
+    import urllib.request
+
+    req = urllib.request.Request(
+        f"{base_url}{path}",
+        data=None if body is None else json.dumps(body).encode(),
+        headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"},
+    )
+    return json.loads(urllib.request.urlopen(req).read())
+
+
 def sign_in(page: Page, base_url: str, token: str) -> None:
     page.goto(f"{base_url}/ui/")
     page.get_by_test_id("token").fill(token)
@@ -116,8 +127,6 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
 
 
 def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser: object, db_url: str) -> None:
-    import urllib.request
-
     # a viewer token, issued over the database of the running service
     from sqlmodel import create_engine
 
@@ -128,8 +137,8 @@ def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser
     sign_in(page, base_url, viewer)
     expect(page.locator("#who")).to_contain_text("read only")
     expect(page.get_by_test_id("add-subject")).to_be_disabled()
-    req = urllib.request.Request(f"{base_url}/runs", headers={"Authorization": f"Bearer {TOKEN}"})
-    runs = json.loads(urllib.request.urlopen(req).read())
+    runs = api(base_url, "/runs")
+    assert isinstance(runs, list)
     page.goto(f"{base_url}/ui/#/run/{runs[-1]['id']}")
     for tid in ("arm", "start", "stop", "estop"):
         expect(page.get_by_test_id(tid)).to_be_disabled()
@@ -139,11 +148,8 @@ def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser
 
 
 def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(base_url: str, browser: object) -> None:
-    import urllib.request
-
     def get(path: str) -> object:
-        req = urllib.request.Request(f"{base_url}{path}", headers={"Authorization": f"Bearer {TOKEN}"})
-        return json.loads(urllib.request.urlopen(req).read())
+        return api(base_url, path)
 
     page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
     sign_in(page, base_url, TOKEN)
@@ -226,13 +232,29 @@ def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(ba
 
 
 def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser: object) -> None:
+    def get(path: str) -> object:
+        return api(base_url, path)
+
+    def post(path: str, body: dict[str, object]) -> object:
+        return api(base_url, path, body)
+
     page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
     sign_in(page, base_url, TOKEN)
     page.get_by_test_id("subject-code").fill("P-WEB-3")
     page.get_by_test_id("add-subject").click()
     expect(page.locator("tbody")).to_contain_text("P-WEB-3")
+    # limits for this VM's stalls (the forms are tested above): five runs back to back on two
+    # cores trip the 5-miss overrun limit now and then, which ends a protocol by design
+    subjects = get("/subjects")
+    assert isinstance(subjects, list)
+    sid = next(x["id"] for x in subjects if x["code"] == "P-WEB-3")
+    post(
+        "/safety-limits",
+        {"subject_id": sid, "limits": {"overrun_limit": 25, "heartbeat_timeout_s": 0.5, "stale_frame_cycles": 10}},
+    )
     page.goto(f"{base_url}/ui/#/new")
     page.get_by_test_id("run-subject").select_option(label="P-WEB-3")
+    page.get_by_test_id("run-safety-limits").select_option(index=1)
     page.get_by_test_id("protocol-block-s").fill("5")
     page.get_by_test_id("start-protocol").click()
     expect(page.get_by_test_id("protocol-state")).to_contain_text("block 1 of 5", timeout=30_000)

@@ -84,13 +84,22 @@ def json_safe(v: Any) -> Any:
 # ----------------------------------------------------------------------------- subjects, sessions
 
 
-class SubjectBase(SQLModel):
-    code: str = Field(
-        min_length=1,
-        max_length=64,
-        description="pseudonymous code, no names",
-        schema_extra={"json_schema_extra": {"pattern": _CODE.pattern}},
+def _code_field(description: str) -> Any:
+    """A 1-64 character identifier of letters, digits, '_', '.' and '-': the pattern is in the
+    schema, the check (:func:`_check_code`) gives the readable message."""
+    return Field(
+        min_length=1, max_length=64, description=description, schema_extra={"json_schema_extra": {"pattern": _CODE.pattern}}
     )
+
+
+def _check_code(v: str, why: str = "") -> str:
+    if not _CODE.fullmatch(v):
+        raise ValueError("use letters, digits, '_', '.' or '-' only" + why)
+    return v
+
+
+class SubjectBase(SQLModel):
+    code: str = _code_field("pseudonymous code, no names")
     notes: str = Field(default="", max_length=2000)
 
 
@@ -104,9 +113,7 @@ class SubjectCreate(SubjectBase):
     @field_validator("code")
     @classmethod
     def _pseudonymous(cls, v: str) -> str:
-        if not _CODE.fullmatch(v):
-            raise ValueError("use letters, digits, '_', '.' or '-' only (a pseudonymous code, not a name)")
-        return v
+        return _check_code(v, " (a pseudonymous code, not a name)")
 
 
 class SubjectUpdate(SQLModel):
@@ -292,20 +299,13 @@ class User(SQLModel, table=True):
 
 
 class UserCreate(SQLModel):
-    name: str = Field(
-        min_length=1,
-        max_length=64,
-        description="an account name (a person or a script), no patient data",
-        schema_extra={"json_schema_extra": {"pattern": _CODE.pattern}},
-    )
+    name: str = _code_field("an account name (a person or a script), no patient data")
     role: Role = "viewer"
 
     @field_validator("name")
     @classmethod
     def _plain(cls, v: str) -> str:
-        if not _CODE.fullmatch(v):
-            raise ValueError("use letters, digits, '_', '.' or '-' only")
-        return v
+        return _check_code(v)
 
 
 class UserUpdate(SQLModel):

@@ -4,17 +4,18 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session
 
 from db.models import MAX_ID
 from server.auth import Principal, lookup, role_at_least
 from server.supervisor import RunSupervisor
 
-__all__ = ["Admin", "DbSession", "Operator", "PathId", "QueryId", "Viewer", "get_db", "get_supervisor", "require"]
+__all__ = ["Admin", "DbSession", "Operator", "PathId", "QueryId", "Viewer", "add_unique", "get_db", "get_supervisor", "require"]
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -56,3 +57,14 @@ def require(role: str) -> Callable[..., Principal]:
 Viewer = Annotated[Principal, Depends(require("viewer"))]
 Operator = Annotated[Principal, Depends(require("operator"))]
 Admin = Annotated[Principal, Depends(require("admin"))]
+
+
+def add_unique(db: Session, row: Any, conflict: str) -> None:
+    """Insert ``row``; a unique-constraint violation is a 409 with ``conflict`` as the message."""
+    db.add(row)
+    try:
+        db.commit()
+    except IntegrityError:
+        db.rollback()
+        raise HTTPException(409, conflict) from None
+    db.refresh(row)

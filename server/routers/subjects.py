@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
-from sqlalchemy.exc import IntegrityError
 from sqlmodel import col, select
 
 from db.models import Subject, SubjectCreate, SubjectPublic, SubjectUpdate
-from server.deps import DbSession, Operator, PathId, Viewer
+from server.deps import DbSession, Operator, PathId, Viewer, add_unique
 from server.errors import errors
 
 router = APIRouter(prefix="/subjects", tags=["subjects"])
@@ -16,13 +15,7 @@ router = APIRouter(prefix="/subjects", tags=["subjects"])
 @router.post("", response_model=SubjectPublic, status_code=201, responses=errors(409))
 def create_subject(body: SubjectCreate, db: DbSession, _: Operator) -> Subject:
     subj = Subject.model_validate(body)
-    db.add(subj)
-    try:
-        db.commit()
-    except IntegrityError:
-        db.rollback()
-        raise HTTPException(409, f"a subject with code {body.code!r} exists") from None
-    db.refresh(subj)
+    add_unique(db, subj, f"a subject with code {body.code!r} exists")
     return subj
 
 

@@ -6,11 +6,10 @@ instead (/tokens). The last admin cannot be demoted: nobody could manage the ser
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
-from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session, col, func, select
 
 from db.models import ApiToken, User, UserCreate, UserPublic, UserUpdate
-from server.deps import Admin, DbSession, PathId
+from server.deps import Admin, DbSession, PathId, add_unique
 from server.errors import errors
 
 router = APIRouter(prefix="/users", tags=["users and tokens"])
@@ -33,13 +32,7 @@ def get_user_row(db: Session, user_id: int) -> User:
 @router.post("", response_model=UserPublic, status_code=201, responses=errors(409))
 def create_user(body: UserCreate, db: DbSession, _: Admin) -> UserPublic:
     user = User(name=body.name, role=body.role)
-    db.add(user)
-    try:
-        db.commit()
-    except IntegrityError:
-        db.rollback()
-        raise HTTPException(409, f"a user named {body.name!r} exists") from None
-    db.refresh(user)
+    add_unique(db, user, f"a user named {body.name!r} exists")
     return _public(db, user)
 
 

@@ -56,6 +56,16 @@ def api(base_url: str, path: str, body: dict[str, object] | None = None) -> obje
     return json.loads(urllib.request.urlopen(req).read())
 
 
+def signed_in_with_subject(browser: object, base_url: str, code: str) -> Page:
+    """A new page, signed in as the admin, on the subjects page with subject ``code`` added."""
+    page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
+    sign_in(page, base_url, TOKEN)
+    page.get_by_test_id("subject-code").fill(code)
+    page.get_by_test_id("add-subject").click()
+    expect(page.locator("tbody")).to_contain_text(code)
+    return page
+
+
 def sign_in(page: Page, base_url: str, token: str) -> None:
     page.goto(f"{base_url}/ui/")
     page.get_by_test_id("token").fill(token)
@@ -65,12 +75,8 @@ def sign_in(page: Page, base_url: str, token: str) -> None:
 
 def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: object) -> None:
     SHOTS.mkdir(parents=True, exist_ok=True)
-    page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
-    sign_in(page, base_url, TOKEN)
+    page = signed_in_with_subject(browser, base_url, "P-WEB-1")
     assert TOKEN not in page.url  # the token stays out of URLs
-    page.get_by_test_id("subject-code").fill("P-WEB-1")
-    page.get_by_test_id("add-subject").click()
-    expect(page.locator("tbody")).to_contain_text("P-WEB-1")
     page.goto(f"{base_url}/ui/#/new")
     page.get_by_test_id("run-example").select_option("active_fixed")
     page.get_by_test_id("field-run-duration_s").fill("40")
@@ -151,11 +157,7 @@ def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(ba
     def get(path: str) -> object:
         return api(base_url, path)
 
-    page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
-    sign_in(page, base_url, TOKEN)
-    page.get_by_test_id("subject-code").fill("P-WEB-2")
-    page.get_by_test_id("add-subject").click()
-    expect(page.locator("tbody")).to_contain_text("P-WEB-2")
+    page = signed_in_with_subject(browser, base_url, "P-WEB-2")
     page.goto(f"{base_url}/ui/#/sets")
     # a parameter set: a value the engine refuses is shown next to its row, then corrected
     page.get_by_test_id("ps-name").fill("soft-gains")
@@ -238,11 +240,7 @@ def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser
     def post(path: str, body: dict[str, object]) -> object:
         return api(base_url, path, body)
 
-    page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
-    sign_in(page, base_url, TOKEN)
-    page.get_by_test_id("subject-code").fill("P-WEB-3")
-    page.get_by_test_id("add-subject").click()
-    expect(page.locator("tbody")).to_contain_text("P-WEB-3")
+    page = signed_in_with_subject(browser, base_url, "P-WEB-3")
     # limits for this VM's stalls (the forms are tested above): five runs back to back on two
     # cores trip the 5-miss overrun limit now and then, which ends a protocol by design
     subjects = get("/subjects")

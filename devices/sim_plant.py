@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -36,6 +37,26 @@ Array = NDArray[np.float64]
 ENCODER_LSB_RAD = 2.0 * math.pi / 4096.0
 # XM430-W350 at 12 V: stall torque 4.1 N·m at 2.3 A (ROBOTIS e-manual) -> ≈ 1.78 N·m/A, linear model
 XM430_TORQUE_CONSTANT_NM_A = 4.1 / 2.3
+
+
+@nb.njit(cache=True)
+def _measure(
+    q: Array, R: Array, w: Array, av: Array, g: Array, nz: Array, enc_sigma: float, gyro_sigma: float, accel_sigma: float,
+    enc: Array, gyro: Array, acc: Array,
+) -> None:  # fmt: skip
+    """The sensor model of the module docstring, in one kernel (it runs every cycle): q (8,) the
+    plant's coordinates (exoskeleton joints at 2:8), R (3, 3), w, av (3,) of the IMU frame in the
+    world, g (3,) gravity, nz (12,) standard normal draws [encoders, gyro, accelerometer]."""
+    for k in range(6):
+        enc[k] = np.round((nz[k] * enc_sigma + q[2 + k]) / ENCODER_LSB_RAD) * ENCODER_LSB_RAD
+    for r in range(3):
+        sg = 0.0
+        sa = 0.0
+        for c in range(3):
+            sg += R[c, r] * w[c]
+            sa += R[c, r] * (av[c] - g[c])
+        gyro[r] = sg + gyro_sigma * nz[6 + r]
+        acc[r] = sa + accel_sigma * nz[9 + r]
 
 
 class SimulatedTawe:
@@ -107,18 +128,11 @@ class SimulatedTawe:
         d = pl.data
         nz = self._noise
         self.rng.standard_normal(out=nz)
-        enc = frame.encoders_rad
-        np.multiply(nz[0:6], self.encoder_sigma, out=enc)
-        enc += pl.q[2:8]
-        enc *= 1.0 / ENCODER_LSB_RAD
-        np.round(enc, out=enc)
-        enc *= ENCODER_LSB_RAD
-        R = d.R[self._i_imu]
         i = self._i_imu
-        np.dot(R.T, d.w[i], out=frame.gyro_rad_s)
-        np.dot(R.T, d.av[i] - self._g, out=frame.accel_m_s2)
-        frame.gyro_rad_s += self.gyro_sigma * nz[6:9]
-        frame.accel_m_s2 += self.accel_sigma * nz[9:12]
+        _measure(
+            pl.q, d.R[i], d.w[i], d.av[i], self._g, nz, self.encoder_sigma, self.gyro_sigma, self.accel_sigma,
+            frame.encoders_rad, frame.gyro_rad_s, frame.accel_m_s2,
+        )  # fmt: skip
         if self.servos.state is DeviceState.ACTIVE:
             frame.servo_current_a[:] = self.servos.torque / XM430_TORQUE_CONSTANT_NM_A
         else:

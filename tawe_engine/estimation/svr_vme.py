@@ -254,10 +254,13 @@ class SVRVME:
         """One sample (float or (n_channels,)); returns the voluntary estimate of the same shape."""
         cfg = self.config
         scalar = np.ndim(mu) == 0
-        x = np.atleast_1d(np.asarray(mu, dtype=np.float64))
+        if isinstance(mu, np.ndarray) and mu.ndim == 1 and mu.dtype == np.float64:
+            x = mu  # the pipeline's case: no conversion
+        else:
+            x = np.atleast_1d(np.asarray(mu, dtype=np.float64))
         if x.shape != (self.n_channels,):
             raise ConfigError(f"expected {self.n_channels} channel(s), got shape {np.shape(mu)}", field="vme.step")
-        finite = bool(np.all(np.isfinite(x)))
+        finite = math.isfinite(sum(x.tolist()))  # NaN and ±Inf propagate (short vectors: cheaper than np.isfinite)
         self.flag = not finite
         if not finite:
             for c, ch in enumerate(self._ch):
@@ -295,7 +298,7 @@ class SVRVME:
                 if not ok or (cfg.refresh_every and ch.updates % cfg.refresh_every == 0):
                     self._refresh(ch)
                 ch.b = _solve_bias(ch.Ainv, ch.Amat, ch.targ, ch.active, ch.theta)
-            if ch.valid_run >= cfg.m_lag + 1 and ch.active.any():
+            if ch.valid_run >= cfg.m_lag + 1 and ch.updates > 0:  # a slot is active after the first insert
                 est = _predict(ch.feats, ch.active, ch.theta, ch.b, ch.hist[: cfg.m_lag + 1], self._c_k2, ch.kv)
             else:
                 est = float(r[c])  # warm-up: the causal low-pass until the model exists

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from tawe_engine.errors import ConfigError, DeviceFault
 from tawe_engine.runtime.engine import Engine, run_headless
@@ -311,3 +313,19 @@ def test_a_failing_sensor_source_trips_with_one_event_not_one_per_cycle() -> Non
     trips = [e for e in res.events if e["kind"] == "trip"]
     assert len(reads) == 1 and "cable" in reads[0]["values"]["error"]
     assert trips and trips[0]["cause"] == "corrupt_frame"  # invalid frames in a row → safe state
+
+
+@given(
+    st.lists(
+        st.lists(st.one_of(st.floats(-1e300, 1e300), st.sampled_from([np.nan, np.inf, -np.inf])), min_size=1, max_size=8),
+        min_size=1,
+        max_size=4,
+    )
+)
+def test_the_stage_check_finds_every_nan_and_inf(vectors: list[list[float]]) -> None:
+    from tawe_engine.pipeline import _finite
+
+    arrays = [np.array(v) for v in vectors]
+    # every element within ±1e300 and at most 32 of them: the sum cannot overflow to ±Inf
+    assert _finite(*arrays) == all(bool(np.all(np.isfinite(a))) for a in arrays)
+    assert _finite(np.zeros((2, 2)), np.array([1.0, np.nan])) is False

@@ -100,17 +100,19 @@ class SimulatedTawe:
             pl = self.plant
             lim = self.current_limit_a * XM430_TORQUE_CONSTANT_NM_A
             u = self.servos.torque
-            for _ in range(self.sub):  # the servo's loop runs faster than the host's cycle
+            for k in range(self.sub):  # the servo's loop runs faster than the host's cycle
                 np.subtract(self.servos.goal, pl.q[2:4], out=u)
                 u *= POSITION_KP_NM_RAD
                 u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
                 np.clip(u, -lim, lim, out=u)
                 pl.set_inputs(u_act=u)
-                pl.step(1)
+                pl.step(1, evaluate_end=k == self.sub - 1)
             return
         u = self.servos.torque if active else np.zeros(2)
         self.plant.set_inputs(u_act=u)
-        self.plant.step(self.sub)
+        # the next sample evaluates the plant at this final state with this held torque: do it
+        # in the same compiled call (saves a second entry into the kernels each cycle)
+        self.plant.step(self.sub, evaluate_end=True)
 
     def truth(self, out: dict[str, Array]) -> None:
         """Fill the simulation-only telemetry: true ρ, the intended voluntary ρ, tremor torque."""

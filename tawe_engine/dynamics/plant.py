@@ -234,8 +234,12 @@ def _rk4_run(
     con: tuple[Any, ...],
     ws: tuple[Any, ...],
     k: Array,
+    evaluate_end: bool,
 ) -> int:
-    """Advance x in place by n RK4 steps of dt. Returns the number of steps taken (< n on failure)."""
+    """Advance x in place by n RK4 steps of dt. Returns the number of steps taken (< n on failure).
+    With ``evaluate_end`` the dynamics are evaluated once more at the final state (ẋ in k[0],
+    the workspace and the frame data filled), as :meth:`MultibodyPlant.evaluate` would, without a
+    second call into compiled code."""
     m = x.shape[0]
     xs = np.empty(m)
     for step in range(n):
@@ -261,6 +265,8 @@ def _rk4_run(
                 finite = False
         if not finite:
             return step
+    if evaluate_end:
+        _rhs(t + n * dt, x, k[0], tree, data, bodies, ctrl, exc, con, ws)
     return n
 
 
@@ -334,6 +340,8 @@ class MultibodyPlant:
         self.x = np.zeros(2 * nq + 2)
         self.t = 0.0
         self.steps = 0
+        self._evaluated_at = -1  # steps count at which the workspace holds an evaluation at x
+        self._evaluated_x = np.zeros_like(self.x)  # ... of this state (a caller may write x)
 
     # state views
     @property
@@ -350,9 +358,12 @@ class MultibodyPlant:
             self._u_act[:] = u_act
         if u_wrist is not None:
             self._u_ext[:] = u_wrist
+        self._evaluated_at = -1  # the inputs changed: an evaluation must be redone
 
-    def step(self, n: int = 1) -> None:
-        """Advance n RK4 steps. Raises :class:`SimulationError` if the state becomes invalid."""
+    def step(self, n: int = 1, *, evaluate_end: bool = False) -> None:
+        """Advance n RK4 steps. Raises :class:`SimulationError` if the state becomes invalid.
+        ``evaluate_end``: also evaluate the dynamics at the final state, in the same compiled call
+        (the next :meth:`evaluate` with unchanged inputs then costs nothing)."""
         done = _rk4_run(
             self.t,
             self.x,
@@ -366,16 +377,27 @@ class MultibodyPlant:
             self._con,
             self._ws,
             self._k,
+            evaluate_end,
         )
         self.steps += done
         self.t = self.steps * self.dt
         if done < n:
+            self._evaluated_at = -1
             raise SimulationError(f"plant integration failed at t = {self.t:.4f} s (singular or non-finite state)")
+        self._evaluated_at = self.steps if evaluate_end else -1
+        if evaluate_end:
+            self._evaluated_x[:] = self.x
 
     def evaluate(self) -> Array:
-        """Evaluate the dynamics at the current state (fills workspace); returns ẋ."""
+        """Evaluate the dynamics at the current state (fills workspace); returns ẋ. Free when
+        the last :meth:`step` ended with ``evaluate_end`` and the inputs have not changed since."""
+        if self._evaluated_at == self.steps and np.array_equal(self.x, self._evaluated_x):
+            return np.array(self._k[0], dtype=np.float64)
         xd = np.zeros_like(self.x)
         _rhs(self.t, self.x, xd, self.tree.arrays(), self.data.arrays(), self._bodies, self._ctrl, self._exc, self._con, self._ws)
+        self._evaluated_at = self.steps
+        self._evaluated_x[:] = self.x
+        self._k[0] = xd
         return xd
 
     @property
@@ -451,3 +473,4 @@ class TawePlant(MultibodyPlant):
         self.x[N_Q : 2 * N_Q] = res.qd
         self.steps = round(t / self.dt)
         self.t = self.steps * self.dt
+        self._evaluated_at = -1

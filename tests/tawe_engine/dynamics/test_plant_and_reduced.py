@@ -133,3 +133,31 @@ def test_invalid_config_and_divergence_are_reported() -> None:
     plant.set_inputs(u_act=np.array([np.nan, 0.0]))
     with pytest.raises(SimulationError, match=r"integration failed at t = 0\.0000 s"):
         plant.step(10)
+
+
+def test_the_evaluation_folded_into_the_step_equals_a_fresh_one() -> None:
+    exc = Excitation(tremor=(TremorComponent(0, 5.0, 0.2),))
+    folded, fresh = TawePlant(excitation=exc), TawePlant(excitation=exc)
+    for p in (folded, fresh):
+        p.reset([0.1, -0.05])
+    for k in range(25):
+        u = np.array([0.3 * np.sin(0.2 * k), -0.2])
+        folded.set_inputs(u_act=u)
+        fresh.set_inputs(u_act=u)
+        folded.step(4, evaluate_end=True)
+        fresh.step(4)
+        xd_folded, xd_fresh = folded.evaluate(), fresh.evaluate()  # the first is served from the step
+        np.testing.assert_array_equal(folded.x, fresh.x)
+        np.testing.assert_array_equal(xd_folded, xd_fresh)
+        for a, b in zip(folded.data.arrays()[:9], fresh.data.arrays()[:9], strict=True):  # R, quat, p, w, v, Jw, Jv, aw, av
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(folded.user_reference, fresh.user_reference)
+    # a changed input or a written state is never served from the cache
+    folded.set_inputs(u_act=np.array([1.0, 1.0]))
+    fresh.set_inputs(u_act=np.array([1.0, 1.0]))
+    np.testing.assert_array_equal(folded.evaluate(), fresh.evaluate())
+    folded.step(4, evaluate_end=True)
+    fresh.step(4)
+    folded.x[3] += 1e-3
+    fresh.x[:] = folded.x
+    np.testing.assert_array_equal(folded.evaluate(), fresh.evaluate())

@@ -110,6 +110,37 @@ class RunSupervisor:
         self.last_estop_safe_mono = 0.0  # when the last e-stop was acknowledged by the engine
         self.active: _Active | None = None
         self._lock = threading.RLock()
+        self.latched = self._latch_from_db()
+
+    # ------------------------------------------------------------------ the E-STOP latch
+    def _latch_from_db(self) -> dict[str, Any] | None:
+        """DESIGN.md §6: after an e-stop or a safety trip nothing moves again until an admin
+        clears it. The latch is the newest aborted run without a ``clear_estop`` event, so it
+        survives a restart of the service."""
+        from sqlmodel import col, select
+
+        with Session(self.db) as s:
+            run = s.exec(select(Run).where(Run.state == RunState.ABORTED.value).order_by(col(Run.id).desc())).first()
+            if run is None or run.id is None:
+                return None
+            cleared = s.exec(select(Event).where(Event.run_id == run.id, Event.kind == "command", Event.cause == "clear_estop")).first()
+            return None if cleared is not None else {"run_id": run.id, "reason": run.reason}
+
+    def clear_estop(self, run_id: int, *, by: str) -> None:
+        """Release the latch set by run ``run_id`` (an event in that run records who did it).
+        Idempotent when nothing is latched; refused when another run holds the latch."""
+        with self._lock:
+            if self.latched is None:
+                return
+            if self.latched["run_id"] != run_id:
+                raise SupervisorError(f"the E-STOP is latched by run {self.latched['run_id']}, not run {run_id}")
+            from sqlmodel import func, select
+
+            with Session(self.db) as s:  # after the run's last event in engine time
+                t_last = s.exec(select(func.max(Event.t_s)).where(Event.run_id == run_id)).one()
+                s.add(Event(run_id=run_id, t_s=float(t_last or 0.0), kind="command", cause="clear_estop", values={"by": by}))
+                s.commit()
+            self.latched = None
 
     def latest_for_view(self) -> tuple[Any, dict[str, Any] | None]:
         """For the 3D view: the newest telemetry row of the live run (from the ring, not the
@@ -130,6 +161,11 @@ class RunSupervisor:
     # ------------------------------------------------------------------ lifecycle
     def create(self, run_id: int, scenario: dict[str, Any], parameters: dict[str, Any], duration_s: float | None) -> None:
         with self._lock:
+            if self.latched is not None:
+                raise SupervisorError(
+                    f"E-STOP latched by run {self.latched['run_id']} ({self.latched['reason']}): an admin must clear it"
+                    f" (POST /runs/{self.latched['run_id']}/clear-estop) before another run"
+                )
             if self.active is not None and not self.active.sm.state.final:
                 raise SupervisorError(f"run {self.active.run_id} is still active: stop it first (one active run per engine)")
             worker = self.worker_factory(scenario)
@@ -232,6 +268,8 @@ class RunSupervisor:
         act.worker.close_ring()
         timing = {**stats, "samples_dropped": act.samples_dropped}
         self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
+        if how == "abort":  # an e-stop or a safety trip: latched until an admin clears it
+            self.latched = {"run_id": act.run_id, "reason": reason}
 
     def _writer(self, act: _Active) -> None:
         while not act.stop_flag.wait(0.2):

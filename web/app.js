@@ -106,7 +106,11 @@ async function pollHealth() {
   try {
     const hl = await (await fetch("/health")).json();
     S.activeRun = hl.active_run ? hl.active_run.id : null;
+    S.latched = hl.estop_latched;  // {run_id, reason} until an admin clears it: no run can be created
     $("#estop").disabled = !S.activeRun || !canWrite();
+    const badge = $("#latched");
+    badge.hidden = !S.latched;
+    if (S.latched) badge.replaceChildren(h("a", { href: `#/run/${S.latched.run_id}` }, `E-STOP latched (run ${S.latched.run_id})`));
   } catch (e) { /* the service restarts: keep the last known state */ }
 }
 setInterval(pollHealth, 500);
@@ -376,6 +380,16 @@ const views = {
       } }, "Show the 3D view");
       viewer.append(open);
     } else viewer.append(h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --viewer-port 0)."));
+    const isAdmin = S.role === "admin";
+    const clearBtn = h("button", {
+      testid: "clear-estop", class: "clear-estop", disabled: !isAdmin,
+      title: isAdmin ? "release the E-STOP latch: runs can be created again" : "admins only",
+      onclick: async () => {
+        try { await api("POST", `/runs/${id}/clear-estop`); status("E-STOP cleared: runs can be created again"); await pollHealth(); clearBox.hidden = true; }
+        catch (e) { status(`clear E-STOP: ${e.message}`, true); }
+      },
+    }, "Clear E-STOP");
+    const clearBox = h("p", { class: "latched-box", hidden: true }, "This run latched the E-STOP: no run can be created until an admin clears it. ", clearBtn);
     const exportBtn = fmt => h("button", { testid: `export-${fmt}`, onclick: () => download(`/runs/${id}/export?format=${fmt}`, `run-${id}.${fmt}`) }, `Export ${fmt.toUpperCase()}`);
     const sets = [run.parameter_set_id ? `parameter set ${run.parameter_set_id}` : "no parameter set",
       run.safety_limits_id ? `safety limits ${run.safety_limits_id}` : "default safety limits"].join(" · ");
@@ -387,7 +401,7 @@ const views = {
           ev.preventDefault();
           try { await api("POST", `/runs/${id}/markers`, { label: marker.value || "marker" }); marker.value = ""; } catch (e) { status(e.message, true); }
         } }, marker, h("button", { disabled: !canWrite() }, "Mark")),
-        h("p", { class: "muted" }, sets, " · ", timing), exportBtn("csv"), " ", exportBtn("parquet")),
+        h("p", { class: "muted" }, sets, " · ", timing), exportBtn("csv"), " ", exportBtn("parquet"), clearBox),
       h("section", {}, h("h3", {}, live ? "Live (the last 10 s, 30 frames a second)" : "The whole run (recorded samples; markers and trips as vertical lines)"), charts),
       h("section", {}, h("h3", {}, "3D view: forearm, hand and the exoskeleton at the live state (viser)"), viewer),
       h("section", {}, h("h3", {}, "Events"), events));
@@ -428,6 +442,7 @@ const views = {
       try {
         const r = await api("GET", `/runs/${id}`);
         showState(r.state);
+        clearBox.hidden = !(S.latched && S.latched.run_id === Number(id));
         const ev = await api("GET", `/runs/${id}/events`);
         events.replaceChildren(...ev.slice(-200).reverse().map(e => h("div", { class: `ev ${e.kind}` }, `${(e.t_s ?? 0).toFixed(3)} s  ${e.kind}  ${e.cause}  ${JSON.stringify(e.values || {})}`)));
         if (FINAL.includes(r.state) && ws) { ws.close(); ws = null; }

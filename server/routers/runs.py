@@ -19,7 +19,7 @@ from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimi
 from db.models import Session as LabSession
 from db.samples import iter_chunks
 from server.auth import Principal
-from server.deps import DbSession, Operator, PathId, QueryId, Viewer, get_supervisor
+from server.deps import Admin, DbSession, Operator, PathId, QueryId, Viewer, get_supervisor
 from server.errors import errors, invalid, invalid_many
 from server.routers.sets import safety_limits_from
 from server.supervisor import RunSupervisor, SupervisorError
@@ -157,6 +157,18 @@ def estop(run_id: PathId, db: DbSession, sup: Sup, who: Operator, response: Resp
     run = _command(run_id, "estop", db, sup, who, reason=body.reason if body else "")
     if sup.last_estop_safe_mono:
         response.headers["X-TAWE-After-Safe-Ms"] = f"{(time.monotonic() - sup.last_estop_safe_mono) * 1e3:.1f}"
+    return run
+
+
+@router.post("/{run_id}/clear-estop", response_model=RunPublic, responses=errors(404, 409))
+def clear_estop(run_id: PathId, db: DbSession, sup: Sup, who: Admin) -> Run:
+    """Release the E-STOP latch this run set (admins only): until then no run can be created
+    (DESIGN.md §6). Idempotent when nothing is latched; 409 when another run holds the latch."""
+    run = get_run(run_id, db, who)
+    try:
+        sup.clear_estop(run_id, by=who.name)
+    except SupervisorError as err:
+        raise HTTPException(409, str(err)) from None
     return run
 
 

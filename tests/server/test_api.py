@@ -137,6 +137,32 @@ def test_estop_aborts_with_the_reason(client: TestClient) -> None:
     assert c.post(f"/runs/{rid}/stop", headers=h()).json()["state"] == "aborted"
 
 
+def test_the_estop_is_latched_until_an_admin_clears_it(db_url: str) -> None:
+    app = create_app(Settings(db_url=db_url, admin_token=ADMIN))
+    with TestClient(app) as c:
+        first = new_run(c)
+        rid = first["id"]
+        c.post(f"/runs/{rid}/estop", json={"reason": "test"}, headers=h())
+        r = c.post("/runs", json={"session_id": first["session_id"], "scenario": SCENARIO}, headers=h())
+        assert r.status_code == 409 and f"E-STOP latched by run {rid}" in r.json()["detail"]
+        assert c.get("/health").json()["estop_latched"]["run_id"] == rid
+        operator = issue_token(app.state.db, "nurse", "operator")
+        assert c.post(f"/runs/{rid}/clear-estop", headers=h(operator)).status_code == 403
+    # the latch survives a restart of the service
+    app = create_app(Settings(db_url=db_url, admin_token=ADMIN))
+    with TestClient(app) as c:
+        assert c.get("/health").json()["estop_latched"] == {"run_id": rid, "reason": "e-stop by admin: test"}
+        cleared = c.post(f"/runs/{rid}/clear-estop", headers=h())
+        assert cleared.status_code == 200 and cleared.json()["state"] == "aborted"
+        ev = c.get(f"/runs/{rid}/events", headers=h()).json()
+        assert ev[-1]["kind"] == "command" and ev[-1]["cause"] == "clear_estop" and ev[-1]["values"] == {"by": "admin"}
+        assert c.get("/health").json()["estop_latched"] is None
+        assert c.post(f"/runs/{rid}/clear-estop", headers=h()).status_code == 200  # idempotent
+        nxt = c.post("/runs", json={"session_id": first["session_id"], "scenario": SCENARIO}, headers=h())
+        assert nxt.status_code == 201, nxt.text
+        c.post(f"/runs/{nxt.json()['id']}/stop", headers=h())
+
+
 def test_roles_and_audit(client: TestClient) -> None:
     c = client
     db = c.app.state.db  # type: ignore[attr-defined]

@@ -57,7 +57,11 @@ def api(base_url: str, path: str, body: dict[str, object] | None = None) -> obje
 
 
 def signed_in_with_subject(browser: object, base_url: str, code: str) -> Page:
-    """A new page, signed in as the admin, on the subjects page with subject ``code`` added."""
+    """A new page, signed in as the admin, on the subjects page with subject ``code`` added (an
+    E-STOP latched by an earlier test is cleared first: no run could be created otherwise)."""
+    health = api(base_url, "/health")
+    if isinstance(health, dict) and health.get("estop_latched"):
+        api(base_url, f"/runs/{health['estop_latched']['run_id']}/clear-estop", {})
     page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
     sign_in(page, base_url, TOKEN)
     page.get_by_test_id("subject-code").fill(code)
@@ -120,6 +124,9 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     (SHOTS / "estop_latency.json").write_text(json.dumps({"key_to_engine_safe_ms": safe_ms, "request_total_ms": total_ms}) + "\n")
     page.get_by_test_id("events").wait_for()
     expect(page.get_by_test_id("events")).to_contain_text("trip", timeout=5_000)
+    # the E-STOP is latched (DESIGN.md §6): shown in the header, an admin may clear it here
+    expect(page.get_by_test_id("estop-latched")).to_be_visible(timeout=5_000)
+    expect(page.get_by_test_id("clear-estop")).to_be_enabled()
     page.screenshot(path=str(SHOTS / "after_estop.png"))
     # the 3D view renders in its frame (viser's own client, served by the service's viser server)
     page.get_by_test_id("show-viewer").click()
@@ -149,8 +156,20 @@ def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser
     for tid in ("arm", "start", "stop", "estop"):
         expect(page.get_by_test_id(tid)).to_be_disabled()
     expect(page.get_by_test_id("live-chart")).to_be_visible()
+    # the first test's E-STOP is latched: the viewer sees it, and cannot clear it
+    expect(page.get_by_test_id("estop-latched")).to_be_visible()
+    expect(page.get_by_test_id("clear-estop")).to_be_disabled()
     page.screenshot(path=str(SHOTS / "viewer_console.png"))
     page.close()
+    # an admin clears it from the console; the header badge goes
+    admin = browser.new_page()  # type: ignore[attr-defined]
+    sign_in(admin, base_url, TOKEN)
+    admin.goto(f"{base_url}/ui/#/run/{runs[-1]['id']}")
+    admin.get_by_test_id("clear-estop").click()
+    expect(admin.get_by_test_id("estop-latched")).to_be_hidden(timeout=5_000)
+    health = api(base_url, "/health")
+    assert isinstance(health, dict) and health["estop_latched"] is None
+    admin.close()
 
 
 def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(base_url: str, browser: object) -> None:

@@ -123,7 +123,9 @@ class RunSupervisor:
             run = s.exec(select(Run).where(Run.state == RunState.ABORTED.value).order_by(col(Run.id).desc())).first()
             if run is None or run.id is None:
                 return None
-            cleared = s.exec(select(Event).where(Event.run_id == run.id, Event.kind == "command", Event.cause == "clear_estop")).first()
+            cleared = s.exec(
+                select(Event).where(Event.run_id == run.id, Event.kind == "command", Event.cause == "clear_estop")
+            ).first()
             return None if cleared is not None else {"run_id": run.id, "reason": run.reason}
 
     def clear_estop(self, run_id: int, *, by: str) -> None:

@@ -89,12 +89,14 @@ def test_the_board_streams_si_frames_and_detects_faults() -> None:
             board.read(frame)
         board.configure()
         try:
-            deadline = time.monotonic() + 0.5
+            # 100 new frames (0.4 s of stream), however long this VM takes to deliver them: the
+            # stream is under test, not its pace (a fixed 0.5 s window once saw 80 in CI)
+            deadline = time.monotonic() + 30.0  # a guard against a hang, not a rate
             got = 0
-            while time.monotonic() < deadline:
+            while got < 100 and time.monotonic() < deadline:
                 got += board.read(frame)
                 time.sleep(0.004)
-            assert got > 80 and board.parser.dropped == 0 and board.parser.crc_errors == 0
+            assert got == 100 and board.parser.dropped == 0 and board.parser.crc_errors == 0
             assert frame.valid
             np.testing.assert_allclose(frame.accel_m_s2, [0.0, 0.0, G0], atol=G0 / 4096)  # level, still
             np.testing.assert_allclose(frame.encoders_rad[2:4], [0.1, -0.1], atol=2 * math.pi / 4096)

@@ -47,8 +47,12 @@ def test_a_hardware_run_through_the_service(rig_and_client: tuple[Rig, TestClien
     while c.post(f"/runs/{rid}/arm", headers=H).status_code != 200:  # the worker warms up first
         assert time.monotonic() < deadline
         time.sleep(0.5)
-    assert c.post(f"/runs/{rid}/start", headers=H).json()["state"] == "running"
-    time.sleep(3.0)
+    started = c.post(f"/runs/{rid}/start", headers=H).json()
+    assert started["state"] == "running"
+    # 500 more stored samples (2 s of running), however long this VM takes: counts, not a clock
+    while c.get(f"/runs/{rid}", headers=H).json()["sample_count"] < started["sample_count"] + 500:
+        assert time.monotonic() < deadline + 60
+        time.sleep(0.2)
     stopped = c.post(f"/runs/{rid}/stop", headers=H).json()
     assert stopped["state"] == "stopped", stopped
     lines = c.get(f"/runs/{rid}/export?format=csv", headers=H).text.strip().split("\n")

@@ -10,6 +10,7 @@ import asyncio
 import json
 import os
 import sys
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -96,6 +97,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.middleware("http")
     async def audit(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+        request.state.received_epoch = time.time()  # the e-stop route reports it (latency breakdown)
         response = await call_next(request)
         if request.method in ("POST", "PUT", "PATCH", "DELETE"):
             who = getattr(request.state, "principal", None)

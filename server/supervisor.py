@@ -108,6 +108,7 @@ class RunSupervisor:
         self.db = db
         self.worker_factory = worker_factory
         self.last_estop_safe_mono = 0.0  # when the last e-stop was acknowledged by the engine
+        self.last_estop_safe_epoch = 0.0  # the same instant on the wall clock (the browser compares)
         self.active: _Active | None = None
         self._lock = threading.RLock()
         self.latched = self._latch_from_db()
@@ -198,6 +199,7 @@ class RunSupervisor:
                 except WorkerError:
                     pass  # a dead worker has no torque either; the run ends aborted regardless
                 self.last_estop_safe_mono = time.monotonic()  # the engine is safe from here on
+                self.last_estop_safe_epoch = time.time()
                 self._end(act, "abort", f"e-stop by {by}" + (f": {reason}" if reason else ""))
                 return act.sm.state
             if not act.sm.allowed(name):

@@ -64,8 +64,10 @@ function logout(msg) {
 
 // ------------------------------------------------------------------ E-STOP and keyboard
 async function estop(t0) {
-  // key press (or click) -> engine safe: the request's round trip less the time the service spent
-  // after the engine had acknowledged (X-TAWE-After-Safe-Ms: ending the run, not the e-stop)
+  // key press (or click; t0 is the event's timestamp) -> engine safe: the wall-clock instant the
+  // engine acknowledged (X-TAWE-Safe-At-Epoch-Ms; the service runs on this machine in the lab
+  // set-up) less the key press on the same clock. Without that header: the request's round trip
+  // less the time the service spent after the acknowledgement (X-TAWE-After-Safe-Ms).
   const id = S.activeRun;
   if (!id || !canWrite()) return;
   try {
@@ -77,10 +79,17 @@ async function estop(t0) {
     const run = await r.json();
     if (!r.ok) throw new Error(detail(run));
     const after = Number(r.headers.get("X-TAWE-After-Safe-Ms") || 0);
-    const safe = Math.max(0, total - after);
+    const safeAt = Number(r.headers.get("X-TAWE-Safe-At-Epoch-Ms") || 0);
+    const local = ["localhost", "127.0.0.1", "::1", "[::1]"].includes(location.hostname);
+    const safe = safeAt && local ? Math.max(0, safeAt - (performance.timeOrigin + t0)) : Math.max(0, total - after);
     const el = $("#estop-latency") || h("span", { id: "estop-latency", testid: "estop-latency" });
     el.textContent = safe.toFixed(1);
     el.dataset.totalMs = total.toFixed(1);
+    const recv = Number(r.headers.get("X-TAWE-Received-At-Epoch-Ms") || 0);
+    if (recv && safeAt && local) {  // where the time went: browser -> service, service -> engine safe
+      el.dataset.toServiceMs = (recv - (performance.timeOrigin + t0)).toFixed(1);
+      el.dataset.serviceToSafeMs = (safeAt - recv).toFixed(1);
+    }
     status(`E-STOP: run ${id} ${run.state}. Key press to the engine's safe state: `);
     $("#status").append(el, ` ms (the whole request ${total.toFixed(1)} ms)`);
     showState(run.state);
@@ -88,13 +97,13 @@ async function estop(t0) {
 }
 
 document.addEventListener("keydown", ev => {
-  if (ev.key === "Escape") { ev.preventDefault(); estop(performance.now()); return; }
+  if (ev.key === "Escape") { ev.preventDefault(); estop(ev.timeStamp); return; }
   const typing = ["INPUT", "TEXTAREA", "SELECT"].includes(document.activeElement?.tagName);
   if (typing || ev.ctrlKey || ev.metaKey || ev.altKey) return;
   const btn = { a: "arm", s: "start", x: "stop" }[ev.key];
   if (btn) { const b = document.querySelector(`[data-testid="${btn}"]`); if (b && !b.disabled) b.click(); }
 });
-$("#estop").addEventListener("click", () => estop(performance.now()));
+$("#estop").addEventListener("click", ev => estop(ev.timeStamp));
 
 function showState(state) {
   const el = $("#run-state");
@@ -123,14 +132,14 @@ const at = (f, k, i) => { const v = f[k]; return Array.isArray(v) ? v[i] : i ===
 const rmsDeg = v => v == null ? null : Math.sqrt(v) * 57.29578;
 const norm3mm = v => Array.isArray(v) && v.every(x => x != null) ? Math.hypot(...v) * 1e3 : null;
 const CHARTS = [
-  { id: "angles", title: "Wrist angles (deg): measured y, voluntary estimate, reference", y: "deg", height: 240, series: [
+  { id: "angles", fast: true, title: "Wrist angles (deg): measured y, voluntary estimate, reference", y: "deg", height: 240, series: [
     ["WFE", "#1f77b4", f => deg(at(f, "rho_rad", 0))], ["RUD", "#d62728", f => deg(at(f, "rho_rad", 1))],
     ["WFE vol.", "#1f77b4", f => deg(at(f, "y_vol_rad", 0)), [6, 4]], ["RUD vol.", "#d62728", f => deg(at(f, "y_vol_rad", 1)), [6, 4]],
     ["WFE ref", "#7fb3df", f => deg(at(f, "r_rad", 0)), null, 1], ["RUD ref", "#eb9394", f => deg(at(f, "r_rad", 1)), null, 1]] },
   { id: "tremor", title: "Tremor: 3–12 Hz RMS of the wrist angles over 2 s (deg); true angles in simulation", y: "deg RMS", height: 170, series: [
     ["WFE", "#1f77b4", f => rmsDeg(at(f, "tremor_band_power_rad2", 0))], ["RUD", "#d62728", f => rmsDeg(at(f, "tremor_band_power_rad2", 1))],
     ["WFE true", "#1f77b4", f => rmsDeg(at(f, "true_tremor_band_power_rad2", 0)), [2, 3]], ["RUD true", "#d62728", f => rmsDeg(at(f, "true_tremor_band_power_rad2", 1)), [2, 3]]] },
-  { id: "torque", title: "Servo torques (N·m) against the run's limit", y: "N·m", height: 170, series: [
+  { id: "torque", fast: true, title: "Servo torques (N·m) against the run's limit", y: "N·m", height: 170, series: [
     ["servo 1", "#2ca02c", f => at(f, "u_out_nm", 0)], ["servo 2", "#9467bd", f => at(f, "u_out_nm", 1)],
     ["+limit", "#c21818", (f, lim) => lim, [4, 4]], ["−limit", "#c21818", (f, lim) => -lim, [4, 4]]] },
   { id: "wki", title: "WKI primary parameters: attachment offsets |d_a1|, |d_a2| (mm) and c_ξ", y: "mm", y2: "c_ξ", height: 170, series: [
@@ -170,7 +179,7 @@ function runCharts(container, limit, keep) {
       [[], ...c.series.map(() => [])], el);
     return { c, u, data: [[], ...c.series.map(() => [])] };
   });
-  let dirty = false, frames = 0;
+  let dirty = false, frames = 0, draws = 0;
   container.dataset.frames = "0";
   return {
     push(f) {
@@ -184,8 +193,11 @@ function runCharts(container, limit, keep) {
     },
     marks(ev) { marks = ev; dirty = true; },
     draw() {
+      // the angles and torques every frame; the slower charts (tremor power, WKI, timing) every
+      // third: the page must leave the browser's thread free for the E-STOP key
       if (!dirty) return;
-      for (const p of plots) p.u.setData(p.data);
+      draws += 1;
+      for (const p of plots) if (p.c.fast || keep === Infinity || draws % 3 === 0) p.u.setData(p.data);
       container.dataset.frames = String(frames);
       dirty = false;
     },

@@ -150,13 +150,22 @@ def stop(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
 
 
 @router.post("/{run_id}/estop", response_model=RunPublic, responses=errors(404, 409))
-def estop(run_id: PathId, db: DbSession, sup: Sup, who: Operator, response: Response, body: EstopBody | None = None) -> Run:
+def estop(
+    run_id: PathId, db: DbSession, sup: Sup, who: Operator, request: Request, response: Response, body: EstopBody | None = None
+) -> Run:
     """E-stop: torque off at once, the run aborted with the reason (any role that can operate).
     The header ``X-TAWE-After-Safe-Ms`` says how long this request took after the engine had
-    acknowledged (its torque already off): the rest is ending the run (the last chunk, the state)."""
+    acknowledged (its torque already off): the rest is ending the run (the last chunk, the state);
+    ``X-TAWE-Safe-At-Epoch-Ms`` is that instant on the wall clock."""
     run = _command(run_id, "estop", db, sup, who, reason=body.reason if body else "")
     if sup.last_estop_safe_mono:
         response.headers["X-TAWE-After-Safe-Ms"] = f"{(time.monotonic() - sup.last_estop_safe_mono) * 1e3:.1f}"
+        # the wall-clock instant the engine acknowledged (same machine: the dashboard measures key
+        # press -> safe against it, without the time the browser takes to handle the response)
+        response.headers["X-TAWE-Safe-At-Epoch-Ms"] = f"{sup.last_estop_safe_epoch * 1e3:.1f}"
+        received = getattr(request.state, "received_epoch", None)
+        if received is not None:  # when the service got the request (before auth and the route)
+            response.headers["X-TAWE-Received-At-Epoch-Ms"] = f"{received * 1e3:.1f}"
     return run
 
 

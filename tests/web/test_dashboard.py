@@ -122,7 +122,10 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     el = page.get_by_test_id("estop-latency")
     safe_ms, total_ms = float(el.inner_text()), float(el.get_attribute("data-total-ms") or "nan")
     assert 0 < safe_ms <= total_ms  # reported, not judged here (no wall-clock asserts in tests)
-    (SHOTS / "estop_latency.json").write_text(json.dumps({"key_to_engine_safe_ms": safe_ms, "request_total_ms": total_ms}) + "\n")
+    split = {k: float(el.get_attribute(f"data-{k}") or "nan") for k in ("to-service-ms", "service-to-safe-ms")}
+    (SHOTS / "estop_latency.json").write_text(
+        json.dumps({"key_to_engine_safe_ms": safe_ms, "request_total_ms": total_ms, **split}) + "\n"
+    )
     page.get_by_test_id("events").wait_for()
     expect(page.get_by_test_id("events")).to_contain_text("trip", timeout=5_000)
     # the E-STOP is latched (DESIGN.md §6): shown in the header, an admin may clear it here

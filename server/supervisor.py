@@ -293,6 +293,11 @@ class RunSupervisor:
         if act.sm.state.final:
             return
         if not w.alive:
+            # the process can be gone before its last messages are read: the receiver sets
+            # `stopped` at the pipe's end (prompt once the process has exited), so wait for it
+            # before judging how the worker ended — outside the lock an e-stop would need
+            if w.process is not None and not w.process.is_alive():
+                w.stopped.wait(1.0)
             if not act.lock.acquire(timeout=0.05):  # a request is ending the run right now
                 return
             try:
@@ -305,7 +310,8 @@ class RunSupervisor:
                     act.stop_flag.set()
                     self._drain(act, final=True)
                     w.kill()
-                    self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow())
+                    timing = {"samples_dropped": act.samples_dropped}
+                    self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
             finally:
                 act.lock.release()
             return

@@ -18,8 +18,9 @@ time from the rig closing its pty to this process seeing the first telemetry row
 upper bound: the ring is polled every 5 ms) and the trip event.
 
 This VM stalls for 10-100 ms now and then (docs/hardware.md), so the rig runs use
-``stale_frame_cycles = 10``, ``corrupt_frame_cycles = 10`` and ``overrun_limit = 25`` instead of
-the defaults (3, 3 and 5), and the servos' Bus Watchdog at 0.5 s instead of 0.1 s (a stall of the
+``tawe_lab.protocols.SHARED_HOST_SAFETY`` (``stale_frame_cycles = 10``, ``corrupt_frame_cycles =
+10``, ``overrun_limit = 25``, ``heartbeat_timeout_s = 0.5``) instead of the defaults (3, 3, 5 and
+0.1 s), and the servos' Bus Watchdog at 0.5 s instead of 0.1 s (a stall of the
 worker longer than the watchdog stops the servos, which the engine then reports as a hardware
 error and trips on — correct, but it ends the measurement); on the lab machine keep the defaults.
 """
@@ -42,13 +43,14 @@ from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, timing_summar
 from tawe_engine.signals import band_power
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.protocols import SHARED_HOST_SAFETY
 
 __all__ = ["run"]
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "passive_position.toml"
 FS = 250.0
 T_ON = 3.0
-VM_SAFETY = {"stale_frame_cycles": 10, "corrupt_frame_cycles": 10, "overrun_limit": 25}
+VM_SAFETY = SHARED_HOST_SAFETY
 VM_WATCHDOG_S = 0.5  # the servos' Bus Watchdog (default 0.1 s): this VM's worker stalls for > 100 ms at times
 DOFS = ("wfe", "rud")
 
@@ -56,7 +58,7 @@ DOFS = ("wfe", "rud")
 def _scenario(duration: float) -> dict[str, Any]:
     sc = copy.deepcopy(tomllib.loads(EXAMPLE.read_text(encoding="utf-8")))
     sc["run"]["duration_s"] = duration
-    sc["safety"] = {**sc.get("safety", {}), **VM_SAFETY, "heartbeat_timeout_s": 0.5}
+    sc["safety"] = {**sc.get("safety", {}), **VM_SAFETY}
     return sc
 
 

@@ -11,6 +11,14 @@ or self-contained (an in-process service on a free port with a temporary databas
 
 Each block is one run of the same scenario (examples/active_fixed.toml) with the controller of
 that block; the first 2 s after start (the ramp-in and transients) are left out of the metrics.
+
+A block that ends aborted (an E-STOP or a safety trip) latches the E-STOP, and the protocol stops
+there: a script never clears an E-STOP, an operator does. The result then has ``complete`` false
+and ``stopped_by`` naming the block and its reason, and the command exits 3.
+
+The self-contained command runs on whatever host it is given, often a shared or virtual one, so
+it uses ``tawe_lab.protocols.SHARED_HOST_SAFETY`` (reported under ``safety``); against a lab
+service the subject's own limits apply.
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ import numpy as np
 
 from server.client import LabClient
 from tawe_engine.signals import band_power
-from tawe_lab.protocols import BLOCKS, SETTLE_S, block_scenario
+from tawe_lab.protocols import BLOCKS, SETTLE_S, SHARED_HOST_SAFETY, block_scenario
 
 __all__ = ["BLOCKS", "run", "run_protocol"]
 
@@ -43,6 +51,7 @@ def run_protocol(
     subj = lab.create_subject(subject_code or f"SIM-{int(time.time())}", notes="simulated subject, block design")
     ses = lab.create_session(subj["id"], notes="passive/active block design")
     rows_out: list[dict[str, Any]] = []
+    stopped_by: dict[str, Any] | None = None
     for i, kind in enumerate(BLOCKS):
         run = lab.create_run(ses["id"], block_scenario(kind, block_s, safety))
         rid = run["id"]
@@ -82,14 +91,25 @@ def run_protocol(
             }
         )
         prog(i + 1, len(BLOCKS))
+        if final["state"] in ("aborted", "failed"):
+            stopped_by = {"block": i + 1, "run_id": rid, "state": final["state"], "reason": final.get("reason", "")}
+            break
     off = rows_out[0]["tremor_band_power_rad2"]
     for r in rows_out:
         p = r["tremor_band_power_rad2"]
         r["reduction_vs_off"] = [None if (p[j] is None or not off[j]) else 1.0 - p[j] / off[j] for j in range(2)]
-    return {"subject_id": subj["id"], "session_id": ses["id"], "block_s": block_s, "blocks": rows_out, "table": _table(rows_out)}
+    return {
+        "subject_id": subj["id"],
+        "session_id": ses["id"],
+        "block_s": block_s,
+        "complete": stopped_by is None,
+        "stopped_by": stopped_by,
+        "blocks": rows_out,
+        "table": _table(rows_out, stopped_by),
+    }
 
 
-def _table(rows: list[dict[str, Any]]) -> str:
+def _table(rows: list[dict[str, Any]], stopped_by: dict[str, Any] | None = None) -> str:
     def pct(v: float | None) -> str:
         return "—" if v is None else f"{100 * v:.1f} %"
 
@@ -104,6 +124,12 @@ def _table(rows: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {r['block']} | {r['kind']} | {state} | {pct(red[0])} / {pct(red[1])} | {tr[0]:.2f}° / {tr[1]:.2f}° | {r['max_abs_u_exo_nm']:.2f} N·m |"
         )
+    if stopped_by is not None:
+        lines.append("")
+        lines.append(
+            f"Protocol stopped after block {stopped_by['block']} (run {stopped_by['run_id']} {stopped_by['state']}: "
+            f"{stopped_by['reason']}); the E-STOP is latched until an operator clears it."
+        )
     return "\n".join(lines)
 
 
@@ -113,10 +139,16 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     from tawe_lab.serve_process import service_process
 
     with service_process("protocol-blocks-admin") as url, LabClient(url, "protocol-blocks-admin") as lab:
-        doc = run_protocol(lab, block_s=6.0 if quick else 20.0, progress=progress)
+        doc = run_protocol(lab, block_s=6.0 if quick else 20.0, safety=dict(SHARED_HOST_SAFETY), progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.md").write_text(doc["table"] + "\n", encoding="utf-8")
-    return {"experiment": "protocol-blocks", "quick": quick, **doc, "summary_file": str(out_dir / "summary.md")}
+    return {
+        "experiment": "protocol-blocks",
+        "quick": quick,
+        "safety": dict(SHARED_HOST_SAFETY),
+        **doc,
+        "summary_file": str(out_dir / "summary.md"),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         doc = run_protocol(lab, block_s=args.block_s)
     sys.stderr.write(doc["table"] + "\n")
     sys.stdout.write(json.dumps(doc, indent=2) + "\n")
-    return 0
+    return 0 if doc["complete"] else 3
 
 
 if __name__ == "__main__":

@@ -115,6 +115,9 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     with progress_bar(f"experiment {args.name}", 1.0) as update:
         doc = registry[args.name](out_dir, quick=args.quick, progress=update)
     _emit(doc, args.json)
+    if doc.get("complete") is False:  # a study that could not finish (a protocol stopped by a trip)
+        print(f"tawe experiment {args.name}: did not complete: {doc.get('stopped_by')}", file=sys.stderr)
+        return EXIT_SIM
     return EXIT_OK
 
 

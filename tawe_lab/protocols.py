@@ -11,11 +11,21 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BLOCKS", "SETTLE_S", "block_design", "block_scenario"]
+__all__ = ["BLOCKS", "SETTLE_S", "SHARED_HOST_SAFETY", "block_design", "block_scenario"]
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCKS = ("off", "passive", "active", "passive", "active")
 SETTLE_S = 2.0  # the first seconds after start (ramp-in, transients) are left out of a block's metrics
+# Safety limits for runs on a shared or virtual host (CI, this 2-core VM), which stalls for
+# 10-100 ms now and then (docs/hardware.md): the defaults (3 stale or corrupt frames, 5 missed
+# deadlines in a row, a 100 ms heartbeat) trip a simulated run there that is doing nothing wrong.
+# Self-contained demonstrations and tests use these; a lab machine keeps the defaults.
+SHARED_HOST_SAFETY: dict[str, float | int] = {
+    "stale_frame_cycles": 10,
+    "corrupt_frame_cycles": 10,
+    "overrun_limit": 25,
+    "heartbeat_timeout_s": 0.5,
+}
 
 
 def block_scenario(kind: str, seconds: float, safety: dict[str, Any] | None = None) -> dict[str, Any]:

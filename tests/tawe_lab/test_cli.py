@@ -209,13 +209,14 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
     r = tawe("experiment", "protocol-blocks", "--quick", "--out-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
+    assert doc["complete"] is True and doc["safety"]["overrun_limit"] == 25  # SHARED_HOST_SAFETY
     kinds = [b["kind"] for b in doc["blocks"]]
     assert kinds == ["off", "passive", "active", "passive", "active"]
     assert doc["blocks"][0]["state"] == "stopped" and doc["blocks"][0]["max_abs_u_exo_nm"] == 0.0
-    for b in doc["blocks"]:
-        assert b["state"] in ("stopped", "completed", "aborted") and b["samples"] > 0
-        if b["kind"] == "passive" and b["state"] == "completed":
-            assert min(b["reduction_vs_off"]) > 0.8
+    for b in doc["blocks"][1:]:
+        assert b["state"] == "completed" and b["samples"] > 0
+        # 4 s analysed per quick block: passive ~0.90, active ~0.72-0.85 (BMFLC still converging)
+        assert min(b["reduction_vs_off"]) > (0.8 if b["kind"] == "passive" else 0.5)
     assert (tmp_path / "summary.md").read_text().startswith("| block | kind |")
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
+from tawe_lab.protocols import SHARED_HOST_SAFETY
 from tawe_lab.serve_process import service_process
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -90,7 +91,7 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     # the UI is under test here, not the engine's timing: in CI the browser's software WebGL,
     # the service and the engine share two cores, and the default 100 ms heartbeat and 5-miss
     # overrun limit can trip the run before the test presses E-STOP
-    sc["safety"] = {**sc.get("safety", {}), "heartbeat_timeout_s": 0.5, "overrun_limit": 25, "stale_frame_cycles": 10}
+    sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY}
     page.get_by_test_id("scenario-json").fill(json.dumps(sc, indent=2))
     page.get_by_test_id("create-run").click()
     expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
@@ -271,7 +272,7 @@ def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser
     sid = next(x["id"] for x in subjects if x["code"] == "P-WEB-3")
     post(
         "/safety-limits",
-        {"subject_id": sid, "limits": {"overrun_limit": 25, "heartbeat_timeout_s": 0.5, "stale_frame_cycles": 10}},
+        {"subject_id": sid, "limits": dict(SHARED_HOST_SAFETY)},
     )
     page.goto(f"{base_url}/ui/#/new")
     page.get_by_test_id("run-subject").select_option(label="P-WEB-3")

@@ -19,15 +19,17 @@ from db.models import AuditLog
 from server.app import Settings, create_app
 from server.auth import issue_token
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.protocols import SHARED_HOST_SAFETY
 
 ADMIN = "admin-token-for-tests"
 SCENARIO: dict[str, Any] = {
     "run": {"duration_s": 60.0, "seed": 4},
     "tremor": [{"dof": "wfe", "freq_hz": 5.0, "amplitude_nm": 0.1}],
     "controller": {"kind": "iorac", "exo_on_s": 0.5},
-    # the lifecycle is under test here, not the 100 ms heartbeat (tests/tawe_engine/runtime): this
-    # VM stalls whole processes for 20-120 ms now and then (docs/engine.md)
-    "safety": {"heartbeat_timeout_s": 0.5},
+    # the lifecycle is under test here, not the 100 ms heartbeat or the 5-miss overrun limit
+    # (tests/tawe_engine/runtime): this VM stalls whole processes for 20-120 ms now and then
+    # (docs/engine.md)
+    "safety": dict(SHARED_HOST_SAFETY),
 }
 
 

@@ -118,6 +118,10 @@ class LabClient:
     def estop(self, run_id: int, reason: str = "") -> dict[str, Any]:
         return dict(self._call("POST", f"/runs/{run_id}/estop", json={"reason": reason}))
 
+    def clear_estop(self, run_id: int) -> dict[str, Any]:
+        """Release the E-STOP latch run ``run_id`` set (an admin's token)."""
+        return dict(self._call("POST", f"/runs/{run_id}/clear-estop"))
+
     def marker(self, run_id: int, label: str) -> None:
         self._call("POST", f"/runs/{run_id}/markers", json={"label": label})
 

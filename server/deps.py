@@ -15,7 +15,19 @@ from db.models import MAX_ID
 from server.auth import Principal, lookup, role_at_least
 from server.supervisor import RunSupervisor
 
-__all__ = ["Admin", "DbSession", "Operator", "PathId", "QueryId", "Viewer", "add_unique", "get_db", "get_supervisor", "require"]
+__all__ = [
+    "Admin",
+    "DbSession",
+    "Operator",
+    "OperatorOnLoop",
+    "PathId",
+    "QueryId",
+    "Viewer",
+    "add_unique",
+    "get_db",
+    "get_supervisor",
+    "require",
+]
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -29,7 +41,7 @@ PathId = Annotated[int, Path(ge=1, le=MAX_ID)]
 QueryId = Annotated[int | None, Query(ge=1, le=MAX_ID)]
 
 
-def get_supervisor(request: Request) -> RunSupervisor:
+async def get_supervisor(request: Request) -> RunSupervisor:  # async: no worker-thread hop for a lookup
     sup: RunSupervisor = request.app.state.supervisor
     return sup
 
@@ -37,19 +49,32 @@ def get_supervisor(request: Request) -> RunSupervisor:
 _bearer = HTTPBearer(auto_error=False, description="an API token: Authorization: Bearer <token>")
 
 
+def _authorize(request: Request, cred: HTTPAuthorizationCredentials | None, role: str) -> Principal:
+    if cred is None or not cred.credentials.strip():
+        raise HTTPException(401, "missing bearer token (Authorization: Bearer <token>)", headers={"WWW-Authenticate": "Bearer"})
+    who = lookup(request.app.state.db, cred.credentials.strip())
+    if who is None:
+        raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
+    request.state.principal = who  # known even when refused: the audit log names the caller
+    if not role_at_least(who.role, role):
+        raise HTTPException(403, f"this needs the {role} role; your token has {who.role}")
+    return who
+
+
 def require(role: str) -> Callable[..., Principal]:
     def dep(request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> Principal:
-        if cred is None or not cred.credentials.strip():
-            raise HTTPException(
-                401, "missing bearer token (Authorization: Bearer <token>)", headers={"WWW-Authenticate": "Bearer"}
-            )
-        who = lookup(request.app.state.db, cred.credentials.strip())
-        if who is None:
-            raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
-        request.state.principal = who  # known even when refused: the audit log names the caller
-        if not role_at_least(who.role, role):
-            raise HTTPException(403, f"this needs the {role} role; your token has {who.role}")
-        return who
+        return _authorize(request, cred, role)
+
+    return dep
+
+
+def require_on_loop(role: str) -> Callable[..., Any]:
+    """The same check on the event loop itself, without the hop to a worker thread that a plain
+    dependency costs (FastAPI runs those in its thread pool): for the e-stop, where that hop —
+    a thread to wake on a busy machine — costs more than the token lookup (one indexed row)."""
+
+    async def dep(request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> Principal:
+        return _authorize(request, cred, role)
 
     return dep
 
@@ -57,6 +82,7 @@ def require(role: str) -> Callable[..., Principal]:
 Viewer = Annotated[Principal, Depends(require("viewer"))]
 Operator = Annotated[Principal, Depends(require("operator"))]
 Admin = Annotated[Principal, Depends(require("admin"))]
+OperatorOnLoop = Annotated[Principal, Depends(require_on_loop("operator"))]
 
 
 def add_unique(db: Session, row: Any, conflict: str) -> None:

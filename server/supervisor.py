@@ -107,8 +107,6 @@ class RunSupervisor:
     def __init__(self, db: Engine, worker_factory: Callable[[dict[str, Any]], EngineWorker] = default_worker_factory) -> None:
         self.db = db
         self.worker_factory = worker_factory
-        self.last_estop_safe_mono = 0.0  # when the last e-stop was acknowledged by the engine
-        self.last_estop_safe_epoch = 0.0  # the same instant on the wall clock (the browser compares)
         self.active: _Active | None = None
         self._lock = threading.RLock()
         self.latched = self._latch_from_db()
@@ -187,21 +185,41 @@ class RunSupervisor:
             act.thread = threading.Thread(target=self._writer, args=(act,), name=f"tawe-run-{run_id}", daemon=True)
             act.thread.start()
 
+    def send_estop(self, run_id: int, *, by: str = "operator", reason: str = "") -> int | None:
+        """The first half of an e-stop, for the fast path: send it to the engine now — no lock,
+        no database, no wait — and return the message id for :meth:`estop`; None when ``run_id``
+        is not the live run (then :meth:`estop` alone says why)."""
+        act = self.active
+        if act is None or act.run_id != run_id or act.sm.state.final:
+            return None
+        try:
+            return act.worker.send_estop(reason or f"operator ({by})")
+        except WorkerError:
+            return None
+
+    def estop(self, run_id: int, *, by: str = "operator", reason: str = "", sent: int | None = None) -> tuple[RunState, float]:
+        """Torque off, then the run ended aborted and the latch set. ``sent``: the id from
+        :meth:`send_estop` when the message has gone already. Returns the run state and the
+        wall-clock instant the engine was safe (its own timestamp: the cycle that switched
+        torque off; the time the worker was found dead when it was)."""
+        act = self._get(run_id)
+        with act.lock:
+            if act.sm.state.final:
+                raise SupervisorError(f"run {run_id} has already ended ({act.sm.state.value})")
+            try:
+                ack = act.worker.wait_reply(sent) if sent is not None else act.worker.estop(reason or f"operator ({by})")
+                safe_epoch = float(ack["safe_epoch"])
+            except WorkerError:
+                safe_epoch = time.time()  # a dead worker has no torque either; the run ends aborted regardless
+            self._end(act, "abort", f"e-stop by {by}" + (f": {reason}" if reason else ""))
+            return act.sm.state, safe_epoch
+
     def command(self, run_id: int, name: str, *, by: str = "operator", reason: str = "") -> RunState:
+        if name == "estop":
+            return self.estop(run_id, by=by, reason=reason)[0]
         act = self._get(run_id)
         with act.lock:
             st = act.sm.state
-            if name == "estop":
-                if st.final:
-                    raise SupervisorError(f"run {run_id} has already ended ({st.value})")
-                try:
-                    act.worker.estop(reason or f"operator ({by})")
-                except WorkerError:
-                    pass  # a dead worker has no torque either; the run ends aborted regardless
-                self.last_estop_safe_mono = time.monotonic()  # the engine is safe from here on
-                self.last_estop_safe_epoch = time.time()
-                self._end(act, "abort", f"e-stop by {by}" + (f": {reason}" if reason else ""))
-                return act.sm.state
             if not act.sm.allowed(name):
                 raise SupervisorError(str(_refusal(act.sm, name)))
             if name == "stop":

@@ -372,12 +372,14 @@ BENCHES["control"] = bench_control
 
 
 def _register_runtime_benches() -> None:
+    from tawe_lab.bench_estop import bench_estop
     from tawe_lab.bench_runtime import bench_loop, bench_persist, bench_rt, bench_service
 
     BENCHES["loop"] = bench_loop
     BENCHES["rt"] = bench_rt
     BENCHES["persist"] = bench_persist
     BENCHES["service"] = bench_service
+    BENCHES["estop"] = bench_estop
 
 
 _register_runtime_benches()

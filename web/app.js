@@ -70,6 +70,7 @@ async function estop(t0) {
   // less the time the service spent after the acknowledgement (X-TAWE-After-Safe-Ms).
   const id = S.activeRun;
   if (!id || !canWrite()) return;
+  const handled = performance.now();  // the key waited this long for the page's thread
   try {
     const r = await fetch(`/runs/${id}/estop`, {
       method: "POST", headers: { "Authorization": `Bearer ${S.token}`, "Content-Type": "application/json" },
@@ -85,6 +86,7 @@ async function estop(t0) {
     const el = $("#estop-latency") || h("span", { id: "estop-latency", testid: "estop-latency" });
     el.textContent = safe.toFixed(1);
     el.dataset.totalMs = total.toFixed(1);
+    el.dataset.inputDelayMs = (handled - t0).toFixed(1);
     const recv = Number(r.headers.get("X-TAWE-Received-At-Epoch-Ms") || 0);
     if (recv && safeAt && local) {  // where the time went: browser -> service, service -> engine safe
       el.dataset.toServiceMs = (recv - (performance.timeOrigin + t0)).toFixed(1);

@@ -3,6 +3,7 @@ events and samples back, export."""
 
 from __future__ import annotations
 
+import asyncio
 import io
 import json
 import time
@@ -13,13 +14,13 @@ import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, Field
-from sqlmodel import col, select
+from sqlmodel import Session, col, select
 
 from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimitsSet, json_safe
 from db.models import Session as LabSession
 from db.samples import iter_chunks
 from server.auth import Principal
-from server.deps import Admin, DbSession, Operator, PathId, QueryId, Viewer, get_supervisor
+from server.deps import Admin, DbSession, Operator, OperatorOnLoop, PathId, QueryId, Viewer, get_supervisor
 from server.errors import errors, invalid, invalid_many
 from server.routers.sets import safety_limits_from
 from server.supervisor import RunSupervisor, SupervisorError
@@ -124,7 +125,7 @@ FINAL = ("stopped", "completed", "aborted", "failed")
 
 def _command(run_id: int, name: str, db: DbSession, sup: RunSupervisor, who: Principal, reason: str = "") -> Run:
     run = get_run(run_id, db, who)
-    if name in ("stop", "estop") and run.state in FINAL:
+    if name == "stop" and run.state in FINAL:
         return run  # idempotent: the run has already ended; nothing moves, nothing changes
     try:
         sup.command(run_id, name, by=who.name, reason=reason)
@@ -150,23 +151,42 @@ def stop(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
 
 
 @router.post("/{run_id}/estop", response_model=RunPublic, responses=errors(404, 409))
-def estop(
-    run_id: PathId, db: DbSession, sup: Sup, who: Operator, request: Request, response: Response, body: EstopBody | None = None
+async def estop(
+    run_id: PathId, sup: Sup, who: OperatorOnLoop, request: Request, response: Response, body: EstopBody | None = None
 ) -> Run:
     """E-stop: torque off at once, the run aborted with the reason (any role that can operate).
-    The header ``X-TAWE-After-Safe-Ms`` says how long this request took after the engine had
-    acknowledged (its torque already off): the rest is ending the run (the last chunk, the state);
-    ``X-TAWE-Safe-At-Epoch-Ms`` is that instant on the wall clock."""
-    run = _command(run_id, "estop", db, sup, who, reason=body.reason if body else "")
-    if sup.last_estop_safe_mono:
-        response.headers["X-TAWE-After-Safe-Ms"] = f"{(time.monotonic() - sup.last_estop_safe_mono) * 1e3:.1f}"
-        # the wall-clock instant the engine acknowledged (same machine: the dashboard measures key
-        # press -> safe against it, without the time the browser takes to handle the response)
-        response.headers["X-TAWE-Safe-At-Epoch-Ms"] = f"{sup.last_estop_safe_epoch * 1e3:.1f}"
+
+    The fast path: on the event loop, as soon as the caller is known, the e-stop goes to the
+    engine (which trips on its next cycle); ending the run (the last chunk, the state, the latch)
+    follows in a worker thread. Headers, on the service's wall clock: ``X-TAWE-Received-At-Epoch-Ms``
+    (the request arrived), ``X-TAWE-Safe-At-Epoch-Ms`` (the engine's cycle that switched torque
+    off ended, its own timestamp) and ``X-TAWE-After-Safe-Ms`` (how long this request took after
+    that)."""
+    reason = body.reason if body else ""
+    sent = sup.send_estop(run_id, by=who.name, reason=reason)
+    run, safe_epoch = await asyncio.to_thread(_estop_and_end, request, sup, run_id, who, reason, sent)
+    if safe_epoch is not None:
+        response.headers["X-TAWE-Safe-At-Epoch-Ms"] = f"{safe_epoch * 1e3:.1f}"
+        response.headers["X-TAWE-After-Safe-Ms"] = f"{max(0.0, time.time() - safe_epoch) * 1e3:.1f}"
         received = getattr(request.state, "received_epoch", None)
         if received is not None:  # when the service got the request (before auth and the route)
             response.headers["X-TAWE-Received-At-Epoch-Ms"] = f"{received * 1e3:.1f}"
     return run
+
+
+def _estop_and_end(
+    request: Request, sup: RunSupervisor, run_id: int, who: Principal, reason: str, sent: int | None
+) -> tuple[Run, float | None]:
+    with Session(request.app.state.db) as db:
+        run = get_run(run_id, db, who)
+        if run.state in FINAL:
+            return run, None  # idempotent: the run has already ended; nothing moves, nothing changes
+        try:
+            _, safe_epoch = sup.estop(run_id, by=who.name, reason=reason, sent=sent)
+        except SupervisorError as err:
+            raise HTTPException(409, str(err)) from None
+        db.expire_all()
+        return get_run(run_id, db, who), safe_epoch
 
 
 @router.post("/{run_id}/clear-estop", response_model=RunPublic, responses=errors(404, 409))

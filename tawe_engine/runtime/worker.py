@@ -150,6 +150,7 @@ class _Worker:
         self.parent_gone = False
         self.miss_streak = 0
         self.cycles_since_hb = 0
+        self.estop_acks: list[tuple[int, int]] = []  # (message id, cycle) of e-stops applied this cycle
 
     def _on_readable(self) -> None:
         try:
@@ -176,6 +177,15 @@ class _Worker:
         except (BrokenPipeError, OSError):
             self.parent_gone = True
 
+    def _ack_estops(self) -> None:
+        """Answer the e-stops of this cycle: its step has tripped the pipeline and switched the
+        servos' torque off (or found it off). ``safe_epoch`` is that instant on the wall clock, so
+        a client on this machine can measure key press -> safe without the way back."""
+        state, safe_epoch = self.engine.pipeline.state.name.lower(), time.time()
+        for mid, cycle in self.estop_acks:
+            self._send("reply", mid, True, {"state": state, "cycle": cycle, "safe_epoch": safe_epoch})
+        self.estop_acks.clear()
+
     def _apply(self) -> None:
         pl = self.engine.pipeline
         while self.inbox:
@@ -184,6 +194,8 @@ class _Worker:
                 if kind == "command":
                     if payload["name"] == "estop":
                         pl.trip("estop", {"reason": str(payload.get("reason", "operator"))})
+                        self.estop_acks.append((mid, pl.cycle_index))  # answered once this cycle has switched torque off
+                        continue
                     else:
                         pl.command(payload["name"], cause=str(payload.get("by", "operator")))
                 elif kind == "parameters":
@@ -258,6 +270,8 @@ class _Worker:
             self.cycles_since_hb += 1
             row = self.engine.step(period if realtime else T, hb_age, self.miss_streak, jitter)
             self.ring.push(row)
+            if self.estop_acks:
+                self._ack_estops()
             end = pc()
             self.stats.add(end - start, jitter)
             self._flush_events()
@@ -506,7 +520,17 @@ class EngineWorker:
         return dict(self._request("command", {"name": name, "by": by}, timeout_s))
 
     def estop(self, reason: str = "operator", timeout_s: float = 5.0) -> dict[str, Any]:
-        return dict(self._request("command", {"name": "estop", "reason": reason}, timeout_s))
+        """-> {"state", "cycle", "safe_epoch"}: answered after the cycle that switched torque off;
+        ``safe_epoch`` is that instant (``time.time()`` in the worker)."""
+        return self.wait_reply(self.send_estop(reason), timeout_s)
+
+    def send_estop(self, reason: str = "operator") -> int:
+        """Send an e-stop without waiting (no lock but the pipe's): its message id for
+        :meth:`wait_reply`. The engine trips on the first cycle that reads it."""
+        return self._post("command", {"name": "estop", "reason": reason})
+
+    def wait_reply(self, mid: int, timeout_s: float = 5.0) -> dict[str, Any]:
+        return dict(self._wait(mid, "command", timeout_s))
 
     def update_parameters(self, changes: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
         return dict(self._request("parameters", changes, timeout_s))
@@ -545,6 +569,9 @@ class EngineWorker:
         return out
 
     def _request(self, kind: str, payload: Any, timeout_s: float) -> Any:
+        return self._wait(self._post(kind, payload), kind, timeout_s)
+
+    def _post(self, kind: str, payload: Any) -> int:
         if self._conn is None or not self.alive:
             raise WorkerError("the engine worker is not running" + (f": {self.fatal.splitlines()[-1]}" if self.fatal else ""))
         mid = next(self._ids)
@@ -553,6 +580,9 @@ class EngineWorker:
                 self._conn.send((kind, mid, payload))
             except (BrokenPipeError, OSError) as err:
                 raise WorkerError(f"the engine worker is gone ({err})") from None
+        return mid
+
+    def _wait(self, mid: int, kind: str, timeout_s: float) -> Any:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while mid not in self._replies:

@@ -125,8 +125,17 @@ def test_estop_aborts_with_the_reason(client: TestClient) -> None:
     c.post(f"/runs/{rid}/arm", headers=h())
     c.post(f"/runs/{rid}/start", headers=h())
     time.sleep(0.5)
-    r = c.post(f"/runs/{rid}/estop", json={"reason": "patient asked"}, headers=h()).json()
+    viewer = issue_token(c.app.state.db, "watcher", "viewer")  # type: ignore[attr-defined]
+    assert c.post(f"/runs/{rid}/estop", headers=h(viewer)).status_code == 403
+    assert c.post(f"/runs/{rid}/estop", headers=h("not-a-token")).status_code == 401
+    assert c.post("/runs/999/estop", headers=h()).status_code == 404
+    sent_at = time.time()
+    resp = c.post(f"/runs/{rid}/estop", json={"reason": "patient asked"}, headers=h())
+    r = resp.json()
     assert r["state"] == "aborted" and "patient asked" in r["reason"]
+    # received -> the engine's cycle that switched torque off -> this response, on one clock
+    recv, safe = (float(resp.headers[f"X-TAWE-{k}-At-Epoch-Ms"]) / 1e3 for k in ("Received", "Safe"))
+    assert sent_at - 0.001 <= recv <= safe <= time.time() and float(resp.headers["X-TAWE-After-Safe-Ms"]) >= 0.0
     ev = c.get(f"/runs/{rid}/events", headers=h()).json()
     assert any(e["kind"] == "trip" and e["cause"] == "estop" for e in ev)
     rows = c.get(f"/runs/{rid}/samples", headers=h()).json()["rows"]

@@ -68,8 +68,10 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
         assert w.command("arm")["state"] == "armed"
         assert w.command("start")["state"] == "running"
         time.sleep(0.5)
+        sent_at = time.time()
         rep = w.estop("test")
-        assert rep["state"] == "estop"
+        # answered after the cycle that switched torque off, with that instant
+        assert rep["state"] == "estop" and sent_at <= rep["safe_epoch"] <= time.time()
         rows = rows_until(rd, lambda r: r[-1, SL["cycle"]][0] > rep["cycle"] + 3, 2.0)
         cyc = rows[:, SL["cycle"]][:, 0]
         acting = rows[cyc == rep["cycle"]][0]  # the first cycle after the e-stop arrived

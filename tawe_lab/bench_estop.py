@@ -1,0 +1,134 @@
+"""``tawe bench estop``: the dashboard's E-STOP, key press to the engine's safe state.
+
+`tawe serve --sim` in its own process and Debian's Chromium (headless, through Playwright) on the
+live run console of a simulated run; each trial arms and starts a run from the keyboard, lets the
+live charts draw for ``settle_s``, presses Escape and reads what the console measured:
+
+- ``key_to_engine_safe_ms``: the key event's timestamp to the end of the engine cycle that
+  switched torque off (the worker's own wall-clock timestamp, ``X-TAWE-Safe-At-Epoch-Ms``; the
+  browser and the service share this machine's clock);
+- split into ``input_delay_ms`` (the key waiting for the page's thread), ``to_service_ms`` (key
+  to the request arriving at the service, so including the input delay) and
+  ``service_to_safe_ms`` (request arrival to the engine safe);
+- ``request_total_ms``: the whole request as the page saw it (the run ended and stored too).
+
+Then an admin clears the E-STOP over REST and the next trial starts. Two conditions: the run
+console alone, and with the 3D view (viser, software WebGL here) open as well. Goal (issue #9):
+key press to safe ≤ 100 ms on localhost.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tawe_engine.errors import TaweError
+from tawe_lab.machine import machine_info
+from tawe_lab.protocols import SHARED_HOST_SAFETY
+
+__all__ = ["bench_estop"]
+
+ROOT = Path(__file__).resolve().parents[1]
+GOAL_MS = 100.0
+KEYS = ("key_to_engine_safe_ms", "input_delay_ms", "to_service_ms", "service_to_safe_ms", "request_total_ms")
+ATTRS = {"input_delay_ms": "data-input-delay-ms", "to_service_ms": "data-to-service-ms"}
+ATTRS |= {"service_to_safe_ms": "data-service-to-safe-ms", "request_total_ms": "data-total-ms"}
+
+
+def _chromium() -> str:
+    path = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+    if path is None:
+        raise TaweError("tawe bench estop needs Debian's chromium (make browser installs it)")
+    return path
+
+
+def _summary(values: list[float]) -> dict[str, float | None]:
+    a = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return {"p50": None, "p90": None, "max": None, "mean": None}
+    return {"p50": float(np.median(a)), "p90": float(np.percentile(a, 90)), "max": float(a.max()), "mean": float(a.mean())}
+
+
+def bench_estop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    from playwright.sync_api import expect, sync_playwright
+
+    from server.client import LabClient
+    from tawe_lab.serve_process import service_process
+
+    chromium = _chromium()
+    prog = progress or (lambda d, t: None)
+    trials = 3 if quick else 12
+    settle_s = 2.0
+    conditions = ("console",) if quick else ("console", "console_and_3d_view")
+    token = "bench-estop-admin"
+    sc = tomllib.loads((ROOT / "examples" / "active_fixed.toml").read_text(encoding="utf-8"))
+    sc["run"]["duration_s"] = 120.0
+    sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY}
+    out: dict[str, Any] = {}
+    done, total = 0, trials * len(conditions)
+    with (
+        service_process(token, with_viewer=not quick) as url,
+        LabClient(url, token) as lab,
+        sync_playwright() as pw,
+    ):
+        subj = lab.create_subject("BENCH-ESTOP", notes="tawe bench estop")
+        ses = lab.create_session(subj["id"])
+        browser = pw.chromium.launch(
+            executable_path=chromium, headless=True, args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+        )
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 1000})
+            page.goto(f"{url}/ui/")
+            page.get_by_test_id("token").fill(token)
+            page.get_by_test_id("login").click()
+            expect(page.locator("#who")).to_contain_text("(")
+            for cond in conditions:
+                rows: list[dict[str, float]] = []
+                for _ in range(trials):
+                    rid = lab.create_run(ses["id"], sc)["id"]
+                    page.goto(f"{url}/ui/#/run/{rid}")
+                    expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=60_000)
+                    if cond == "console_and_3d_view":
+                        page.get_by_test_id("show-viewer").click()
+                        frame = page.frame_locator('[data-testid="viewer"]')
+                        expect(frame.locator("canvas").first).to_be_visible(timeout=30_000)
+                    page.locator("h3").first.click()  # focus the page, not a field: the keys are shortcuts
+                    for key, state in (("a", "armed"), ("s", "running")):
+                        page.keyboard.press(key)
+                        expect(page.get_by_test_id("run-state")).to_have_text(state, timeout=60_000)
+                    n = int(settle_s * 30)
+                    page.wait_for_function(
+                        f"() => Number(document.querySelector('[data-testid=live-chart]').dataset.frames) > {n}",
+                        timeout=60_000,
+                    )
+                    page.keyboard.press("Escape")
+                    expect(page.get_by_test_id("run-state")).to_have_text("aborted", timeout=10_000)
+                    el = page.get_by_test_id("estop-latency")
+                    row = {"key_to_engine_safe_ms": float(el.inner_text())}
+                    for k, attr in ATTRS.items():
+                        v = el.get_attribute(attr)
+                        row[k] = float(v) if v is not None else float("nan")
+                    rows.append(row)
+                    lab.clear_estop(rid)
+                    done += 1
+                    prog(done, total)
+                safe = [r["key_to_engine_safe_ms"] for r in rows]
+                out[cond] = {
+                    "trials": rows,
+                    **{k: _summary([r[k] for r in rows]) for k in KEYS},
+                    "within_goal_fraction": float(np.mean([v <= GOAL_MS for v in safe])),
+                }
+        finally:
+            browser.close()
+    return {
+        "benchmark": "estop",
+        "goal_ms": GOAL_MS,
+        "trials_per_condition": trials,
+        "settle_s": settle_s,
+        "conditions": out,
+        "machine": machine_info(),
+    }

@@ -9,7 +9,9 @@ live charts draw for ``settle_s``, presses Escape and reads what the console mea
   browser and the service share this machine's clock);
 - split into ``input_delay_ms`` (the key waiting for the page's thread), ``to_service_ms`` (key
   to the request arriving at the service, so including the input delay) and
-  ``service_to_safe_ms`` (request arrival to the engine safe);
+  ``service_to_safe_ms`` (request arrival to the engine safe), itself split into
+  ``service_to_sent_ms`` (arrival to the e-stop leaving for the engine: routing, auth) and
+  ``sent_to_safe_ms`` (the engine: the pipe, the wait for its next cycle, that cycle);
 - ``request_total_ms``: the whole request as the page saw it (the run ended and stored too).
 
 Then an admin clears the E-STOP over REST and the next trial starts. Two conditions: the run
@@ -34,9 +36,10 @@ __all__ = ["bench_estop"]
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_MS = 100.0
-KEYS = ("key_to_engine_safe_ms", "input_delay_ms", "to_service_ms", "service_to_safe_ms", "request_total_ms")
-ATTRS = {"input_delay_ms": "data-input-delay-ms", "to_service_ms": "data-to-service-ms"}
-ATTRS |= {"service_to_safe_ms": "data-service-to-safe-ms", "request_total_ms": "data-total-ms"}
+KEYS = ("key_to_engine_safe_ms", "input_delay_ms", "to_service_ms", "service_to_safe_ms", "service_to_sent_ms")
+KEYS += ("sent_to_safe_ms", "request_total_ms")
+ATTRS = {k: "data-" + k.replace("_", "-") for k in KEYS[1:]}  # the console's dataset names
+ATTRS["request_total_ms"] = "data-total-ms"
 
 
 def _chromium() -> str:

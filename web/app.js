@@ -91,6 +91,8 @@ async function estop(t0) {
     if (recv && safeAt && local) {  // where the time went: browser -> service, service -> engine safe
       el.dataset.toServiceMs = (recv - (performance.timeOrigin + t0)).toFixed(1);
       el.dataset.serviceToSafeMs = (safeAt - recv).toFixed(1);
+      const sent = Number(r.headers.get("X-TAWE-Sent-At-Epoch-Ms") || 0);
+      if (sent) { el.dataset.serviceToSentMs = (sent - recv).toFixed(1); el.dataset.sentToSafeMs = (safeAt - sent).toFixed(1); }
     }
     status(`E-STOP: run ${id} ${run.state}. Key press to the engine's safe state: `);
     $("#status").append(el, ` ms (the whole request ${total.toFixed(1)} ms)`);

@@ -159,14 +159,18 @@ async def estop(
     The fast path: on the event loop, as soon as the caller is known, the e-stop goes to the
     engine (which trips on its next cycle); ending the run (the last chunk, the state, the latch)
     follows in a worker thread. Headers, on the service's wall clock: ``X-TAWE-Received-At-Epoch-Ms``
-    (the request arrived), ``X-TAWE-Safe-At-Epoch-Ms`` (the engine's cycle that switched torque
+    (the request arrived), ``X-TAWE-Sent-At-Epoch-Ms`` (the e-stop left for the engine, the
+    caller authorized), ``X-TAWE-Safe-At-Epoch-Ms`` (the engine's cycle that switched torque
     off ended, its own timestamp) and ``X-TAWE-After-Safe-Ms`` (how long this request took after
     that)."""
     reason = body.reason if body else ""
     sent = sup.send_estop(run_id, by=who.name, reason=reason)
+    sent_epoch = time.time()
     run, safe_epoch = await asyncio.to_thread(_estop_and_end, request, sup, run_id, who, reason, sent)
     if safe_epoch is not None:
         response.headers["X-TAWE-Safe-At-Epoch-Ms"] = f"{safe_epoch * 1e3:.1f}"
+        if sent is not None:  # the message left for the engine (auth done)
+            response.headers["X-TAWE-Sent-At-Epoch-Ms"] = f"{sent_epoch * 1e3:.1f}"
         response.headers["X-TAWE-After-Safe-Ms"] = f"{max(0.0, time.time() - safe_epoch) * 1e3:.1f}"
         received = getattr(request.state, "received_epoch", None)
         if received is not None:  # when the service got the request (before auth and the route)

@@ -24,7 +24,7 @@ from sqlmodel import Session
 
 from db.engine import init_db, make_engine
 from db.models import AuditLog
-from server.auth import bootstrap_admin, lookup
+from server.auth import PrincipalCache, bootstrap_admin, lookup
 from server.errors import AUTH_ERRORS
 from server.routers import me, runs, scenarios, sessions, sets, subjects, tokens, users
 from server.supervisor import RunSupervisor, default_worker_factory
@@ -68,6 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if tok is not None and settings.on_admin_token is not None:
             settings.on_admin_token(tok)
         app.state.db = db
+        app.state.principals = PrincipalCache()  # cleared by /tokens and /users on every change
         app.state.settings = settings
         app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory)
         app.state.viewer = None

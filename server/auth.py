@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+import threading
+import time
 from dataclasses import dataclass
 
 from sqlalchemy.engine import Engine
@@ -14,7 +16,17 @@ from sqlmodel import Session, select
 
 from db.models import ROLES, ApiToken, User
 
-__all__ = ["Principal", "bootstrap_admin", "hash_token", "issue_token", "lookup", "new_token", "role_at_least"]
+__all__ = [
+    "Principal",
+    "PrincipalCache",
+    "bootstrap_admin",
+    "hash_token",
+    "issue_token",
+    "lookup",
+    "lookup_sha256",
+    "new_token",
+    "role_at_least",
+]
 
 
 @dataclass(frozen=True)
@@ -56,9 +68,42 @@ def issue_token(db: Engine, name: str, role: str, token: str | None = None, labe
     return tok
 
 
+class PrincipalCache:
+    """Tokens (by SHA-256) this service authorized lately, for the e-stop's fast path only: an
+    e-stop must not wait for the database (a busy SQLite file, a PostgreSQL round trip, the
+    threads of a loaded machine). The service clears it whenever a token is revoked or a user
+    changed; an entry is also forgotten after ``ttl_s``, which bounds what a change made by
+    another process can leave — and what it leaves is a revoked token that can still stop the
+    device for a minute, never one that can move it."""
+
+    def __init__(self, ttl_s: float = 60.0) -> None:
+        self.ttl_s = ttl_s
+        self._d: dict[str, tuple[Principal, float]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, token_sha256: str) -> Principal | None:
+        with self._lock:
+            hit = self._d.get(token_sha256)
+            if hit is None or time.monotonic() - hit[1] > self.ttl_s:
+                return None
+            return hit[0]
+
+    def put(self, token_sha256: str, who: Principal) -> None:
+        with self._lock:
+            self._d[token_sha256] = (who, time.monotonic())
+
+    def clear(self) -> None:
+        with self._lock:
+            self._d.clear()
+
+
 def lookup(db: Engine, token: str) -> Principal | None:
+    return lookup_sha256(db, hash_token(token))
+
+
+def lookup_sha256(db: Engine, token_sha256: str) -> Principal | None:
     with Session(db) as s:
-        row = s.exec(select(ApiToken).where(ApiToken.token_sha256 == hash_token(token), ApiToken.revoked == False)).first()  # noqa: E712
+        row = s.exec(select(ApiToken).where(ApiToken.token_sha256 == token_sha256, ApiToken.revoked == False)).first()  # noqa: E712
         if row is None:
             return None
         user = s.get(User, row.user_id)

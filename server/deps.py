@@ -12,7 +12,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session
 
 from db.models import MAX_ID
-from server.auth import Principal, lookup, role_at_least
+from server.auth import Principal, PrincipalCache, hash_token, lookup_sha256, role_at_least
 from server.supervisor import RunSupervisor
 
 __all__ = [
@@ -46,15 +46,29 @@ async def get_supervisor(request: Request) -> RunSupervisor:  # async: no worker
     return sup
 
 
+async def get_principals(request: Request) -> PrincipalCache:
+    cache: PrincipalCache = request.app.state.principals
+    return cache
+
+
+Principals = Annotated[PrincipalCache, Depends(get_principals)]
+
 _bearer = HTTPBearer(auto_error=False, description="an API token: Authorization: Bearer <token>")
 
 
-def _authorize(request: Request, cred: HTTPAuthorizationCredentials | None, role: str) -> Principal:
+def _authorize(request: Request, cred: HTTPAuthorizationCredentials | None, role: str, *, cached: bool = False) -> Principal:
+    """The caller's principal, checked against ``role``. Every successful lookup is remembered in
+    ``app.state.principals``; only ``cached=True`` (the e-stop) answers from there."""
     if cred is None or not cred.credentials.strip():
         raise HTTPException(401, "missing bearer token (Authorization: Bearer <token>)", headers={"WWW-Authenticate": "Bearer"})
-    who = lookup(request.app.state.db, cred.credentials.strip())
+    digest = hash_token(cred.credentials.strip())
+    cache: PrincipalCache = request.app.state.principals
+    who = cache.get(digest) if cached else None
     if who is None:
-        raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
+        who = lookup_sha256(request.app.state.db, digest)
+        if who is None:
+            raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
+        cache.put(digest, who)
     request.state.principal = who  # known even when refused: the audit log names the caller
     if not role_at_least(who.role, role):
         raise HTTPException(403, f"this needs the {role} role; your token has {who.role}")
@@ -69,12 +83,13 @@ def require(role: str) -> Callable[..., Principal]:
 
 
 def require_on_loop(role: str) -> Callable[..., Any]:
-    """The same check on the event loop itself, without the hop to a worker thread that a plain
-    dependency costs (FastAPI runs those in its thread pool): for the e-stop, where that hop —
-    a thread to wake on a busy machine — costs more than the token lookup (one indexed row)."""
+    """The same check for the e-stop: on the event loop itself, without the hop to a worker
+    thread that a plain dependency costs (FastAPI runs those in its thread pool), and from the
+    tokens authorized lately (:class:`server.auth.PrincipalCache`) before the database: on a
+    loaded machine both cost tens of milliseconds (docs/dashboard.md)."""
 
     async def dep(request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> Principal:
-        return _authorize(request, cred, role)
+        return _authorize(request, cred, role, cached=True)
 
     return dep
 

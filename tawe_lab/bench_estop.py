@@ -36,8 +36,8 @@ __all__ = ["bench_estop"]
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_MS = 100.0
-KEYS = ("key_to_engine_safe_ms", "input_delay_ms", "to_service_ms", "service_to_safe_ms", "service_to_sent_ms")
-KEYS += ("sent_to_safe_ms", "request_total_ms")
+KEYS: tuple[str, ...] = ("key_to_engine_safe_ms", "input_delay_ms", "to_service_ms", "service_to_safe_ms")
+KEYS += ("service_to_sent_ms", "sent_to_safe_ms", "request_total_ms")
 ATTRS = {k: "data-" + k.replace("_", "-") for k in KEYS[1:]}  # the console's dataset names
 ATTRS["request_total_ms"] = "data-total-ms"
 

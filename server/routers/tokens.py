@@ -12,7 +12,7 @@ from sqlmodel import Session, col, func, select
 
 from db.models import ApiToken, TokenCreate, TokenIssued, TokenPublic, User, utcnow
 from server.auth import Principal, hash_token, new_token, role_at_least
-from server.deps import DbSession, PathId, QueryId, Viewer
+from server.deps import DbSession, PathId, Principals, QueryId, Viewer
 from server.errors import errors
 from server.routers.users import get_user_row
 
@@ -63,7 +63,7 @@ def _is_last_admin_token(db: Session, row: ApiToken) -> bool:
 
 
 @router.post("/{token_id}/revoke", response_model=TokenPublic, responses=errors(404, 409))
-def revoke(token_id: PathId, db: DbSession, who: Viewer) -> ApiToken:
+def revoke(token_id: PathId, db: DbSession, who: Viewer, principals: Principals) -> ApiToken:
     row = db.get(ApiToken, token_id)
     if row is None:
         raise HTTPException(404, f"no token {token_id}")
@@ -75,5 +75,6 @@ def revoke(token_id: PathId, db: DbSession, who: Viewer) -> ApiToken:
     row.revoked, row.revoked_at = True, utcnow()
     db.add(row)
     db.commit()
+    principals.clear()  # the e-stop's cache of authorized tokens must not outlive it
     db.refresh(row)
     return row

@@ -9,7 +9,7 @@ from fastapi import APIRouter, HTTPException
 from sqlmodel import Session, col, func, select
 
 from db.models import ApiToken, User, UserCreate, UserPublic, UserUpdate
-from server.deps import Admin, DbSession, PathId, add_unique
+from server.deps import Admin, DbSession, PathId, Principals, add_unique
 from server.errors import errors
 
 router = APIRouter(prefix="/users", tags=["users and tokens"])
@@ -47,7 +47,7 @@ def get_user(user_id: PathId, db: DbSession, _: Admin) -> UserPublic:
 
 
 @router.patch("/{user_id}", response_model=UserPublic, responses=errors(404, 409))
-def update_user(user_id: PathId, body: UserUpdate, db: DbSession, _: Admin) -> UserPublic:
+def update_user(user_id: PathId, body: UserUpdate, db: DbSession, _: Admin, principals: Principals) -> UserPublic:
     user = get_user_row(db, user_id)
     if body.role is not None and body.role != user.role:
         if user.role == "admin":
@@ -57,5 +57,6 @@ def update_user(user_id: PathId, body: UserUpdate, db: DbSession, _: Admin) -> U
         user.role = body.role
         db.add(user)
         db.commit()
+        principals.clear()  # the new role holds at once, for the e-stop too
         db.refresh(user)
     return _public(db, user)

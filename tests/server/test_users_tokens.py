@@ -74,6 +74,37 @@ def test_revoked_tokens_stop_working_and_revoking_is_idempotent(client: TestClie
     assert c.get(f"/users/{uid}", headers=h()).json()["active_tokens"] == 0
 
 
+def test_the_estops_cache_of_authorized_tokens_never_outlives_a_revocation_or_a_role(client: TestClient) -> None:
+    """The e-stop authorizes from the tokens the service authorized lately (no database on its
+    path); revoking a token or changing a role clears that at once. Run 999 does not exist: an
+    authorized e-stop is a 404, a refused one 401 or 403."""
+    c = client
+    uid, tok = make_user(c, "nurse.b", "operator")
+    assert c.post("/runs/999/estop", headers=h(tok)).status_code == 404  # authorized, now cached
+    c.patch(f"/users/{uid}", json={"role": "viewer"}, headers=h())
+    assert c.post("/runs/999/estop", headers=h(tok)).status_code == 403
+    c.patch(f"/users/{uid}", json={"role": "operator"}, headers=h())
+    assert c.post("/runs/999/estop", headers=h(tok)).status_code == 404
+    tid = c.get("/me", headers=h(tok)).json()["token_id"]
+    c.post(f"/tokens/{tid}/revoke", headers=h())
+    assert c.post("/runs/999/estop", headers=h(tok)).status_code == 401
+    assert c.post("/runs/999/estop", headers=h("never-issued")).status_code == 401
+
+
+def test_the_principal_cache_forgets_after_its_ttl() -> None:
+    from server.auth import Principal, PrincipalCache
+
+    who = Principal("a", "operator", 1, 1)
+    cache = PrincipalCache(ttl_s=60.0)
+    cache.put("h1", who)
+    assert cache.get("h1") == who and cache.get("h2") is None
+    cache.clear()
+    assert cache.get("h1") is None
+    stale = PrincipalCache(ttl_s=-1.0)  # every entry already older than its ttl
+    stale.put("h1", who)
+    assert stale.get("h1") is None
+
+
 def test_users_manage_their_own_tokens_only(client: TestClient) -> None:
     c = client
     a_id, a_tok = make_user(c, "viewer.a", "viewer")

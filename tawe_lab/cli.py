@@ -178,6 +178,13 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
+    if args.nice:
+        # the E-STOP's path and the engine's heartbeat go through this process: a browser on the
+        # same machine must not starve it (Chromium raises its own display threads to -8 when
+        # permitted; docs/dashboard.md); the engine worker stays above it at -10
+        from tawe_engine.runtime.worker import raise_priority
+
+        raise_priority(args.nice)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
     return EXIT_OK
 
@@ -233,6 +240,14 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default=None, metavar="URL", help="SQLAlchemy URL (default: TAWE_DB_URL or sqlite:///tawe.db)")
     v.add_argument("--viewer-port", type=int, default=8081, metavar="P", help="the viser 3D view's port (0: none)")
+    v.add_argument(
+        "--nice",
+        type=int,
+        default=-9,
+        metavar="N",
+        help="run the service at this niceness when permitted (default -9: above a browser on the same machine, "
+        "below the engine's -10; 0 to leave it)",
+    )
     v.set_defaults(func=_cmd_serve)
     d = sub.add_parser("devices", help="servo bus and sensor board: scan, self-test (with --emulate: byte-level emulators)")
     d.add_argument("action", choices=("scan", "selftest"))

@@ -60,7 +60,7 @@ from tawe_engine.runtime.engine import Engine
 from tawe_engine.runtime.ring import TelemetryRing
 from tawe_engine.telemetry import TELEMETRY
 
-__all__ = ["EngineWorker", "TimingStats", "WorkerConfig", "WorkerError", "timing_summary"]
+__all__ = ["EngineWorker", "TimingStats", "WorkerConfig", "WorkerError", "raise_priority", "timing_summary"]
 
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
@@ -80,7 +80,7 @@ class WorkerConfig:
     check_heartbeat: bool = True
     stats_interval_s: float = 0.5
     cpu: int | None = -1  # pin the worker to this core (-1: the last allowed core; None: no pinning)
-    nice: int = -10  # raise the worker's priority when permitted (best effort, ignored otherwise)
+    nice: int = -10  # run the worker at this niceness (absolute) when permitted (best effort, ignored otherwise)
     max_cycles: int | None = None  # stop by itself after this many cycles (benchmarks, tests)
     exit_grace_s: float = 1.0  # after the parent died: keep the ring mapped this long, then exit
     warm_up_cycles: int = 600  # run a throwaway engine this long first: every kernel compiled or loaded
@@ -313,10 +313,7 @@ def _worker_main(
         except (OSError, IndexError):
             pass
     if cfg.nice:
-        try:
-            os.nice(cfg.nice)
-        except OSError:  # not permitted for this user: run at normal priority
-            pass
+        raise_priority(cfg.nice)
     ring: TelemetryRing | None = None
     engine: Engine | None = None
     try:
@@ -343,16 +340,27 @@ def _worker_main(
         conn.close()
 
 
+def raise_priority(nice: int) -> bool:
+    """Run this process at niceness ``nice`` (absolute, unlike ``os.nice``: a worker started by a
+    service that raised its own priority lands where it is configured, not below it) when that
+    is higher than the present priority and permitted; True when done. The order on one machine:
+    engine worker and heartbeat relay −10, service −9 (``tawe serve --nice``), everything else."""
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) <= nice:
+            return False
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        return True
+    except (OSError, AttributeError):  # not permitted for this user (or not POSIX): as it is
+        return False
+
+
 def _heartbeat_relay(to_worker: Connection, pings: Connection, parent_pid: int, interval_s: float, hang_timeout_s: float) -> None:
     """A tiny process that sends the worker a heartbeat every ``interval_s`` while its parent
     (the service) exists and has pinged it within ``hang_timeout_s``. It does not share the
     service's interpreter lock, so a busy service does not look dead; a dead service (checked
     with ``os.getppid`` every interval) or one hung for ``hang_timeout_s`` stops the heartbeat,
     and the worker goes safe 100 ms later. A "silence" message stops it at once (fault injection)."""
-    try:
-        os.nice(-10)
-    except OSError:
-        pass
+    raise_priority(-10)
     last_ping = time.monotonic()
     silent = False
     while os.getppid() == parent_pid:

@@ -186,3 +186,20 @@ def test_a_failing_setup_is_reported_not_hung() -> None:
     with pytest.raises(WorkerError, match="cannot close the chain"):
         w.start(timeout_s=60)
     w.kill()
+
+
+def test_raise_priority_sets_an_absolute_niceness_and_never_lowers_priority() -> None:
+    """In a child process (the test's own priority stays): from niceness 5, asking for 7 changes
+    nothing; asking for 2 sets 2 exactly (not 5 + 2) where the user may raise priority."""
+    import resource
+
+    code = (
+        "import os; from tawe_engine.runtime.worker import raise_priority as r; "
+        "os.setpriority(os.PRIO_PROCESS, 0, 5); a = r(7); p1 = os.getpriority(os.PRIO_PROCESS, 0); "
+        "b = r(2); print(a, p1, b, os.getpriority(os.PRIO_PROCESS, 0))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[:2] == ["False", "5"]
+    # root (CI, this VM), or a user whose RLIMIT_NICE allows niceness 2 (ceiling 20 - rlim)
+    may_raise = os.geteuid() == 0 or 20 - resource.getrlimit(resource.RLIMIT_NICE)[0] <= 2
+    assert out[2:] == (["True", "2"] if may_raise else ["False", "5"])

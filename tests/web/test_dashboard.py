@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
+from tawe_lab.bench_estop import ATTRS as ESTOP_ATTRS
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 from tawe_lab.serve_process import service_process
 
@@ -123,10 +124,9 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     el = page.get_by_test_id("estop-latency")
     safe_ms, total_ms = float(el.inner_text()), float(el.get_attribute("data-total-ms") or "nan")
     assert 0 < safe_ms <= total_ms  # reported, not judged here (no wall-clock asserts in tests)
-    split = {k: float(el.get_attribute(f"data-{k}") or "nan") for k in ("to-service-ms", "service-to-safe-ms")}
-    (SHOTS / "estop_latency.json").write_text(
-        json.dumps({"key_to_engine_safe_ms": safe_ms, "request_total_ms": total_ms, **split}) + "\n"
-    )
+    split = {k: float(el.get_attribute(attr) or "nan") for k, attr in ESTOP_ATTRS.items()}  # as tawe bench estop
+    assert split["input_delay_ms"] <= split["to_service_ms"] and split["service_to_sent_ms"] <= split["service_to_safe_ms"]
+    (SHOTS / "estop_latency.json").write_text(json.dumps({"key_to_engine_safe_ms": safe_ms, **split}) + "\n")
     page.get_by_test_id("events").wait_for()
     expect(page.get_by_test_id("events")).to_contain_text("trip", timeout=5_000)
     # the E-STOP is latched (DESIGN.md §6): shown in the header, an admin may clear it here

@@ -297,3 +297,22 @@ def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser
     expect(page.locator(".session")).to_have_count(1)
     expect(page.locator(".session tbody tr")).to_have_count(5)
     page.close()
+
+
+def test_bench_estop_measures_each_trial_consistently() -> None:
+    """`tawe bench estop --quick`, two trials: every part of the split is there and they add up
+    (the values themselves are this machine's, reported, not judged here)."""
+    from tawe_lab.bench_estop import KEYS, bench_estop
+
+    doc = bench_estop(quick=True, trials=2)
+    assert doc["benchmark"] == "estop" and doc["goal_ms"] == 100.0 and set(doc["conditions"]) == {"console"}
+    cond = doc["conditions"]["console"]
+    assert len(cond["trials"]) == 2 and 0.0 <= cond["within_goal_fraction"] <= 1.0
+    for t in cond["trials"]:
+        assert set(t) == set(KEYS) and all(v >= 0.0 for v in t.values())
+        assert t["input_delay_ms"] <= t["to_service_ms"]
+        assert t["service_to_sent_ms"] + t["sent_to_safe_ms"] == pytest.approx(t["service_to_safe_ms"], abs=0.2)
+        assert t["to_service_ms"] + t["service_to_safe_ms"] == pytest.approx(t["key_to_engine_safe_ms"], abs=0.2)
+    for k in KEYS:
+        s = cond[k]
+        assert s["p50"] <= s["p90"] <= s["max"]

@@ -23,7 +23,8 @@ one fixed-layout row per cycle into the shared-memory ring (:mod:`tawe_engine.ru
 Worker loop, per cycle k with deadline t_k = t_0 + k·T (absolute, so errors do not accumulate):
 sleep with asyncio until ``spin_s`` before t_k (the event loop's timer is ~1 ms coarse), spin
 the rest; apply every command that arrived (so an e-stop acts on the next cycle after it
-arrives); run :meth:`Engine.step` with the measured period, the heartbeat age and the run of
+arrives, and is answered once that cycle's step has switched torque off, with its wall-clock
+instant); run :meth:`Engine.step` with the measured period, the heartbeat age and the run of
 missed deadlines; publish the row. A cycle that ends after the next deadline is a *miss*; the
 deadlines it overran are skipped (counted), never run late in a burst. ``mode="headless"`` runs
 lock-step without sleeping (the period passed in is the nominal one).

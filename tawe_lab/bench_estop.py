@@ -56,8 +56,8 @@ def _summary(values: list[float]) -> dict[str, float | None]:
     return {"p50": float(np.median(a)), "p90": float(np.percentile(a, 90)), "max": float(a.max()), "mean": float(a.mean())}
 
 
-def bench_estop(*, quick: bool = False, progress: Any = None, trials: int | None = None) -> dict[str, Any]:
-    """``trials`` per condition: 12, 3 with ``quick`` (the console alone then)."""
+def bench_estop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """12 trials per condition; 3 with ``quick``, and the console alone."""
     from playwright.sync_api import expect, sync_playwright
 
     from server.client import LabClient
@@ -65,7 +65,7 @@ def bench_estop(*, quick: bool = False, progress: Any = None, trials: int | None
 
     chromium = _chromium()
     prog = progress or (lambda d, t: None)
-    trials = trials or (3 if quick else 12)
+    trials = 3 if quick else 12
     settle_s = 2.0
     conditions = ("console",) if quick else ("console", "console_and_3d_view")
     token = "bench-estop-admin"

@@ -300,14 +300,22 @@ def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser
 
 
 def test_bench_estop_measures_each_trial_consistently() -> None:
-    """`tawe bench estop --quick`, two trials: every part of the split is there and they add up
-    (the values themselves are this machine's, reported, not judged here)."""
-    from tawe_lab.bench_estop import KEYS, bench_estop
+    """`tawe bench estop --quick` (its own process: this module's browser holds Playwright's
+    loop in this one), three trials: every part of the split is there and they add up (the
+    values themselves are this machine's, reported, not judged here)."""
+    import subprocess
+    import sys
 
-    doc = bench_estop(quick=True, trials=2)
+    from tawe_lab.bench_estop import KEYS
+
+    r = subprocess.run(
+        [sys.executable, "-m", "tawe_lab.cli", "bench", "estop", "--quick"], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads(r.stdout)
     assert doc["benchmark"] == "estop" and doc["goal_ms"] == 100.0 and set(doc["conditions"]) == {"console"}
     cond = doc["conditions"]["console"]
-    assert len(cond["trials"]) == 2 and 0.0 <= cond["within_goal_fraction"] <= 1.0
+    assert len(cond["trials"]) == 3 and 0.0 <= cond["within_goal_fraction"] <= 1.0
     for t in cond["trials"]:
         assert set(t) == set(KEYS) and all(v >= 0.0 for v in t.values())
         assert t["input_delay_ms"] <= t["to_service_ms"]

@@ -18,6 +18,7 @@ flushed chunk stay.
 from __future__ import annotations
 
 import functools
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -302,7 +303,13 @@ class RunSupervisor:
                     act.stop_flag.set()
                     if not act.sm.state.final:
                         act.sm.fire("fail")
-                        self._update_run(act.run_id, state=act.sm.state.value, reason=f"writer error: {err}", ended_at=utcnow())
+                        self._update_run(
+                            act.run_id,
+                            state=act.sm.state.value,
+                            reason=f"writer error: {type(err).__name__}: {err}",
+                            ended_at=utcnow(),
+                            timing={"samples_dropped": act.samples_dropped},
+                        )
                 return
             self._watch(act)
 
@@ -374,6 +381,7 @@ class RunSupervisor:
             act.writer = ChunkWriter(self.db, act.run_id, cycle_col=TELEMETRY.slices["cycle"].start)
         ring = act.worker.ring
         lost = 0
+        rows = np.empty((0, TELEMETRY.width))
         if ring is not None:
             if not hasattr(act, "reader"):
                 act.reader = ring.reader(from_start=True)  # type: ignore[attr-defined]
@@ -387,8 +395,17 @@ class RunSupervisor:
         events = act.worker.events(clear=True)
         if lost:  # the ring overran this reader: never silent
             act.samples_dropped += lost
+            # at the first row after the gap (a read can lose every row it copied, even the
+            # first one of the run: then there is no time yet, and the event is at 0)
+            t_col = TELEMETRY.slices["t_s"].start
+            t_gap = float(rows[0, t_col]) if rows.shape[0] else float(act.latest[t_col])
             events.append(
-                {"t_s": float(act.latest[0]), "kind": "data", "cause": "samples dropped", "values": {"rows": int(lost)}}
+                {
+                    "t_s": t_gap if math.isfinite(t_gap) else 0.0,
+                    "kind": "data",
+                    "cause": "samples dropped",
+                    "values": {"rows": int(lost)},
+                }
             )
         now = time.monotonic()
         w = act.writer

@@ -95,7 +95,10 @@ class RingReader:
         idx = np.arange(start, end) % r.capacity
         rows = r._data[idx]
         after = r.count
-        lost = max(0, after - r.capacity - start)  # slots overwritten while copying
+        # slots overwritten while copying, and the one the writer may be filling now (row `after`,
+        # counted only once complete, shares its slot with row `after - capacity`): a reader a
+        # whole ring behind would otherwise copy a torn row
+        lost = max(0, after + 1 - r.capacity - start)
         if lost:
             lost = min(lost, n)
             self.dropped += lost

@@ -67,8 +67,9 @@ def test_a_ring_overrun_is_recorded_not_silent(db_url: str) -> None:
         db_url, WorkerConfig(mode="headless", max_cycles=3000, warm_up_cycles=50, ring_capacity=20)
     )
     run = back["run"]
+    assert run["state"] == "completed", run["reason"]
     dropped = run["timing"]["samples_dropped"]
-    assert run["state"] == "completed" and dropped > 0
+    assert dropped > 0
     assert back["stored"] + dropped == 3000  # what is stored and what is reported lost add up
     assert back["gaps"] > 0  # and the stored cycles show where
     with Session(db) as s:

@@ -11,8 +11,9 @@ blocks in ``select`` until the bytes arrive or the packet deadline passes; the c
 monotonic; the packet timeout is the wire time + 2 × ``latency_ms`` (the latency timer we
 require, 1 ms) + a margin, not 34 ms.
 
-Every transaction is retried up to ``retries`` times on a missing or corrupt status packet, and
-failures raise :class:`DeviceFault` with the SDK's message and the servo. On Linux the USB serial
+Every transaction is retried up to ``retries`` times on a missing or corrupt status packet (the
+set-up — model check and configuration, before any run — for at least ``setup_patience_s``, so a
+host stall cannot fail it), and failures raise :class:`DeviceFault` with the SDK's message and the servo. On Linux the USB serial
 latency timer is checked (``/sys/bus/usb-serial/devices/ttyUSBn/latency_timer``): above 1 ms a
 warning says how to lower it.
 """
@@ -22,6 +23,8 @@ from __future__ import annotations
 import os
 import select
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -201,6 +204,10 @@ class BusConfig:
     ids: tuple[int, ...] = (1, 2)
     baud: int = 1_000_000
     retries: int = 5  # configuration and status transactions (not in the cycle: riding out a stall is fine)
+    # set-up (model check, configure) keeps retrying for at least this long: before a run, a host
+    # stall of 10-100 ms (a loaded machine) must not fail it; torque on/off and status reads,
+    # which can happen from the cycle, keep the count above alone
+    setup_patience_s: float = 0.5
     feedback_retries: int = 1  # the per-cycle sync read: one retry fits the cycle, more would not
     latency_ms: float = 1.0
     models: tuple[int, ...] = tuple(MODELS)  # accepted model numbers
@@ -223,6 +230,7 @@ class ServoBus:
         self.port = LowLatencyPort(config.port, latency_ms=config.latency_ms) if config.low_latency else PortHandler(config.port)
         self.ph = CheckedPacketHandler()
         self.stats = BusStats()
+        self._patience_s = 0.0  # see _setting_up
         self.models: dict[int, int] = {}
         n = len(config.ids)
         self.position_rad = np.zeros(n)
@@ -269,12 +277,15 @@ class ServoBus:
     # ------------------------------------------------------------------ transactions
     def _retry(self, what: str, dxl_id: int, fn: object) -> tuple[object, int]:
         last = ""
-        for attempt in range(self.config.retries + 1):
+        attempt = 0
+        until = time.monotonic() + self._patience_s
+        while attempt <= self.config.retries or time.monotonic() < until:
             self.stats.transactions += 1
             if attempt:
                 self.stats.retries += 1
-                time.sleep(0.002 * attempt)  # back off: a late reply lands in the buffer, not in the next try
+                time.sleep(0.002 * min(attempt, 5))  # back off: a late reply lands in the buffer, not in the next try
                 self.port.clearPort()
+            attempt += 1
             *val, res, err = fn()  # type: ignore[operator]
             if res == COMM_SUCCESS:
                 if err & 0x7F:
@@ -283,7 +294,7 @@ class ServoBus:
                 return (val[0] if val else None), err
             last = self.ph.getTxRxResult(res)
         self.stats.failures += 1
-        raise DeviceFault(f"servo {dxl_id}: {what} failed after {self.config.retries + 1} tries: {last}")
+        raise DeviceFault(f"servo {dxl_id}: {what} failed after {attempt} tries: {last}")
 
     def ping(self, dxl_id: int) -> int:
         model, _ = self._retry("ping", dxl_id, lambda: self.ph.ping(self.port, dxl_id))
@@ -308,8 +319,21 @@ class ServoBus:
         raw = value & ((1 << (8 * n)) - 1)
         self._retry(f"write of {value} to address {a}", dxl_id, lambda: fn(self.port, dxl_id, a, raw))
 
+    @contextmanager
+    def _setting_up(self) -> Iterator[None]:
+        """Transactions of the set-up, retried for ``BusConfig.setup_patience_s`` at least."""
+        before, self._patience_s = self._patience_s, self.config.setup_patience_s
+        try:
+            yield
+        finally:
+            self._patience_s = before
+
     def check_models(self) -> dict[int, int]:
         """Ping every configured servo and refuse unknown models."""
+        with self._setting_up():
+            return self._check_models()
+
+    def _check_models(self) -> dict[int, int]:
         for i in self.config.ids:
             m = self.ping(i)
             if m not in self.config.models:
@@ -321,7 +345,11 @@ class ServoBus:
 
     def configure(self, cfg: ServoConfig) -> None:
         """Torque off, then return delay 0, mode, current limit, position limits, watchdog; read back."""
-        self.check_models()
+        with self._setting_up():
+            self._configure(cfg)
+
+    def _configure(self, cfg: ServoConfig) -> None:
+        self._check_models()
         for k, i in enumerate(self.config.ids):
             self.write(i, Item.TORQUE_ENABLE, 0)
             self.write(i, Item.BUS_WATCHDOG, 0)  # also clears an expired watchdog

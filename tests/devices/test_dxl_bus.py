@@ -104,6 +104,22 @@ def test_lost_corrupt_and_late_status_packets_are_retried_then_reported(bus: Ser
     emu.fault(FaultCommand("drop", 0))
 
 
+def test_the_set_up_rides_out_a_stall_that_outlasts_the_retry_count(emu: Emulator) -> None:
+    """Ten dropped status packets (a host or bus stall) outlast six tries: in the set-up, which
+    keeps trying for setup_patience_s, the model check goes through; a plain read, which keeps
+    the count alone, reports the failure."""
+    b = ServoBus(BusConfig(port=emu.path, retries=5, setup_patience_s=2.0))
+    b.open()
+    try:
+        emu.fault(FaultCommand("drop", 10))
+        assert b.check_models() == {1: 1020, 2: 1020} and b.stats.retries >= 10
+        emu.fault(FaultCommand("drop", 10))
+        with pytest.raises(DeviceFault, match="failed after 6 tries"):
+            b.read(1, Item.PRESENT_TEMPERATURE)
+    finally:
+        b.close()
+
+
 def test_hardware_errors_shut_the_servo_down_until_a_reboot(bus: ServoBus, emu: Emulator) -> None:
     bus.configure(ServoConfig())
     bus.torque(True)

@@ -50,7 +50,6 @@ __all__ = ["run"]
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "passive_position.toml"
 FS = 250.0
 T_ON = 3.0
-VM_SAFETY = SHARED_HOST_SAFETY
 VM_WATCHDOG_S = 0.5  # the servos' Bus Watchdog (default 0.1 s): this VM's worker stalls for > 100 ms at times
 DOFS = ("wfe", "rud")
 
@@ -58,7 +57,7 @@ DOFS = ("wfe", "rud")
 def _scenario(duration: float) -> dict[str, Any]:
     sc = copy.deepcopy(tomllib.loads(EXAMPLE.read_text(encoding="utf-8")))
     sc["run"]["duration_s"] = duration
-    sc["safety"] = {**sc.get("safety", {}), **VM_SAFETY}
+    sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY}
     return sc
 
 
@@ -194,7 +193,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
             "reached_safe_state": bool(cable_trips),
             "trip": cable_trips[0] if cable_trips else None,
         },
-        "safety_overrides_for_this_vm": {**VM_SAFETY, "bus_watchdog_s": VM_WATCHDOG_S},
+        "safety_overrides_for_this_vm": {**SHARED_HOST_SAFETY, "bus_watchdog_s": VM_WATCHDOG_S},
         "plots": plots,
     }
 

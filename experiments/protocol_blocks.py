@@ -138,14 +138,15 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     (its own process, a temporary database), as a lab script would talk to the service."""
     from tawe_lab.serve_process import service_process
 
+    safety = dict(SHARED_HOST_SAFETY)
     with service_process("protocol-blocks-admin") as url, LabClient(url, "protocol-blocks-admin") as lab:
-        doc = run_protocol(lab, block_s=6.0 if quick else 20.0, safety=dict(SHARED_HOST_SAFETY), progress=progress)
+        doc = run_protocol(lab, block_s=6.0 if quick else 20.0, safety=safety, progress=progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.md").write_text(doc["table"] + "\n", encoding="utf-8")
     return {
         "experiment": "protocol-blocks",
         "quick": quick,
-        "safety": dict(SHARED_HOST_SAFETY),
+        "safety": safety,
         **doc,
         "summary_file": str(out_dir / "summary.md"),
     }

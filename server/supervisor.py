@@ -215,9 +215,8 @@ class RunSupervisor:
             self._end(act, "abort", f"e-stop by {by}" + (f": {reason}" if reason else ""))
             return act.sm.state, safe_epoch
 
-    def command(self, run_id: int, name: str, *, by: str = "operator", reason: str = "") -> RunState:
-        if name == "estop":
-            return self.estop(run_id, by=by, reason=reason)[0]
+    def command(self, run_id: int, name: str, *, by: str = "operator") -> RunState:
+        """arm | start | stop (an e-stop is :meth:`estop`)."""
         act = self._get(run_id)
         with act.lock:
             st = act.sm.state

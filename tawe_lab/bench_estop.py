@@ -21,14 +21,13 @@ key press to safe ≤ 100 ms on localhost.
 
 from __future__ import annotations
 
-import shutil
 import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tawe_engine.errors import TaweError
+from tawe_lab.browser import chromium_path, launch, sign_in
 from tawe_lab.machine import machine_info
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 
@@ -40,13 +39,6 @@ KEYS: tuple[str, ...] = ("key_to_engine_safe_ms", "input_delay_ms", "to_service_
 KEYS += ("service_to_sent_ms", "sent_to_safe_ms", "request_total_ms")
 ATTRS = {k: "data-" + k.replace("_", "-") for k in KEYS[1:]}  # the console's dataset names
 ATTRS["request_total_ms"] = "data-total-ms"
-
-
-def _chromium() -> str:
-    path = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
-    if path is None:
-        raise TaweError("tawe bench estop needs Debian's chromium (make browser installs it)")
-    return path
 
 
 def _summary(values: list[float]) -> dict[str, float | None]:
@@ -63,7 +55,7 @@ def bench_estop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     from server.client import LabClient
     from tawe_lab.serve_process import service_process
 
-    chromium = _chromium()
+    chromium_path()  # a clear error before the service starts when it is missing
     prog = progress or (lambda d, t: None)
     trials = 3 if quick else 12
     settle_s = 2.0
@@ -81,15 +73,10 @@ def bench_estop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     ):
         subj = lab.create_subject("BENCH-ESTOP", notes="tawe bench estop")
         ses = lab.create_session(subj["id"])
-        browser = pw.chromium.launch(
-            executable_path=chromium, headless=True, args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
-        )
+        browser = launch(pw)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 1000})
-            page.goto(f"{url}/ui/")
-            page.get_by_test_id("token").fill(token)
-            page.get_by_test_id("login").click()
-            expect(page.locator("#who")).to_contain_text("(")
+            sign_in(page, url, token)
             for cond in conditions:
                 rows: list[dict[str, float]] = []
                 for _ in range(trials):

@@ -7,8 +7,8 @@ import asyncio
 import io
 import json
 import time
-from collections.abc import Iterator
-from typing import Annotated, Any
+from collections.abc import Callable, Iterator
+from typing import Annotated, Any, TypeVar
 
 import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
@@ -121,33 +121,37 @@ def get_run(run_id: PathId, db: DbSession, _: Viewer) -> Run:
 
 
 FINAL = ("stopped", "completed", "aborted", "failed")
+T = TypeVar("T")
 
 
-def _command(run_id: int, name: str, db: DbSession, sup: RunSupervisor, who: Principal, reason: str = "") -> Run:
+def _command(run_id: int, db: Session, who: Principal, call: Callable[[], T], *, ends_run: bool = False) -> tuple[Run, T | None]:
+    """Run ``call`` (a supervisor request) on run ``run_id`` and return the run as it is then,
+    with what ``call`` returned. A refusal is a 409. A request that ends the run (stop, e-stop)
+    on a run that has already ended returns it unchanged: nothing moves, nothing changes."""
     run = get_run(run_id, db, who)
-    if name == "stop" and run.state in FINAL:
-        return run  # idempotent: the run has already ended; nothing moves, nothing changes
+    if ends_run and run.state in FINAL:
+        return run, None
     try:
-        sup.command(run_id, name, by=who.name, reason=reason)
+        out = call()
     except SupervisorError as err:
         raise HTTPException(409, str(err)) from None
     db.expire_all()
-    return get_run(run_id, db, who)
+    return get_run(run_id, db, who), out
 
 
 @router.post("/{run_id}/arm", response_model=RunPublic, responses=errors(404, 409))
 def arm(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
-    return _command(run_id, "arm", db, sup, who)
+    return _command(run_id, db, who, lambda: sup.command(run_id, "arm", by=who.name))[0]
 
 
 @router.post("/{run_id}/start", response_model=RunPublic, responses=errors(404, 409))
 def start(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
-    return _command(run_id, "start", db, sup, who)
+    return _command(run_id, db, who, lambda: sup.command(run_id, "start", by=who.name))[0]
 
 
 @router.post("/{run_id}/stop", response_model=RunPublic, responses=errors(404, 409))
 def stop(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
-    return _command(run_id, "stop", db, sup, who)
+    return _command(run_id, db, who, lambda: sup.command(run_id, "stop", by=who.name), ends_run=True)[0]
 
 
 @router.post("/{run_id}/estop", response_model=RunPublic, responses=errors(404, 409))
@@ -182,15 +186,8 @@ def _estop_and_end(
     request: Request, sup: RunSupervisor, run_id: int, who: Principal, reason: str, sent: int | None
 ) -> tuple[Run, float | None]:
     with Session(request.app.state.db) as db:
-        run = get_run(run_id, db, who)
-        if run.state in FINAL:
-            return run, None  # idempotent: the run has already ended; nothing moves, nothing changes
-        try:
-            _, safe_epoch = sup.estop(run_id, by=who.name, reason=reason, sent=sent)
-        except SupervisorError as err:
-            raise HTTPException(409, str(err)) from None
-        db.expire_all()
-        return get_run(run_id, db, who), safe_epoch
+        run, out = _command(run_id, db, who, lambda: sup.estop(run_id, by=who.name, reason=reason, sent=sent), ends_run=True)
+        return run, (None if out is None else out[1])
 
 
 @router.post("/{run_id}/clear-estop", response_model=RunPublic, responses=errors(404, 409))

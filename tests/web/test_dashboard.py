@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -16,12 +15,12 @@ import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
 from tawe_lab.bench_estop import ATTRS as ESTOP_ATTRS
+from tawe_lab.browser import launch, sign_in
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 from tawe_lab.serve_process import service_process
 
 ROOT = Path(__file__).resolve().parents[2]
 SHOTS = ROOT / "results" / "screenshots"
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 TOKEN = "dashboard-test-admin-token"
 
 
@@ -39,10 +38,7 @@ def base_url(db_url: str) -> Iterator[str]:
 @pytest.fixture(scope="module")
 def browser() -> Iterator[object]:
     with sync_playwright() as p:
-        # software WebGL for the 3D view: there is no GPU here
-        b = p.chromium.launch(
-            executable_path=CHROMIUM, headless=True, args=["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
-        )
+        b = launch(p)  # Debian's chromium, software WebGL for the 3D view
         yield b
         b.close()
 
@@ -70,13 +66,6 @@ def signed_in_with_subject(browser: object, base_url: str, code: str) -> Page:
     page.get_by_test_id("add-subject").click()
     expect(page.locator("tbody")).to_contain_text(code)
     return page
-
-
-def sign_in(page: Page, base_url: str, token: str) -> None:
-    page.goto(f"{base_url}/ui/")
-    page.get_by_test_id("token").fill(token)
-    page.get_by_test_id("login").click()
-    expect(page.locator("#who")).to_contain_text("(")
 
 
 def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: object) -> None:

@@ -139,7 +139,7 @@ def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     prog = progress or (lambda d, t: None)
     n_long = 20000 if quick else 1_000_000
     xi, d = _wki_data(n_long, 0)
-    cfg = WKIConfig(secondary_release_steps=2000)
+    cfg = WKIConfig()  # the defaults: full model, SP-EKF, the text's start
     fast = WristKinematicsIdentifier(cfg)
     for k in range(200):
         fast.step(xi[k], d[k])

@@ -15,10 +15,10 @@ exploits F's structure (identity on the 113 parameters; only the 6 κ/x_int rows
 ξ_a,1) and updates P in place, O(n²·m_y); :class:`WKIReference` is the plain dense form built
 on filterpy, and the tests check the two agree step by step.
 
-Covariances (eq. 3.37-3.39) were tuned in the text with lengths in cm. Under x' = S x the EKF is
-exactly equivariant when every covariance entry is scaled by the product of its two units, so
-in SI the length entries are multiplied by (0.01 m/cm)² = 1e-4 and the sparsity weights a_sp of
-length parameters by 100 m⁻¹/cm⁻¹; see :class:`WKIConfig` and docs/wki.md.
+Covariances (eq. 3.37-3.39) are the text's values as printed, read in SI (lengths in metres):
+R_WKI,d = 10⁻⁶ m² is a 1 mm standard deviation on the measured translation, the size of the
+noise of sec. 3.3.3. docs/wki.md compares this reading with a centimetre one (every length
+variance × 10⁻⁴): with centimetres the full model does not converge from the text's zero start.
 
 Robustness: a non-finite input, or a quaternion whose norm deviates from 1 by more than
 ``quat_norm_tolerance`` (default 0.05), is rejected (``ok = False``) and leaves x and P
@@ -43,7 +43,6 @@ from tawe_engine.estimation.wki_model import WKILayout, wki_observe, wki_predict
 __all__ = ["STATUS", "WKIConfig", "WKIEstimate", "WKIReference", "WristKinematicsIdentifier"]
 
 Array = NDArray[np.float64]
-CM2 = 1e-4  # (m/cm)²: converts the text's length variances to SI
 
 STATUS = {
     0: "ok",
@@ -60,7 +59,7 @@ class WKIConfig:
 
     model: "full" (eq. 3.14-3.16 with FLC and linear terms) or "simplified" (Fig. 3.6 set-up).
     sparsity: add the scalar sparsity observation f_sp (eq. 3.25-3.28) — the SP-EKF.
-    The defaults are eq. 3.37-3.39 converted to SI.
+    The defaults are eq. 3.37-3.39 as printed, lengths in metres (module docstring).
     """
 
     model: Literal["full", "simplified"] = "full"
@@ -68,25 +67,25 @@ class WKIConfig:
     flc_order: int = 2
     rate_hz: float = 250.0
     p0_angle: float = 1e-6  # P_xx,0 for dimensionless states (eq. 3.37a)
-    p0_length_m2: float = 1e-6 * CM2
+    p0_length_m2: float = 1e-6
     p0_attachment_m2: float | None = None  # P_xx,0 of d_a,1 and d_a,2 only; default p0_length_m2
     q_input: float = 1e-6  # Q_WKI,ξ on the input quaternion (eq. 3.37a)
     q_primary: float = 1e-8  # Q_WKI,p on ξ_a,1 and c_ξ (eq. 3.37b, 3.38)
     q_secondary: float = 1e-10  # on c_FLC, κ, x_int
-    q_length_m2: float = 1e-10 * CM2  # on d_a,1, d_a,2, D_lin, D_FLC
-    r_translation_m2: float = 1e-6 * CM2  # R_WKI,d on the translation input (eq. 3.37c)
+    q_length_m2: float = 1e-10  # on d_a,1, d_a,2, D_lin, D_FLC
+    r_translation_m2: float = 1e-6  # R_WKI,d on the translation input (eq. 3.37c)
     r_h_constraint: float = 1e-6  # R_WKI,h (eq. 3.37c): rotation constraint
-    r_h_translation_m2: float = 1e-6 * CM2  # translation residual
+    r_h_translation_m2: float = 1e-6  # translation residual
     r_h_norm: float = 1e-6  # ‖ξ_a1‖ − 1
     r_h_integral: float = 1.0  # Euler integral
     r_sp: float = 1.0  # R_WKI,sp (eq. 3.39)
     a_sp: float = 10.0  # a_sp for dimensionless sparse parameters (eq. 3.39)
-    a_sp_length: float = 10.0 / 0.01  # a_sp for lengths, 1/m (10 per cm)
+    a_sp_length: float = 10.0  # a_sp for lengths, 1/m (eq. 3.39)
     b_sp: float = 0.0
     c_sp: float = 1e-5
     c_sp0: float = 1e-5
     c_int_s: float | None = None  # step of the Euler integral; default 1/rate_hz
-    secondary_release_steps: int = 15000  # full model: FLC/linear terms frozen until this step
+    secondary_release_steps: int = 0  # full model: FLC/linear terms frozen until this step (0: the text)
     quat_norm_tolerance: float = 0.05
     sparse_zero_tol: float = 1e-3  # |a_sp·x| below this counts as zero in reports
     xi_a1_0: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)

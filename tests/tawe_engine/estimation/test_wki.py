@@ -79,14 +79,16 @@ def test_prediction_jacobians_are_exact() -> None:
     "cfg,n",
     [
         (SIMPLE, 300),
-        (WKIConfig(sparsity=True, secondary_release_steps=0), 60),
+        (WKIConfig(sparsity=True), 600),
+        (WKIConfig(sparsity=False), 300),
         (WKIConfig(sparsity=False, secondary_release_steps=120), 200),
     ],
-    ids=["simplified", "full-sp", "full-staged"],
+    ids=["simplified", "full-sp", "full-ekf", "full-staged"],
 )
 def test_fast_form_equals_filterpy_reference(cfg: WKIConfig, n: int) -> None:
     """Step by step. The full SP-EKF started from zero amplifies round-off (its f_sp Jacobian is
-    very steep near zero, a_sp²/c_sp ≈ 1e7), so that case is compared over its first 60 steps."""
+    very steep near zero, a_sp²/c_sp ≈ 1e7): the two forms part after about 700 steps, so that
+    case is compared over its first 600."""
     rng = np.random.default_rng(2)
     _, xi, d = synthesize(ReferenceModel("wrwr", 2), rng, n)
     fast, ref = WristKinematicsIdentifier(cfg), WKIReference(cfg)
@@ -102,7 +104,7 @@ def test_fast_form_equals_filterpy_reference(cfg: WKIConfig, n: int) -> None:
 @pytest.mark.parametrize("rotation,c_target,tol", [("frtw", 1.0, 0.05), ("fwtr", -1.0, 0.2), ("wrwr", -0.5, 0.2)])
 def test_simplified_model_classifies_the_wrist(rotation: str, c_target: float, tol: float) -> None:
     """Fig. 3.6: zero initial guesses, 3·10⁴ noise-free steps, ±55°/±25° motion."""
-    rng = np.random.default_rng(5)  # not every random motion separates c_ξ: see docs/wki.md
+    rng = np.random.default_rng(5)  # docs/wki.md: five other motions give the same classes
     _, xi, d = synthesize(ReferenceModel(rotation, 1), rng, 30000)
     w = WristKinematicsIdentifier(SIMPLE)
     for k in range(30000):
@@ -144,7 +146,7 @@ def test_covariance_stays_spd() -> None:
     rng = np.random.default_rng(4)
     _, xi, d = synthesize(ReferenceModel("fwtr", 3), rng, 20000)
     noise = np.random.default_rng(5)
-    w = WristKinematicsIdentifier(WKIConfig(secondary_release_steps=5000))
+    w = WristKinematicsIdentifier(WKIConfig())
     for k in range(20000):
         q = geo.quat_normalize(xi[k] + noise.normal(0, 2e-3, 4))
         w.step(q, d[k] + noise.normal(0, 5e-4, 3))

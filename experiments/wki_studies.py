@@ -29,12 +29,14 @@ def _quat_err(a: Array, b: Array) -> float:
     return float(min(np.linalg.norm(a - b), np.linalg.norm(a + b)))
 
 
-def _primary_errors(w: WristKinematicsIdentifier, c_true: float | None = None, d_a1_true: Array = D_A1) -> dict[str, float]:
+def _primary_errors(
+    w: WristKinematicsIdentifier, c_true: float | None = None, d_a1_true: Array = D_A1, d_a2_true: Array = D_A2
+) -> dict[str, float]:
     e = w.estimate()
     out = {
         "xi_a1": _quat_err(e.xi_a1, XI_A1),
         "d_a1_m": float(np.linalg.norm(e.d_a1 - d_a1_true)),
-        "d_a2_m": float(np.linalg.norm(e.d_a2 - D_A2)),
+        "d_a2_m": float(np.linalg.norm(e.d_a2 - d_a2_true)),
     }
     if c_true is not None:
         out["c_xi"] = float(abs(e.c_xi - c_true))
@@ -70,24 +72,28 @@ def run_classify(out_dir: Path, *, quick: bool = False, progress: Any = None) ->
         prog(done, total)
 
     # c_ξ against motion amplitude (WFE amplitude; RUD = WFE/2.2)
-    def final_c_xi(model: str, s: int, amp: tuple[float, float] = (55.0, 25.0)) -> float:
+    def final_c_xi(model: str, s: int, amp: tuple[float, float] = (55.0, 25.0)) -> tuple[float, float]:
+        """(ĉ_ξ after n steps, the least-squares c_ξ of the same motion)."""
         _, xi, d = synthesize(ReferenceModel(model, 1), np.random.default_rng(s), n, amplitude_deg=amp)
         w = WristKinematicsIdentifier(cfg)
         for k in range(n):
             w.step(xi[k], d[k])
-        return float(w.x[4])
+        return float(w.x[4]), float(_equivalent(xi, d)["c_xi"])
 
     amps = [15.0, 55.0] if quick else [15.0, 25.0, 40.0, 55.0, 65.0]
     seeds = [] if quick else [0, 1, 2, 3, 4]  # robustness over random motions
     vs_amp: dict[str, list[float]] = {m: [] for m in MODELS}
+    eq_amp: dict[str, list[float]] = {m: [] for m in MODELS}
     per_seed: dict[str, list[float]] = {m: [] for m in MODELS}
     for model in MODELS:
         for a in amps:
-            vs_amp[model].append(final_c_xi(model, seed, (a, a / 2.2)))
+            c_hat, c_eq = final_c_xi(model, seed, (a, a / 2.2))
+            vs_amp[model].append(c_hat)
+            eq_amp[model].append(c_eq)
             done += 1
             prog(done, total)
         for s in seeds:
-            per_seed[model].append(final_c_xi(model, s))
+            per_seed[model].append(final_c_xi(model, s)[0])
             done += 1
             prog(done, total)
     # plots: Fig. 3.6 (a)-(d) and c_ξ against amplitude
@@ -110,13 +116,14 @@ def run_classify(out_dir: Path, *, quick: bool = False, progress: Any = None) ->
     fig.suptitle("Simplified WKI model, regular EKF, noise-free (cf. Fig. 3.6)")
     p1 = save(fig, out_dir / "wki_classify.png")
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    for m in MODELS:
-        ax.plot(amps, vs_amp[m], "o-", label=m)
+    for j, m in enumerate(MODELS):
+        ax.plot(amps, vs_amp[m], "o-", color=f"C{j}", label=f"{m}: EKF")
+        ax.plot(amps, eq_amp[m], "--", color=f"C{j}", label=f"{m}: least squares")
     for c in (1.0, -1.0, -0.5):
         ax.axhline(c, color="k", lw=0.5, ls=":")
     ax.set_xlabel("WFE amplitude (deg); RUD = WFE/2.2")
     ax.set_ylabel(f"ĉ_ξ after {n} steps")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     p2 = save(fig, out_dir / "wki_classify_amplitude.png")
     return {
         "experiment": "wki-classify",
@@ -126,6 +133,7 @@ def run_classify(out_dir: Path, *, quick: bool = False, progress: Any = None) ->
         "c_xi": c_xi,
         **{f"errors_{m}": errs[m] for m in MODELS},
         "c_xi_vs_amplitude": {"wfe_amplitude_deg": amps, **vs_amp},
+        "c_xi_least_squares_vs_amplitude": {"wfe_amplitude_deg": amps, **eq_amp},
         "c_xi_per_seed": {"seeds": seeds, **per_seed},
         "plots": [p1, p2],
     }
@@ -161,56 +169,158 @@ def _evaluate(w: WristKinematicsIdentifier, model: ReferenceModel, grid: Array) 
     return derr, rerr
 
 
+# The covariances of eq. 3.37-3.39 read with lengths in centimetres (every length variance × 1e-4,
+# a_sp of lengths × 100): the reading we used first, kept for the comparison in docs/wki.md.
+CM_READING: dict[str, float] = {
+    "p0_length_m2": 1e-10, "q_length_m2": 1e-14, "r_translation_m2": 1e-10, "r_h_translation_m2": 1e-10, "a_sp_length": 1000.0,
+}  # fmt: skip
+MOTION_SEEDS = (2, 0, 1, 4, 7)  # the first is the main study's motion
+R_SP_SWEEP = (1.0, 10.0, 3.0, 100.0)  # R_WKI,sp: the text's first, then weaker sparsity
+MOTION_KEYS = (
+    "max_d_err_mm", "fraction_r_below_0_01", "xi_a1_err", "d_a1_err_mm", "d_a2_err_mm", "c_xi",
+    "c_xi_err_equivalent", "d_a1_err_equivalent_mm", "d_a2_err_equivalent_mm",
+)  # fmt: skip
+
+
+def _full_data(model: ReferenceModel, n: int, seed: int) -> tuple[Array, Array]:
+    """The full-model studies' motion: WFE ±72°, RUD −43.5…+28.5°, so the data cover the envelope."""
+    _, xi, d = synthesize(model, np.random.default_rng(seed), n, amplitude_deg=(72.0, 36.0), offset_deg=(0.0, -7.5))
+    return xi, d
+
+
+def _equivalent(xi: Array, d: Array) -> dict[str, Any]:
+    """The primary parameters a model without FLC and linear terms fits best to clean data, at the
+    true ξ_a,1 (least squares over the record): c_ξ of eq. 3.16 (the nominal 1 / −1 / −0.5 hold
+    only for small angles, sec. 3.1.3) and d_a,1, d_a,2 of eq. 3.15 with d_wrist = 0 (what the
+    data can tell of the attachments when the wrist itself translates: ref. 1 splits D_a,1,2)."""
+    sub = slice(None, None, 10)
+    w0, w1 = (
+        WristKinematicsIdentifier(WKIConfig(model="simplified", sparsity=False, xi_a1_0=tuple(XI_A1), c_xi_0=c))
+        for c in (0.0, 1.0)
+    )  # type: ignore[arg-type]
+    r0 = np.array([w0.constraint_residual(q) for q in xi[sub]])
+    s = np.array([w1.constraint_residual(q) for q in xi[sub]]) - r0  # the c_ξ term's regressor
+    # d_a,end = d_a,1 + Ω_a,1 Ω_wrist d_a,2 = d_a,1 + Ω(ξ_a,end) d_a,2 (eq. 3.10b)
+    R = np.array([geo.quat_to_matrix(q) for q in xi[sub]])
+    A = np.concatenate([np.broadcast_to(np.eye(3), R.shape), R], axis=2).reshape(-1, 6)
+    sol = np.linalg.lstsq(A, d[sub].reshape(-1), rcond=None)[0]
+    return {"c_xi": float(-(r0 @ s) / (s @ s)), "d_a1_m": sol[:3].tolist(), "d_a2_m": sol[3:].tolist()}
+
+
+def _full_case(
+    cfg: WKIConfig,
+    model: ReferenceModel,
+    xi: Array,
+    d: Array,
+    grid: Array,
+    c_true: float,
+    d_a1_true: Array,
+    equiv: dict[str, Any],
+) -> tuple[dict[str, Any], WristKinematicsIdentifier, Array, Array]:
+    """Run one identification over the whole record and score it on the envelope grid; primary
+    parameters against the nominal truth and against the data's equivalent (:func:`_equivalent`)."""
+    w = WristKinematicsIdentifier(cfg)
+    for k in range(xi.shape[0]):
+        w.step(xi[k], d[k])
+    derr, rerr = _evaluate(w, model, grid)
+    case = {
+        "max_d_err_mm_in_envelope": float(derr.max() * 1e3),
+        "mean_d_err_mm_in_envelope": float(derr.mean() * 1e3),
+        "fraction_envelope_r_below_0_01": float(np.mean(rerr < 0.01)),
+        "primary_param_err": _primary_errors(w, c_true, d_a1_true),
+        "primary_param_err_equivalent": _primary_errors(
+            w, equiv["c_xi"], np.asarray(equiv["d_a1_m"]), np.asarray(equiv["d_a2_m"])
+        ),
+        "sparse_fraction_zero": w.sparse_fraction_zero(),
+        "c_xi": float(w.x[4]),
+        "rejected_steps": w.rejected,
+    }
+    return case, w, derr, rerr
+
+
 def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Full model with regular EKF vs SP-EKF (and the simplified model), clean and noisy, on
-    reference 1 (WRWR + d_wrist,r,2) and reference 2 (FWTR + d_wrist,r,3) (Fig. 3.7-3.10)."""
+    reference 1 (WRWR + d_wrist,r,2) and reference 2 (FWTR + d_wrist,r,3) (Fig. 3.7-3.10), from
+    the text's start (zeros, identity ξ_a,1, every parameter free). Then the clean cases over
+    further random motions, and the same SP-EKF with the centimetre reading of the covariances."""
     prog = progress or (lambda d, t: None)
     n = 10000 if quick else 30000
-    release = min(15000, n // 2)
     grid = _envelope_grid(10.0 if quick else 5.0)
+    seeds = MOTION_SEEDS[:2] if quick else MOTION_SEEDS
     refs = {"ref1": (ReferenceModel("wrwr", 2), -0.5), "ref2": (ReferenceModel("fwtr", 3), -1.0)}
     # d_wrist,r,3 has a rest value (the ellipsoid's [0, c2, 0] and nothing from D_lin) that no
     # data can separate from d_a1: compare with the equivalent d_a1 + Ω_a1 d_wrist(0).
     Ra1 = geo.quat_to_matrix(XI_A1)
     d_a1_equiv = {"ref1": D_A1, "ref2": D_A1 + Ra1 @ ellipsoid_d(np.eye(3), RADII)}
     variants = {
-        "spekf": WKIConfig(model="full", sparsity=True, secondary_release_steps=release),
-        "ekf": WKIConfig(model="full", sparsity=False, secondary_release_steps=release),
+        "spekf": WKIConfig(model="full", sparsity=True),
+        "ekf": WKIConfig(model="full", sparsity=False),
         "simplified": WKIConfig(model="simplified", sparsity=False),
+    }
+    cm_variants = {
+        "text_setup": WKIConfig(**CM_READING),  # type: ignore[arg-type]
+        "staged_15000": WKIConfig(**CM_READING, secondary_release_steps=min(15000, n // 2)),  # type: ignore[arg-type]
     }
     cases: dict[str, Any] = {}
     maps: dict[str, tuple[Array, Array]] = {}
     sparse_vals: dict[str, Array] = {}
-    total = len(refs) * 2 * len(variants)
+    per_motion: dict[str, dict[str, list[float]]] = {}
+    cm: dict[str, Any] = {}
+    r_sps = R_SP_SWEEP[:2] if quick else R_SP_SWEEP
+    by_r_sp: dict[str, dict[str, list[float]]] = {}
+    total = len(refs) * (2 * len(variants) + 3 * len(seeds) - 2 + len(cm_variants) + len(r_sps) - 1)
     done = 0
+
+    def tick() -> None:
+        nonlocal done
+        done += 1
+        prog(done, total)
+
+    def record(store: dict[str, dict[str, list[float]]], key: str, case: dict[str, Any]) -> None:
+        pm = store.setdefault(key, {k: [] for k in MOTION_KEYS})
+        pe, pq = case["primary_param_err"], case["primary_param_err_equivalent"]
+        for k, v in (
+            ("max_d_err_mm", case["max_d_err_mm_in_envelope"]), ("fraction_r_below_0_01", case["fraction_envelope_r_below_0_01"]),
+            ("xi_a1_err", pe["xi_a1"]), ("d_a1_err_mm", pe["d_a1_m"] * 1e3), ("d_a2_err_mm", pe["d_a2_m"] * 1e3), ("c_xi", case["c_xi"]),
+            ("c_xi_err_equivalent", pq["c_xi"]), ("d_a1_err_equivalent_mm", pq["d_a1_m"] * 1e3), ("d_a2_err_equivalent_mm", pq["d_a2_m"] * 1e3),
+        ):  # fmt: skip
+            pm[k].append(float(v))
+
+    equivalent: dict[str, Any] = {}
     for rname, (model, c_true) in refs.items():
-        rng = np.random.default_rng(2)
-        _, xi, d = synthesize(model, rng, n, amplitude_deg=(72.0, 36.0), offset_deg=(0.0, -7.5))
+        xi, d = _full_data(model, n, seeds[0])
+        eq = equivalent[rname] = _equivalent(xi, d)
         noisy = _add_noise(xi, d, np.random.default_rng(3))
         for noise_name, (xs, ds) in (("clean", (xi, d)), ("noisy", noisy)):
             for vname, cfg in variants.items():
-                w = WristKinematicsIdentifier(cfg)
-                for k in range(n):
-                    w.step(xs[k], ds[k])
-                derr, rerr = _evaluate(w, model, grid)
-                key = f"{rname}_{noise_name}_{vname}"
-                cases[key] = {
-                    "max_d_err_mm_in_envelope": float(derr.max() * 1e3),
-                    "mean_d_err_mm_in_envelope": float(derr.mean() * 1e3),
-                    "fraction_envelope_r_below_0_01": float(np.mean(rerr < 0.01)),
-                    "primary_param_err": _primary_errors(w, c_true, d_a1_equiv[rname]),
-                    "sparse_fraction_zero": w.sparse_fraction_zero(),
-                    "c_xi": float(w.x[4]),
-                    "rejected_steps": w.rejected,
-                }
+                case, w, derr, rerr = _full_case(cfg, model, xs, ds, grid, c_true, d_a1_equiv[rname], eq)
+                cases[f"{rname}_{noise_name}_{vname}"] = case
+                if noise_name == "clean" and vname != "simplified":
+                    record(per_motion, f"{rname}_{vname}", case)
+                if noise_name == "clean" and vname == "spekf":
+                    record(by_r_sp, rname, case)  # R_sp = 1, the text's
                 if noise_name == "clean" and vname == "spekf":
                     maps[rname] = (derr, rerr)
                 if rname == "ref2" and noise_name == "clean" and vname != "simplified":
                     sparse_vals[vname] = np.abs(w.x[w.layout.sparse_indices()]) * np.where(
                         w.layout.length_mask()[w.layout.sparse_indices()], 100.0, 1.0
                     )
-                done += 1
-                prog(done, total)
+                tick()
+        for seed in seeds:
+            xs, ds = _full_data(model, n, seed)
+            eq_s = _equivalent(xs, ds)
+            for vname, cfg in (("spekf", variants["spekf"]), ("ekf", variants["ekf"]), ("spekf_r_sp_3", WKIConfig(r_sp=3.0))):
+                if seed != seeds[0] or vname == "spekf_r_sp_3":  # the first motion's SP-EKF and EKF ran above
+                    record(
+                        per_motion, f"{rname}_{vname}", _full_case(cfg, model, xs, ds, grid, c_true, d_a1_equiv[rname], eq_s)[0]
+                    )
+                    tick()
+        for r_sp in r_sps[1:]:
+            record(by_r_sp, rname, _full_case(WKIConfig(r_sp=r_sp), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0])
+            tick()
+        for vname, cfg in cm_variants.items():
+            cm[f"{rname}_clean_spekf_{vname}"] = _full_case(cfg, model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
+            tick()
     # Fig. 3.7-style maps
     fig, ax = plt.subplots(2, 2, figsize=(10, 8))
     th = np.linspace(0, 2 * np.pi, 300)
@@ -233,14 +343,63 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
     ax.legend()
     ax.set_title("Sparsity of the identified model, reference 2, clean (cf. Fig. 3.9)")
     p2 = save(fig, out_dir / "wki_full_sparsity.png")
+    # per motion: accuracy and primary parameters, SP-EKF against the regular EKF (cf. Fig. 3.8)
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    for j, rname in enumerate(refs):
+        for vname, mk in (("spekf", "o"), ("ekf", "x"), ("spekf_r_sp_3", "^")):
+            pm = per_motion[f"{rname}_{vname}"]
+            ax[0].plot(pm["max_d_err_mm"], pm["fraction_r_below_0_01"], mk, color=f"C{j}", label=f"{rname} {vname}")
+            ax[1].plot(pm["d_a1_err_mm"], pm["d_a2_err_mm"], mk, color=f"C{j}", label=f"{rname} {vname}")
+            ax[2].plot(range(len(seeds)), pm["xi_a1_err"], mk + "-", color=f"C{j}", label=f"{rname} {vname}")
+    ax[0].axvline(1.5, color="C0", lw=0.6, ls=":")
+    ax[0].axvline(3.0, color="C1", lw=0.6, ls=":")
+    ax[0].axhline(0.95, color="k", lw=0.6, ls=":")
+    ax[0].set_xlabel("max ‖d_est − d‖ in the envelope (mm)")
+    ax[0].set_ylabel("fraction of the envelope with |r| < 0.01")
+    ax[1].set_xlabel("‖d̂_a1 − d_a1‖ (mm)")
+    ax[1].set_ylabel("‖d̂_a2 − d_a2‖ (mm)")
+    ax[2].set_xlabel("motion (seed index)")
+    ax[2].set_ylabel("‖ξ̂_a1 − ξ_a1‖")
+    ax[0].legend(fontsize=7)
+    fig.suptitle(
+        f"Clean references over {len(seeds)} random motions, {n} steps from zeros: SP-EKF (o), EKF (x), SP-EKF R_sp = 3 (^)"
+    )
+    p3 = save(fig, out_dir / "wki_full_motions.png")
+    # the sparsity weight: accuracy against the primary parameters
+    order = np.argsort(r_sps)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    for j, rname in enumerate(refs):
+        b = by_r_sp[rname]
+        rs_sorted = np.asarray(r_sps)[order]
+        ax[0].semilogx(rs_sorted, np.asarray(b["max_d_err_mm"])[order], "o-", color=f"C{j}", label=f"{rname} max ‖d_est − d‖")
+        ax[0].semilogx(
+            rs_sorted,
+            10 * (1 - np.asarray(b["fraction_r_below_0_01"])[order]),
+            "s--",
+            color=f"C{j}",
+            label=f"{rname} 10·(1 − frac |r|<0.01)",
+        )
+        ax[1].semilogx(rs_sorted, np.asarray(b["d_a1_err_mm"])[order], "o-", color=f"C{j}", label=f"{rname} d_a1")
+        ax[1].semilogx(rs_sorted, np.asarray(b["d_a2_err_mm"])[order], "s--", color=f"C{j}", label=f"{rname} d_a2")
+    ax[0].set_xlabel("R_WKI,sp (1 = the text)")
+    ax[0].set_ylabel("mm / score")
+    ax[1].set_xlabel("R_WKI,sp")
+    ax[1].set_ylabel("primary parameter error (mm)")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.suptitle("SP-EKF: weaker sparsity fits reference 2 better but identifies d_a1, d_a2 worse")
+    p4 = save(fig, out_dir / "wki_full_r_sp.png")
     return {
         "experiment": "wki-full",
         "quick": quick,
         "steps": n,
-        "secondary_release_steps": release,
         "grid_step_deg": 10.0 if quick else 5.0,
+        "equivalent": equivalent,
         "cases": cases,
-        "plots": [p1, p2],
+        "motions": {"seeds": list(seeds), **per_motion},
+        "r_sp_sweep": {"r_sp": list(r_sps), **by_r_sp},
+        "cm_reading": cm,
+        "plots": [p1, p2, p3, p4],
     }
 
 

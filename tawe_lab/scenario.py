@@ -188,8 +188,8 @@ class EstimationSection(_Strict):
 
     wki_model: Literal["full", "simplified"] = Field(
         default="simplified",
-        description="simplified (default: steady in closed loop over 720 s) or full (ch. 3; its secondary terms,"
-        " released after 15000 EKF steps, degrade the in-loop estimate: docs/control.md)",
+        description="simplified (default: 17 states, steady in closed loop) or full (ch. 3, 119 states with the FLC"
+        " and linear terms; as accurate in the loop on the published subject: docs/engine.md)",
     )
     wki_sparsity: bool = True
     wki_initial_guess: Literal["nominal", "zero"] = Field(

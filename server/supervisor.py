@@ -78,8 +78,9 @@ def default_worker_factory(scenario: dict[str, Any]) -> EngineWorker:
 
 
 class _Active:
-    def __init__(self, run_id: int, worker: EngineWorker, duration_s: float | None) -> None:
+    def __init__(self, run_id: int, worker: EngineWorker, duration_s: float | None, rate_hz: float = 250.0) -> None:
         self.run_id = run_id
+        self.rate_hz = rate_hz  # the engine's cycle rate ([run] control_rate_hz)
         self.worker = worker
         self.sm: StateMachine[RunState] = StateMachine(RunState.CREATED, RUN_TRANSITIONS, "run")
         self.duration_s = duration_s
@@ -96,7 +97,7 @@ class _Active:
         self.samples_dropped = 0  # rows the ring overwrote before the writer read them
         # the last LIVE_BAND_S of the wrist angles [y wfe, y rud, true wfe, true rud] and their
         # tremor-band power (the live console's chart), refreshed with every drain
-        self.recent = np.full((int(LIVE_BAND_S * 250), 4), np.nan)
+        self.recent = np.full((round(LIVE_BAND_S * rate_hz), 4), np.nan)
         self.band_power = np.full(4, np.nan)
         self.view_reader: Any = None  # the 3D view's own ring reader
         self.view_row: Any = None
@@ -179,7 +180,7 @@ class RunSupervisor:
             except WorkerError:
                 worker.kill()
                 raise
-            act = _Active(run_id, worker, duration_s)
+            act = _Active(run_id, worker, duration_s, float(scenario.get("run", {}).get("control_rate_hz", 250.0)))
             act.scenario = scenario
             act.simulated = self.worker_factory is default_worker_factory
             self.active = act
@@ -430,7 +431,7 @@ class RunSupervisor:
         act.recent = np.vstack([act.recent[new.shape[0] :], new])
         for j in range(4):
             col = act.recent[:, j]
-            act.band_power[j] = band_power(col, 250.0) if np.all(np.isfinite(col)) else np.nan
+            act.band_power[j] = band_power(col, act.rate_hz) if np.all(np.isfinite(col)) else np.nan
 
     def live_band_power(self, run_id: int) -> np.ndarray | None:
         """[y wfe, y rud, true wfe, true rud] tremor-band power (rad²) over the last LIVE_BAND_S

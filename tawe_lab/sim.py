@@ -220,6 +220,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
             corrupt_frame_cycles=s.corrupt_frame_cycles,
         ),
         tilt=replace(PipelineConfig().tilt, rate_hz=fs),
+        servo_reference=replace(PipelineConfig().servo_reference, rate_hz=fs),
         model_divisor=c.model_divisor,
         wki_divisor=e.wki_divisor,
         wki_adapt=not known,

@@ -27,13 +27,15 @@ SCENARIO: dict[str, Any] = tomllib.loads((Path(__file__).resolve().parents[2] / 
 SCENARIO["safety"] = {"heartbeat_timeout_s": 0.5}
 
 
-def run_headless(db_url: str, config: WorkerConfig) -> tuple[Any, int, dict[str, Any], RunSupervisor]:
+def run_headless(
+    db_url: str, config: WorkerConfig, scenario: dict[str, Any] = SCENARIO
+) -> tuple[Any, int, dict[str, Any], RunSupervisor]:
     db = make_engine(db_url)
     init_db(db)
-    run_id = _new_run(db, SCENARIO)
+    run_id = _new_run(db, scenario)
     factory = lambda sc: EngineWorker(functools.partial(engine_for_scenario, sc), config)  # noqa: E731
     sup = RunSupervisor(db, factory)
-    sup.create(run_id, SCENARIO, {}, None)
+    sup.create(run_id, scenario, {}, None)
     sup.command(run_id, "arm", by="test")
     sup.command(run_id, "start", by="test")
     end = time.monotonic() + 120
@@ -58,6 +60,22 @@ def test_a_run_of_n_simulated_cycles_stores_exactly_n_samples(db_url: str) -> No
     assert live is not None
     np.testing.assert_allclose(live, [band_power(last[:, j], 250.0) for j in range(4)], rtol=1e-12)
     assert np.all(live > 0)
+    db.dispose()
+
+
+def test_the_live_band_power_follows_the_control_rate(db_url: str) -> None:
+    """At 125 Hz the live window is 250 cycles and the band power is taken at 125 Hz."""
+    sc = {**SCENARIO, "run": {**SCENARIO["run"], "control_rate_hz": 125.0}}
+    db, run_id, back, sup = run_headless(db_url, WorkerConfig(mode="headless", max_cycles=1000, warm_up_cycles=50), sc)
+    assert back["run"]["state"] == "completed" and back["stored"] == 1000
+    with Session(db) as s:
+        rows = np.vstack(list(iter_chunks(s, run_id)))
+    sl = TELEMETRY.slices
+    assert np.allclose(np.diff(rows[:, sl["t_s"]].ravel()), 1.0 / 125.0)
+    last = np.hstack([rows[:, sl["rho_rad"]], rows[:, sl["sim_rho_true_rad"]]])[-250:]
+    live = sup.live_band_power(run_id)
+    assert live is not None
+    np.testing.assert_allclose(live, [band_power(last[:, j], 125.0) for j in range(4)], rtol=1e-12)
     db.dispose()
 
 

@@ -15,7 +15,7 @@ from experiments.wki_data import D_A1, D_A2, RADII, XI_A1, ReferenceModel, make_
 from tawe_engine import geometry as geo
 from tawe_engine.dynamics.workspace import ENVELOPE_RUD_RAD, ENVELOPE_WFE_RAD, in_circumduction_envelope
 from tawe_engine.estimation.wki import WKIConfig, WristKinematicsIdentifier
-from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement
+from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement_two_imus
 from tawe_engine.kinematics.wrist import ellipsoid_d
 from tawe_engine.signals import quasi_periodic
 
@@ -435,8 +435,9 @@ def _wkmt_ik(R: Array, p: Array, guess: Array) -> Array:
 
 
 def run_wkmt(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
-    """WKI fed through the WKMT measurement path (Table 3.1, eq. 3.29-3.31) at 200 Hz with a
-    10 Hz low-pass, while the forearm attachment slides: d_a1 moves 1 cm over 60 s."""
+    """WKI fed through the WKMT measurement path (Table 3.1, eq. 3.29-3.31: four encoders and two
+    IMUs on a moving forearm) at 200 Hz with a 10 Hz low-pass, while the forearm attachment
+    slides: d_a1 moves 1 cm over 60 s."""
     prog = progress or (lambda d, t: None)
     fs = 200.0
     warm = 30.0
@@ -464,15 +465,24 @@ def run_wkmt(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
             prog((k + 1) / n * 0.5, 1.0)
     noise = np.random.default_rng(8)
     enc_meas = np.round((enc + noise.normal(0, enc_noise, enc.shape)) / enc_noise) * enc_noise
-    quat_meas = np.array([geo.quat_normalize(q + noise.normal(0, 2e-3, 4)) for q in xi_true])
+    # the two IMUs (sec. 3.2.3) give the orientations of A1 and A2 in the world: the forearm
+    # wanders ±20° about each axis at 0.05-0.2 Hz and the hand is q_a1 ⊗ ξ_a,end; each IMU has
+    # its own noise (σ = 2·10⁻³ per component)
+    fore = quasi_periodic(np.random.default_rng(9), [list(np.linspace(0.05, 0.2, 4))] * 3, [np.radians(20.0)] * 3)(t).T
+    q_a1 = np.array([geo.euler_zyx_to_quat(fore[k]) for k in range(n)])
+    imus = [q_a1, np.array([geo.quat_mul(q_a1[k], xi_true[k]) for k in range(n)])]
     zi = lfilter_zi(b, a)
     enc_f = lfilter(b, a, enc_meas, axis=0, zi=zi[:, None] * enc_meas[0])[0]
-    quat_f = lfilter(b, a, quat_meas, axis=0, zi=zi[:, None] * quat_meas[0])[0]
+    imu_f = []
+    for q in imus:
+        qm = np.array([geo.quat_normalize(v + noise.normal(0, 2e-3, 4)) for v in q])
+        qm *= np.where(qm[:, :1] < 0.0, -1.0, 1.0)  # one hemisphere, so the low-pass sees no sign flips
+        imu_f.append(lfilter(b, a, qm, axis=0, zi=zi[:, None] * qm[0])[0])
     cfg = WKIConfig(model="simplified", sparsity=False, rate_hz=fs)
     w = WristKinematicsIdentifier(cfg)
     est = np.zeros((n, 3))
     for k in range(n):
-        xi_k, d_k = wkmt_measurement(enc_f[k], quat_f[k])
+        xi_k, d_k = wkmt_measurement_two_imus(enc_f[k], imu_f[0][k], imu_f[1][k])
         e = w.step(xi_k, d_k)
         est[k] = e.d_a1
         if (k + 1) % 400 == 0:

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from tawe_engine import geometry as geo
 
-__all__ = ["WKMTGeometry", "wkmt_forward", "wkmt_measurement", "wkmt_unmeasured_angles"]
+__all__ = ["WKMTGeometry", "wkmt_forward", "wkmt_measurement", "wkmt_measurement_two_imus", "wkmt_unmeasured_angles"]
 
 Array = NDArray[np.float64]
 
@@ -64,3 +64,13 @@ def wkmt_measurement(rho14: Array, xi_a_end: Array, geom: WKMTGeometry | None = 
     r5, r6 = wkmt_unmeasured_angles(rho14, R)
     _, d = wkmt_forward(np.array([*rho14, r5, r6]), geom)
     return geo.quat_normalize(xi_a_end), d
+
+
+def wkmt_measurement_two_imus(
+    rho14: Array, q_imu_a1: Array, q_imu_a2: Array, geom: WKMTGeometry | None = None
+) -> tuple[Array, Array]:
+    """u_WKI from the four encoders and the WKMT's two IMUs (sec. 3.2.3): their orientations in
+    the world, q_imu_a1 (4,) of Frame A1 and q_imu_a2 (4,) of Frame A2 [w,x,y,z], give
+    ξ_a,end = q_imu_a1* ⊗ q_imu_a2; then as :func:`wkmt_measurement`."""
+    xi = geo.quat_mul(geo.quat_conj(geo.quat_normalize(q_imu_a1)), geo.quat_normalize(q_imu_a2))
+    return wkmt_measurement(rho14, xi, geom)

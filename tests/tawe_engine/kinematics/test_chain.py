@@ -10,7 +10,7 @@ from tawe_engine.errors import ClosureError
 from tawe_engine.kinematics.closure import ChainClosure
 from tawe_engine.kinematics.tawe_chain import build_tawe_tree
 from tawe_engine.kinematics.tree import TreeData, tree_kinematics
-from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement, wkmt_unmeasured_angles
+from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement, wkmt_measurement_two_imus, wkmt_unmeasured_angles
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 
@@ -102,5 +102,10 @@ def test_wkmt_recovers_unmeasured_joints_and_translation() -> None:
         xi, d2 = wkmt_measurement(rho[:4], geo.matrix_to_quat(R))
         np.testing.assert_allclose(d2, d, atol=1e-12)
         np.testing.assert_allclose(geo.quat_to_matrix(xi), R, atol=1e-12)
+        # the two IMUs: the forearm's orientation in the world cancels out
+        q_a1 = geo.quat_normalize(rng.normal(size=4))
+        xi3, d3 = wkmt_measurement_two_imus(rho[:4], q_a1, geo.quat_mul(q_a1, geo.matrix_to_quat(R)))
+        np.testing.assert_allclose(d3, d, atol=1e-12)
+        np.testing.assert_allclose(geo.quat_to_matrix(xi3), R, atol=1e-12)
     # Table 3.1 at zero: [1, 4, 3.5] + [−0.3, 0, 0] + [0, 0, 12] + [0, 12, 0] + [0, 0, −2] cm
     np.testing.assert_allclose(wkmt_forward(np.zeros(6))[1], [0.007, 0.16, 0.135], atol=1e-15)

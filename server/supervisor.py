@@ -40,6 +40,7 @@ __all__ = ["RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]
 
 
 LIVE_BAND_S = 2.0  # window of the live tremor-band power
+SETTLE_TIMEOUT_S = 15.0  # how long a new run or a shutdown waits for an ending run to be stored
 
 
 class RunState(Enum):
@@ -87,6 +88,9 @@ class _Active:
         self.started_mono: float | None = None
         self.latest = np.full(TELEMETRY.width, np.nan)
         self.stop_flag = threading.Event()
+        # set once the run's end is persisted and its worker stopped: the state machine turns
+        # final first (so nothing re-enters), the drain, the worker's stop and the write follow
+        self.settled = threading.Event()
         self.thread: threading.Thread | None = None
         self.lock = threading.RLock()  # lifecycle changes
         self.drain_lock = threading.Lock()  # one drain at a time (writer thread or the ending request)
@@ -169,8 +173,11 @@ class RunSupervisor:
                     f"E-STOP latched by run {self.latched['run_id']} ({self.latched['reason']}): an admin must clear it"
                     f" (POST /runs/{self.latched['run_id']}/clear-estop) before another run"
                 )
-            if self.active is not None and not self.active.sm.state.final:
-                raise SupervisorError(f"run {self.active.run_id} is still active: stop it first (one active run per engine)")
+            prev = self.active
+            if prev is not None and not prev.sm.state.final:
+                raise SupervisorError(f"run {prev.run_id} is still active: stop it first (one active run per engine)")
+            if prev is not None and not prev.settled.wait(SETTLE_TIMEOUT_S):  # its end is being persisted
+                raise SupervisorError(f"run {prev.run_id} is still ending (its worker has not stopped): try again")
             worker = self.worker_factory(scenario)
             try:
                 worker.start()
@@ -252,6 +259,14 @@ class RunSupervisor:
         act = self.active
         return act is not None and act.run_id == run_id and not act.sm.state.final
 
+    def wait_settled(self, run_id: int, timeout: float) -> bool:
+        """Wait until ``run_id`` has ended and everything it recorded is stored (True), or the
+        timeout passes (False). A run that is not the active one is settled."""
+        act = self.active
+        if act is None or act.run_id != run_id:
+            return True
+        return act.settled.wait(timeout)
+
     def telemetry_reader(self, run_id: int) -> Any:
         """A new reader on the active run's telemetry ring (None when the run is not live)."""
         act = self.active
@@ -260,15 +275,20 @@ class RunSupervisor:
         return act.worker.ring.reader()
 
     def shutdown(self) -> None:
+        """Stop the active run and return once everything it recorded is stored (an end already
+        under way in the writer thread holds the run's lock until it is)."""
         with self._lock:
             act = self.active
-            if act is not None and not act.sm.state.final:
-                with act.lock:
+            if act is None:
+                return
+            with act.lock:
+                if not act.sm.state.final:
                     try:
                         act.worker.command("stop", by="service shutdown")
                     except WorkerError:
                         pass
                     self._end(act, "stop", "the service shut down")
+            act.settled.wait(SETTLE_TIMEOUT_S)
 
     # ------------------------------------------------------------------ internals
     def _get(self, run_id: int) -> _Active:
@@ -283,16 +303,19 @@ class RunSupervisor:
             return
         act.sm.fire(how)
         act.stop_flag.set()
-        if act.thread is not None and act.thread is not threading.current_thread():
-            act.thread.join(10.0)
-        self._drain(act, final=True)
-        stats = act.worker.stop(close_ring=False)
-        self._drain(act, final=True)
-        act.worker.close_ring()
-        timing = {**stats, "samples_dropped": act.samples_dropped}
-        self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
-        if how == "abort":  # an e-stop or a safety trip: latched until an admin clears it
-            self.latched = {"run_id": act.run_id, "reason": reason}
+        try:
+            if act.thread is not None and act.thread is not threading.current_thread():
+                act.thread.join(10.0)
+            self._drain(act, final=True)
+            stats = act.worker.stop(close_ring=False)
+            self._drain(act, final=True)
+            act.worker.close_ring()
+            timing = {**stats, "samples_dropped": act.samples_dropped}
+            self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
+            if how == "abort":  # an e-stop or a safety trip: latched until an admin clears it
+                self.latched = {"run_id": act.run_id, "reason": reason}
+        finally:  # over, stored or not: an error here reaches the caller, and the next run may start
+            act.settled.set()
 
     def _writer(self, act: _Active) -> None:
         while not act.stop_flag.wait(0.2):
@@ -310,6 +333,8 @@ class RunSupervisor:
                             ended_at=utcnow(),
                             timing={"samples_dropped": act.samples_dropped},
                         )
+                        act.worker.stop()  # torque off and devices closed: a failed run drives nothing
+                        act.settled.set()
                 return
             self._watch(act)
 
@@ -337,6 +362,7 @@ class RunSupervisor:
                     w.kill()
                     timing = {"samples_dropped": act.samples_dropped}
                     self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
+                    act.settled.set()
             finally:
                 act.lock.release()
             return

@@ -419,8 +419,8 @@ def _persist_service_run(url: str, seconds: float, prog: Any) -> dict[str, Any]:
         if latest is not None and np.isfinite(latest[cyc]):
             prog(float(latest[cyc]) / n)
     wall = time.perf_counter() - t0
+    sup.shutdown()  # returns once the run's end is stored
     back = _stored(db, run_id, cyc)
-    sup.shutdown()
     db.dispose()
     run = back["run"]
     return {

@@ -14,7 +14,7 @@ import numpy as np
 from sqlmodel import Session, select
 
 from db.engine import init_db, make_engine
-from db.models import Event
+from db.models import Event, Run
 from db.samples import iter_chunks
 from server.supervisor import RunSupervisor
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
@@ -41,6 +41,7 @@ def run_headless(
     end = time.monotonic() + 120
     while sup.is_live(run_id) and time.monotonic() < end:
         time.sleep(0.1)
+    assert sup.wait_settled(run_id, 30.0)
     sup.shutdown()
     return db, run_id, _stored(db, run_id, TELEMETRY.slices["cycle"].start), sup
 
@@ -93,4 +94,69 @@ def test_a_ring_overrun_is_recorded_not_silent(db_url: str) -> None:
     with Session(db) as s:
         ev = s.exec(select(Event).where(Event.run_id == run_id, Event.kind == "data")).all()
         assert sum(int(e.values["rows"]) for e in ev) == dropped and {e.cause for e in ev} == {"samples dropped"}
+    db.dispose()
+
+
+def _ending_slowly(db_url: str) -> tuple[Any, RunSupervisor, int, list[str]]:
+    """A 500-cycle run whose final write is slowed by 1 s, returned as soon as it is no longer
+    live: final in memory, its end not yet stored. The log records worker starts and that write."""
+    db = make_engine(db_url)
+    init_db(db)
+    run_id = _new_run(db, SCENARIO)
+    log: list[str] = []
+
+    def factory(sc: dict[str, Any]) -> EngineWorker:
+        log.append("worker")
+        return EngineWorker(
+            functools.partial(engine_for_scenario, sc), WorkerConfig(mode="headless", max_cycles=500, warm_up_cycles=20)
+        )
+
+    sup = RunSupervisor(db, factory)
+    write = sup._update_run
+
+    def slow_write(rid: int, **fields: Any) -> None:
+        if fields.get("ended_at") is not None:
+            time.sleep(1.0)
+        write(rid, **fields)
+        if fields.get("ended_at") is not None:
+            log.append(f"stored {rid}")
+
+    sup._update_run = slow_write  # type: ignore[method-assign]
+    sup.create(run_id, SCENARIO, {}, None)
+    sup.command(run_id, "arm", by="test")
+    sup.command(run_id, "start", by="test")
+    end = time.monotonic() + 60
+    while sup.is_live(run_id) and time.monotonic() < end:
+        time.sleep(0.01)
+    assert not sup.is_live(run_id)
+    assert not sup.wait_settled(run_id, 0.0)
+    return db, sup, run_id, log
+
+
+def test_shutdown_returns_once_the_ending_run_is_stored(db_url: str) -> None:
+    """The run turns final before its last rows, the worker's stop and its state are written
+    (CI once read 'running' here): shutdown() waits for that write."""
+    db, sup, run_id, _ = _ending_slowly(db_url)
+    sup.shutdown()
+    back = _stored(db, run_id, TELEMETRY.slices["cycle"].start)
+    assert back["run"]["state"] == "completed" and back["stored"] == 500
+    assert sup.wait_settled(run_id, 0.0)
+    db.dispose()
+
+
+def test_a_new_run_waits_for_the_ending_one(db_url: str) -> None:
+    """No second worker while the first is still being stopped and stored."""
+    db, sup, run_id, log = _ending_slowly(db_url)
+    with Session(db) as s:
+        first = s.get(Run, run_id)
+        assert first is not None
+        row = Run(session_id=first.session_id, scenario=SCENARIO)
+        s.add(row)
+        s.commit()
+        second = row.id or 0
+    sup.create(second, SCENARIO, {}, None)
+    assert log == ["worker", f"stored {run_id}", "worker"]  # the second worker only after the first run is stored
+    assert _stored(db, run_id, TELEMETRY.slices["cycle"].start)["run"]["state"] == "completed"
+    assert sup.is_live(second)
+    sup.shutdown()
     db.dispose()

@@ -326,15 +326,17 @@ class RunSupervisor:
                     act.stop_flag.set()
                     if not act.sm.state.final:
                         act.sm.fire("fail")
-                        self._update_run(
-                            act.run_id,
-                            state=act.sm.state.value,
-                            reason=f"writer error: {type(err).__name__}: {err}",
-                            ended_at=utcnow(),
-                            timing={"samples_dropped": act.samples_dropped},
-                        )
-                        act.worker.stop()  # torque off and devices closed: a failed run drives nothing
-                        act.settled.set()
+                        try:
+                            act.worker.stop()  # torque off and devices closed: a failed run drives nothing
+                            self._update_run(
+                                act.run_id,
+                                state=act.sm.state.value,
+                                reason=f"writer error: {type(err).__name__}: {err}",
+                                ended_at=utcnow(),
+                                timing={"samples_dropped": act.samples_dropped},
+                            )
+                        finally:
+                            act.settled.set()
                 return
             self._watch(act)
 
@@ -358,11 +360,13 @@ class RunSupervisor:
                     reason = "the engine worker died" + (f": {w.fatal.strip().splitlines()[-1]}" if w.fatal else "")
                     act.sm.fire("fail")
                     act.stop_flag.set()
-                    self._drain(act, final=True)
-                    w.kill()
-                    timing = {"samples_dropped": act.samples_dropped}
-                    self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
-                    act.settled.set()
+                    try:
+                        self._drain(act, final=True)
+                        w.kill()
+                        timing = {"samples_dropped": act.samples_dropped}
+                        self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
+                    finally:
+                        act.settled.set()
             finally:
                 act.lock.release()
             return

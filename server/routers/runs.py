@@ -168,8 +168,8 @@ async def estop(
     off ended, its own timestamp) and ``X-TAWE-After-Safe-Ms`` (how long this request took after
     that)."""
     reason = body.reason if body else ""
-    sent = sup.send_estop(run_id, by=who.name, reason=reason)
-    sent_epoch = time.time()
+    sent_epoch = time.time()  # before the pipe write: the engine, at a higher priority, can be safe
+    sent = sup.send_estop(run_id, by=who.name, reason=reason)  # before this thread runs again
     run, safe_epoch = await asyncio.to_thread(_estop_and_end, request, sup, run_id, who, reason, sent)
     if safe_epoch is not None:
         response.headers["X-TAWE-Safe-At-Epoch-Ms"] = f"{safe_epoch * 1e3:.1f}"

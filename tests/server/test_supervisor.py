@@ -27,6 +27,16 @@ SCENARIO: dict[str, Any] = tomllib.loads((Path(__file__).resolve().parents[2] / 
 SCENARIO["safety"] = {"heartbeat_timeout_s": 0.5}
 
 
+def _run_until_not_live(sup: RunSupervisor, run_id: int, scenario: dict[str, Any], *, timeout_s: float, poll_s: float) -> None:
+    """Create, arm and start the run, then poll until it is no longer live (or the timeout)."""
+    sup.create(run_id, scenario, {}, None)
+    sup.command(run_id, "arm", by="test")
+    sup.command(run_id, "start", by="test")
+    end = time.monotonic() + timeout_s
+    while sup.is_live(run_id) and time.monotonic() < end:
+        time.sleep(poll_s)
+
+
 def run_headless(
     db_url: str, config: WorkerConfig, scenario: dict[str, Any] = SCENARIO
 ) -> tuple[Any, int, dict[str, Any], RunSupervisor]:
@@ -35,12 +45,7 @@ def run_headless(
     run_id = _new_run(db, scenario)
     factory = lambda sc: EngineWorker(functools.partial(engine_for_scenario, sc), config)  # noqa: E731
     sup = RunSupervisor(db, factory)
-    sup.create(run_id, scenario, {}, None)
-    sup.command(run_id, "arm", by="test")
-    sup.command(run_id, "start", by="test")
-    end = time.monotonic() + 120
-    while sup.is_live(run_id) and time.monotonic() < end:
-        time.sleep(0.1)
+    _run_until_not_live(sup, run_id, scenario, timeout_s=120.0, poll_s=0.1)
     assert sup.wait_settled(run_id, 30.0)
     sup.shutdown()
     return db, run_id, _stored(db, run_id, TELEMETRY.slices["cycle"].start), sup
@@ -122,12 +127,7 @@ def _ending_slowly(db_url: str) -> tuple[Any, RunSupervisor, int, list[str]]:
             log.append(f"stored {rid}")
 
     sup._update_run = slow_write  # type: ignore[method-assign]
-    sup.create(run_id, SCENARIO, {}, None)
-    sup.command(run_id, "arm", by="test")
-    sup.command(run_id, "start", by="test")
-    end = time.monotonic() + 60
-    while sup.is_live(run_id) and time.monotonic() < end:
-        time.sleep(0.01)
+    _run_until_not_live(sup, run_id, SCENARIO, timeout_s=60.0, poll_s=0.01)
     assert not sup.is_live(run_id)
     assert not sup.wait_settled(run_id, 0.0)
     return db, sup, run_id, log

@@ -268,7 +268,12 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
     cm: dict[str, Any] = {}
     r_sps = R_SP_SWEEP[:2] if quick else R_SP_SWEEP
     by_r_sp: dict[str, dict[str, list[float]]] = {}
-    total = len(refs) * (2 * len(variants) + 3 * len(seeds) - 2 + len(cm_variants) + len(r_sps) - 1)
+    # per reference: the main cases, the R_sp sweep past the text's 1, three variants on every
+    # further motion and R_sp = 3 on the main one unless the sweep ran it, the cm reading
+    r_sp_motions = 3.0
+    total = len(refs) * (
+        2 * len(variants) + len(r_sps) - 1 + 3 * (len(seeds) - 1) + (r_sp_motions not in r_sps) + len(cm_variants)
+    )
     done = 0
 
     def tick() -> None:
@@ -299,25 +304,32 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
                     record(per_motion, f"{rname}_{vname}", case)
                 if noise_name == "clean" and vname == "spekf":
                     record(by_r_sp, rname, case)  # R_sp = 1, the text's
-                if noise_name == "clean" and vname == "spekf":
                     maps[rname] = (derr, rerr)
                 if rname == "ref2" and noise_name == "clean" and vname != "simplified":
                     sparse_vals[vname] = np.abs(w.x[w.layout.sparse_indices()]) * np.where(
                         w.layout.length_mask()[w.layout.sparse_indices()], 100.0, 1.0
                     )
                 tick()
-        for seed in seeds:
+        swept: dict[float, dict[str, Any]] = {}
+        for r_sp in r_sps[1:]:
+            swept[r_sp] = _full_case(WKIConfig(r_sp=r_sp), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
+            record(by_r_sp, rname, swept[r_sp])
+            tick()
+        # the main motion: its SP-EKF and EKF ran above, and R_sp = 3 in the sweep when it had it
+        if r_sp_motions not in swept:
+            swept[r_sp_motions] = _full_case(WKIConfig(r_sp=r_sp_motions), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
+            tick()
+        record(per_motion, f"{rname}_spekf_r_sp_3", swept[r_sp_motions])
+        for seed in seeds[1:]:
             xs, ds = _full_data(model, n, seed)
             eq_s = _equivalent(xs, ds)
-            for vname, cfg in (("spekf", variants["spekf"]), ("ekf", variants["ekf"]), ("spekf_r_sp_3", WKIConfig(r_sp=3.0))):
-                if seed != seeds[0] or vname == "spekf_r_sp_3":  # the first motion's SP-EKF and EKF ran above
-                    record(
-                        per_motion, f"{rname}_{vname}", _full_case(cfg, model, xs, ds, grid, c_true, d_a1_equiv[rname], eq_s)[0]
-                    )
-                    tick()
-        for r_sp in r_sps[1:]:
-            record(by_r_sp, rname, _full_case(WKIConfig(r_sp=r_sp), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0])
-            tick()
+            for vname, cfg in (
+                ("spekf", variants["spekf"]),
+                ("ekf", variants["ekf"]),
+                ("spekf_r_sp_3", WKIConfig(r_sp=r_sp_motions)),
+            ):
+                record(per_motion, f"{rname}_{vname}", _full_case(cfg, model, xs, ds, grid, c_true, d_a1_equiv[rname], eq_s)[0])
+                tick()
         for vname, cfg in cm_variants.items():
             cm[f"{rname}_clean_spekf_{vname}"] = _full_case(cfg, model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
             tick()

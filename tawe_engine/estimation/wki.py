@@ -438,7 +438,11 @@ class WristKinematicsIdentifier:
         return np.array([kap[0], kap[2]])
 
     # -- model queries with the current parameters
-    def _observe_at(self, xi_a_end: Array, d_a_end: Array) -> Array:
+    def linearize(self, xi_a_end: Array, d_a_end: Array) -> tuple[Array, Array]:
+        """The pseudo-observation h (n_obs,) of eq. 3.32d-e (target 0) and its Jacobian H
+        (n_obs, n) with respect to the state, at the current parameters and the κ that ξ_a,end
+        (4,) implies; d_a,end (3,) in m. Rows: r_λ,wrist,est, d_a,end,est − d_a,end (3),
+        ‖ξ_a,1‖ − 1, x_int (3)[, f_sp]. The state is not changed."""
         L, c = self.layout, self.config
         xs = self.x.copy()
         kap = np.empty(3)
@@ -449,15 +453,15 @@ class WristKinematicsIdentifier:
         h = np.zeros(c.n_obs)
         H = np.zeros((c.n_obs, L.n))
         wki_observe(xs, np.asarray(d_a_end, float), self._lay, *self._sp, c.c_sp, c.c_sp0, c.sparsity, h, H)
-        return h
+        return h, H
 
     def predict_d_a_end(self, xi_a_end: Array) -> Array:
         """d_a,end,est (3,) of eq. 3.15 for a measured rotation ξ_a,end, with current parameters."""
-        return self._observe_at(xi_a_end, np.zeros(3))[1:4].copy()
+        return self.linearize(xi_a_end, np.zeros(3))[0][1:4].copy()
 
     def constraint_residual(self, xi_a_end: Array) -> float:
         """r_λ,wrist,est of eq. 3.16 at the wrist rotation implied by ξ_a,end."""
-        return float(self._observe_at(xi_a_end, np.zeros(3))[0])
+        return float(self.linearize(xi_a_end, np.zeros(3))[0][0])
 
     def parameters(self) -> dict[str, object]:
         """Named parameter values (SI)."""

@@ -47,6 +47,26 @@ def test_observation_jacobian_is_exact(cfg: WKIConfig) -> None:
         np.testing.assert_allclose(H[:, i], col, atol=2e-6 * max(1.0, np.max(np.abs(col))), err_msg=f"column {i}")
 
 
+def test_linearize_gives_the_model_queries_and_a_translation_jacobian_that_is_exact() -> None:
+    """linearize() is what predict_d_a_end and constraint_residual read; eq. 3.15 is linear in
+    d_a,1, d_a,2, D_lin and D_FLC, so its rows there predict any change of them exactly."""
+    rng = np.random.default_rng(4)
+    w = WristKinematicsIdentifier(WKIConfig())
+    L = w.layout
+    w.x[: L.n_params] = rng.normal(0.0, 0.01, L.n_params)
+    w.x[0:4] = geo.quat_normalize([0.95, 0.1, -0.2, 0.1])
+    x0 = w.x.copy()
+    q = geo.quat_normalize([0.9, -0.2, 0.3, 0.1])
+    d = np.array([0.01, 0.15, 0.02])
+    h, H = w.linearize(q, d)
+    np.testing.assert_array_equal(w.x, x0)  # no update
+    np.testing.assert_allclose(h[1:4], w.predict_d_a_end(q) - d, atol=1e-15)
+    assert h[0] == w.constraint_residual(q)
+    dx = rng.normal(0.0, 0.02, L.n_params - L.i_da1)
+    w.x[L.i_da1 : L.n_params] += dx
+    np.testing.assert_allclose(w.predict_d_a_end(q) - d, h[1:4] + H[1:4, L.i_da1 : L.n_params] @ dx, atol=1e-14)
+
+
 def test_prediction_jacobians_are_exact() -> None:
     rng = np.random.default_rng(1)
     for _ in range(10):

@@ -162,11 +162,14 @@ def _add_noise(xi: Array, d: Array, rng: np.random.Generator) -> tuple[Array, Ar
     return xin, dn
 
 
-def _evaluate(w: WristKinematicsIdentifier, model: ReferenceModel, grid: Array) -> tuple[Array, Array]:
-    xg, dg = model.kinematics(grid)
-    derr = np.array([np.linalg.norm(w.predict_d_a_end(xg[i]) - dg[i]) for i in range(grid.shape[0])])
-    rerr = np.array([abs(w.constraint_residual(xg[i])) for i in range(grid.shape[0])])
-    return derr, rerr
+def _d_errors(w: WristKinematicsIdentifier, xg: Array, dg: Array) -> Array:
+    """‖d_est − d‖ (m) at each grid pose: xg (G, 4), dg (G, 3) -> (G,)."""
+    return np.array([np.linalg.norm(w.predict_d_a_end(xg[i]) - dg[i]) for i in range(xg.shape[0])])
+
+
+def _evaluate(w: WristKinematicsIdentifier, xg: Array, dg: Array) -> tuple[Array, Array]:
+    """‖d_est − d‖ (m) and |r_λ,wrist,est| on the grid poses."""
+    return _d_errors(w, xg, dg), np.array([abs(w.constraint_residual(q)) for q in xg])
 
 
 # The covariances of eq. 3.37-3.39 read with lengths in centimetres (every length variance × 1e-4,
@@ -176,6 +179,7 @@ CM_READING: dict[str, float] = {
 }  # fmt: skip
 MOTION_SEEDS = (2, 0, 1, 4, 7)  # the first is the main study's motion
 R_SP_SWEEP = (1.0, 10.0, 3.0, 100.0)  # R_WKI,sp: the text's first, then weaker sparsity
+Q_LENGTH_SWEEP = (1e-10, 1e-12, 1e-11)  # Q_WKI,p on lengths (m²): the text's first, then a longer memory
 MOTION_KEYS = (
     "max_d_err_mm", "fraction_r_below_0_01", "xi_a1_err", "d_a1_err_mm", "d_a2_err_mm", "c_xi",
     "c_xi_err_equivalent", "d_a1_err_equivalent_mm", "d_a2_err_equivalent_mm",
@@ -207,6 +211,77 @@ def _equivalent(xi: Array, d: Array) -> dict[str, Any]:
     return {"c_xi": float(-(r0 @ s) / (s @ s)), "d_a1_m": sol[:3].tolist(), "d_a2_m": sol[3:].tolist()}
 
 
+def l1_least_squares(A: Array, y: Array, lam: Array, *, max_iter: int = 50000, tol: float = 1e-13) -> Array:
+    """argmin_θ ‖A θ − y‖² + Σ_j lam_j |θ_j| by accelerated proximal gradient (FISTA).
+
+    A (N, p), y (N,), lam (p,) ≥ 0 (0: not penalized). Stops when no component moves by more
+    than ``tol`` in one iteration. Without any penalty: the minimum-norm least-squares solution."""
+    if not np.any(lam):
+        return np.asarray(np.linalg.lstsq(A, y, rcond=None)[0])
+    G = A.T @ A
+    g = A.T @ y
+    step = 1.0 / (2.0 * float(np.linalg.eigvalsh(G)[-1]))
+    thr = step * np.asarray(lam, dtype=float)
+    x = np.zeros(G.shape[0])
+    z, t = x.copy(), 1.0
+    for _ in range(max_iter):
+        v = z - step * 2.0 * (G @ z - g)
+        xn = np.sign(v) * np.maximum(np.abs(v) - thr, 0.0)
+        tn = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        z = xn + (t - 1.0) / tn * (xn - x)
+        done = float(np.max(np.abs(xn - x))) < tol
+        x, t = xn, tn
+        if done:
+            break
+    return x
+
+
+def _design(w: WristKinematicsIdentifier, xi: Array, d: Array, rows: slice, cols: NDArray[np.intp]) -> tuple[Array, Array]:
+    """Rows ``rows`` of the pseudo-observation at w's state (N, r) and their exact Jacobian with
+    respect to the states ``cols`` (N, r, p), for measured ξ_a,end (N, 4) and d_a,end (N, 3)."""
+    lin = [w.linearize(xi[k], d[k]) for k in range(xi.shape[0])]
+    return np.array([h[rows] for h, _ in lin]), np.array([H[rows][:, cols] for _, H in lin])
+
+
+def _batch_fit(cfg: WKIConfig, model: ReferenceModel, xi: Array, d: Array, grid: Array, equiv: dict[str, Any]) -> dict[str, Any]:
+    """The filter's cost minimized over the whole record at once (every 10th step), at the true
+    ξ_a,1: what the recursion would reach if it remembered everything it saw. At a fixed ξ_a,1
+    eq. 3.16 is linear in [c_ξ, c_FLC] and eq. 3.15 in [d_a,1, d_a,2, vec D_lin, vec D_FLC], and
+    the cost Σ_k (r_k²/R_r + ‖e_k‖²/R_d) + N·f_sp²/R_sp separates into the two, since
+    f_sp² ≈ Σ a_sp|x_sp| (eq. 3.27 where |a_sp x| ≫ c_sp): R_r = R_WKI,h of the constraint,
+    R_d = R_WKI,d + R_WKI,h. With ``cfg.sparsity`` False: plain (minimum-norm) least squares."""
+    w = WristKinematicsIdentifier(cfg)
+    w.x[0:4] = model.xi_a1
+    L = w.layout
+    xg, dg = model.kinematics(grid)
+    sub = slice(None, None, 10)
+    parts = (  # rows, columns, first penalized column, a_sp, R
+        (slice(0, 1), np.arange(L.i_cxi, L.i_cflc + L.m), 1, cfg.a_sp, cfg.r_h_constraint),
+        (slice(1, 4), np.arange(L.i_da1, L.n_params), L.i_dlin - L.i_da1, cfg.a_sp_length, cfg.r_translation_m2 + cfg.r_h_translation_m2),
+    )  # fmt: skip
+    fits, zero = [], []
+    for rows, cols, first_sparse, a_sp, r in parts:
+        h, A = _design(w, xi[sub], d[sub], rows, cols)
+        sparse = np.arange(cols.size) >= first_sparse
+        lam = np.where(sparse, h.shape[0] * r * a_sp / cfg.r_sp, 0.0) if cfg.sparsity else np.zeros(cols.size)
+        theta = l1_least_squares(A.reshape(-1, cols.size), -h.reshape(-1), lam)
+        hg, Ag = _design(w, xg, dg, rows, cols)
+        fits.append((theta, np.linalg.norm(hg + Ag @ theta, axis=1)))
+        zero.extend((np.abs(a_sp * theta[sparse]) < cfg.sparse_zero_tol).tolist())
+    (rot, rerr), (tr, derr) = fits
+    k_lin = L.i_dlin - L.i_da1
+    return {
+        "max_d_err_mm_in_envelope": float(derr.max() * 1e3),
+        "mean_d_err_mm_in_envelope": float(derr.mean() * 1e3),
+        "fraction_envelope_r_below_0_01": float(np.mean(rerr < 0.01)),
+        "sparse_fraction_zero": float(np.mean(zero)),
+        "c_xi": float(rot[0]),
+        "d_linear_m_per_rad": tr[k_lin : k_lin + 6].reshape(2, 3).T.tolist(),
+        "d_a1_err_equivalent_mm": float(np.linalg.norm(tr[0:3] - np.asarray(equiv["d_a1_m"])) * 1e3),
+        "d_a2_err_equivalent_mm": float(np.linalg.norm(tr[3:6] - np.asarray(equiv["d_a2_m"])) * 1e3),
+    }
+
+
 def _full_case(
     cfg: WKIConfig,
     model: ReferenceModel,
@@ -218,11 +293,19 @@ def _full_case(
     equiv: dict[str, Any],
 ) -> tuple[dict[str, Any], WristKinematicsIdentifier, Array, Array]:
     """Run one identification over the whole record and score it on the envelope grid; primary
-    parameters against the nominal truth and against the data's equivalent (:func:`_equivalent`)."""
+    parameters against the nominal truth and against the data's equivalent (:func:`_equivalent`).
+    The max error on the grid is also taken at 11 snapshots over the second half of the record
+    (how much the model still moves once it has converged)."""
     w = WristKinematicsIdentifier(cfg)
-    for k in range(xi.shape[0]):
+    n = xi.shape[0]
+    snap_steps = set(np.linspace(n // 2, n, 11).astype(int).tolist())
+    xg, dg = model.kinematics(grid)
+    snaps: list[float] = []
+    for k in range(n):
         w.step(xi[k], d[k])
-    derr, rerr = _evaluate(w, model, grid)
+        if k + 1 in snap_steps:
+            snaps.append(float(_d_errors(w, xg, dg).max() * 1e3))
+    derr, rerr = _evaluate(w, xg, dg)
     case = {
         "max_d_err_mm_in_envelope": float(derr.max() * 1e3),
         "mean_d_err_mm_in_envelope": float(derr.mean() * 1e3),
@@ -234,6 +317,8 @@ def _full_case(
         "sparse_fraction_zero": w.sparse_fraction_zero(),
         "c_xi": float(w.x[4]),
         "rejected_steps": w.rejected,
+        "snapshot_steps": sorted(snap_steps),
+        "snapshot_max_d_err_mm": snaps,
     }
     return case, w, derr, rerr
 
@@ -268,12 +353,15 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
     cm: dict[str, Any] = {}
     r_sps = R_SP_SWEEP[:2] if quick else R_SP_SWEEP
     by_r_sp: dict[str, dict[str, list[float]]] = {}
-    # per reference: the main cases, the R_sp sweep past the text's 1, three variants on every
-    # further motion and R_sp = 3 on the main one unless the sweep ran it, the cm reading
+    q_lens = Q_LENGTH_SWEEP[:2] if quick else Q_LENGTH_SWEEP
+    by_q: dict[str, dict[str, list[float]]] = {}
+    batch: dict[str, Any] = {}
+    # per reference: the main cases, the R_sp and Q sweeps past the text's values, three variants
+    # on every further motion and R_sp = 3 on the main one unless the sweep ran it, the cm reading,
+    # the two batch fits
     r_sp_motions = 3.0
-    total = len(refs) * (
-        2 * len(variants) + len(r_sps) - 1 + 3 * (len(seeds) - 1) + (r_sp_motions not in r_sps) + len(cm_variants)
-    )
+    n_sweeps = len(r_sps) - 1 + len(q_lens) - 1 + (r_sp_motions not in r_sps)
+    total = len(refs) * (2 * len(variants) + n_sweeps + 3 * (len(seeds) - 1) + len(cm_variants) + 2)
     done = 0
 
     def tick() -> None:
@@ -304,6 +392,7 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
                     record(per_motion, f"{rname}_{vname}", case)
                 if noise_name == "clean" and vname == "spekf":
                     record(by_r_sp, rname, case)  # R_sp = 1, the text's
+                    record(by_q, rname, case)  # and Q = 1e-10 m², the text's
                     maps[rname] = (derr, rerr)
                 if rname == "ref2" and noise_name == "clean" and vname != "simplified":
                     sparse_vals[vname] = np.abs(w.x[w.layout.sparse_indices()]) * np.where(
@@ -314,6 +403,15 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
         for r_sp in r_sps[1:]:
             swept[r_sp] = _full_case(WKIConfig(r_sp=r_sp), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
             record(by_r_sp, rname, swept[r_sp])
+            tick()
+        by_q[rname]["snapshot_max_d_err_mm"] = [cases[f"{rname}_clean_spekf"]["snapshot_max_d_err_mm"]]
+        for q_len in q_lens[1:]:
+            case = _full_case(WKIConfig(q_length_m2=q_len), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
+            record(by_q, rname, case)
+            by_q[rname]["snapshot_max_d_err_mm"].append(case["snapshot_max_d_err_mm"])
+            tick()
+        for bname, sparsity in (("l1", True), ("least_squares", False)):
+            batch[f"{rname}_{bname}"] = _batch_fit(WKIConfig(sparsity=sparsity), model, xi, d, grid, eq)
             tick()
         # the main motion: its SP-EKF and EKF ran above, and R_sp = 3 in the sweep when it had it
         if r_sp_motions not in swept:
@@ -401,6 +499,34 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
         a.legend(fontsize=7)
     fig.suptitle("SP-EKF: weaker sparsity fits reference 2 better but identifies d_a1, d_a2 worse")
     p4 = save(fig, out_dir / "wki_full_r_sp.png")
+    # the filter's memory: its model over the second half, and a smaller Q on the lengths
+    fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
+    q_order = np.argsort(q_lens)
+    q_sorted = np.asarray(q_lens)[q_order]
+    for j, rname in enumerate(refs):
+        for vname, mk in (("spekf", "o-"), ("ekf", "x--")):
+            c = cases[f"{rname}_clean_{vname}"]
+            ax[0].plot(c["snapshot_steps"], c["snapshot_max_d_err_mm"], mk, color=f"C{j}", label=f"{rname} {vname}")
+        b = by_q[rname]
+        q_long = int(np.argmin(q_lens))
+        ax[0].plot(
+            cases[f"{rname}_clean_spekf"]["snapshot_steps"], b["snapshot_max_d_err_mm"][q_long], "^:", color=f"C{j}",
+            label=f"{rname} spekf, Q = {q_lens[q_long]:.0e} m²",
+        )  # fmt: skip
+        ax[1].semilogx(q_sorted, np.asarray(b["max_d_err_mm"])[q_order], "o-", color=f"C{j}", label=f"{rname} SP-EKF")
+        ax[1].axhline(batch[f"{rname}_l1"]["max_d_err_mm_in_envelope"], color=f"C{j}", ls=":", label=f"{rname} batch minimum")
+        ax[2].semilogx(q_sorted, np.asarray(b["d_a1_err_equivalent_mm"])[q_order], "o-", color=f"C{j}", label=f"{rname} d_a1")
+        ax[2].semilogx(q_sorted, np.asarray(b["d_a2_err_equivalent_mm"])[q_order], "s--", color=f"C{j}", label=f"{rname} d_a2")
+    ax[0].set_xlabel("step")
+    ax[0].set_ylabel("max ‖d_est − d‖ in the envelope (mm)")
+    ax[1].set_xlabel("Q_WKI,p on lengths (m², 1e-10 = the text)")
+    ax[1].set_ylabel("max ‖d_est − d‖ in the envelope (mm)")
+    ax[2].set_xlabel("Q_WKI,p on lengths (m²)")
+    ax[2].set_ylabel("error vs equivalent (mm)")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.suptitle("With the text's Q the SP-EKF's model keeps moving; the same cost minimized over the whole record fits better")
+    p5 = save(fig, out_dir / "wki_full_memory.png")
     return {
         "experiment": "wki-full",
         "quick": quick,
@@ -411,7 +537,9 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
         "motions": {"seeds": list(seeds), **per_motion},
         "r_sp_sweep": {"r_sp": list(r_sps), **by_r_sp},
         "cm_reading": cm,
-        "plots": [p1, p2, p3, p4],
+        "q_length_sweep": {"q_length_m2": list(q_lens), **by_q},
+        "batch_optimum": batch,
+        "plots": [p1, p2, p3, p4, p5],
     }
 
 

@@ -131,6 +131,11 @@ def test_estop_aborts_with_the_reason(client: TestClient) -> None:
     assert c.post("/runs/999/estop", headers=h()).status_code == 404
     sent_at = time.time()
     resp = c.post(f"/runs/{rid}/estop", json={"reason": "patient asked"}, headers=h())
+    assert resp.status_code == 200, (
+        resp.text,
+        c.get(f"/runs/{rid}", headers=h()).json(),
+        c.get(f"/runs/{rid}/events", headers=h()).json(),
+    )
     r = resp.json()
     assert r["state"] == "aborted" and "patient asked" in r["reason"]
     # received -> the engine's cycle that switched torque off -> this response, on one clock

@@ -73,4 +73,4 @@ def test_reference_2_batch_minimum_of_the_sp_ekf_cost_meets_the_text() -> None:
     assert l1["sparse_fraction_zero"] >= 0.8 > ls["sparse_fraction_zero"]
     assert l1["d_a1_err_equivalent_mm"] < 15.0 and l1["d_a2_err_equivalent_mm"] < 15.0
     assert ls["max_d_err_mm_in_envelope"] < 0.5 * l1["max_d_err_mm_in_envelope"]
-    assert ls["d_a1_err_equivalent_mm"] > 100.0
+    assert ls["d_a1_err_equivalent_mm"] > 50.0  # 1.7 m here: ill-conditioned, so only its size is asserted

@@ -323,6 +323,14 @@ def _full_case(
     return case, w, derr, rerr
 
 
+def _plot_sweep(ax: Any, x: tuple[float, ...], lines: tuple[tuple[Any, str, str], ...], color: str) -> None:
+    """Each (values over ``x``, marker, label) of ``lines`` against the swept ``x`` on a log axis,
+    in increasing x (the sweeps list the text's value first)."""
+    o = np.argsort(x)
+    for y, mk, label in lines:
+        ax.semilogx(np.asarray(x)[o], np.asarray(y)[o], mk, color=color, label=label)
+
+
 def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Full model with regular EKF vs SP-EKF (and the simplified model), clean and noisy, on
     reference 1 (WRWR + d_wrist,r,2) and reference 2 (FWTR + d_wrist,r,3) (Fig. 3.7-3.10), from
@@ -476,21 +484,19 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
     )
     p3 = save(fig, out_dir / "wki_full_motions.png")
     # the sparsity weight: accuracy against the primary parameters
-    order = np.argsort(r_sps)
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
     for j, rname in enumerate(refs):
         b = by_r_sp[rname]
-        rs_sorted = np.asarray(r_sps)[order]
-        ax[0].semilogx(rs_sorted, np.asarray(b["max_d_err_mm"])[order], "o-", color=f"C{j}", label=f"{rname} max ‖d_est − d‖")
-        ax[0].semilogx(
-            rs_sorted,
-            10 * (1 - np.asarray(b["fraction_r_below_0_01"])[order]),
-            "s--",
-            color=f"C{j}",
-            label=f"{rname} 10·(1 − frac |r|<0.01)",
+        r_score = 10 * (1 - np.asarray(b["fraction_r_below_0_01"]))
+        _plot_sweep(
+            ax[0],
+            r_sps,
+            ((b["max_d_err_mm"], "o-", f"{rname} max ‖d_est − d‖"), (r_score, "s--", f"{rname} 10·(1 − frac |r|<0.01)")),
+            f"C{j}",
         )
-        ax[1].semilogx(rs_sorted, np.asarray(b["d_a1_err_mm"])[order], "o-", color=f"C{j}", label=f"{rname} d_a1")
-        ax[1].semilogx(rs_sorted, np.asarray(b["d_a2_err_mm"])[order], "s--", color=f"C{j}", label=f"{rname} d_a2")
+        _plot_sweep(
+            ax[1], r_sps, ((b["d_a1_err_mm"], "o-", f"{rname} d_a1"), (b["d_a2_err_mm"], "s--", f"{rname} d_a2")), f"C{j}"
+        )
     ax[0].set_xlabel("R_WKI,sp (1 = the text)")
     ax[0].set_ylabel("mm / score")
     ax[1].set_xlabel("R_WKI,sp")
@@ -501,22 +507,20 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
     p4 = save(fig, out_dir / "wki_full_r_sp.png")
     # the filter's memory: its model over the second half, and a smaller Q on the lengths
     fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
-    q_order = np.argsort(q_lens)
-    q_sorted = np.asarray(q_lens)[q_order]
+    q_long = int(np.argmin(q_lens))
     for j, rname in enumerate(refs):
         for vname, mk in (("spekf", "o-"), ("ekf", "x--")):
             c = cases[f"{rname}_clean_{vname}"]
             ax[0].plot(c["snapshot_steps"], c["snapshot_max_d_err_mm"], mk, color=f"C{j}", label=f"{rname} {vname}")
         b = by_q[rname]
-        q_long = int(np.argmin(q_lens))
         ax[0].plot(
             cases[f"{rname}_clean_spekf"]["snapshot_steps"], b["snapshot_max_d_err_mm"][q_long], "^:", color=f"C{j}",
             label=f"{rname} spekf, Q = {q_lens[q_long]:.0e} m²",
         )  # fmt: skip
-        ax[1].semilogx(q_sorted, np.asarray(b["max_d_err_mm"])[q_order], "o-", color=f"C{j}", label=f"{rname} SP-EKF")
+        _plot_sweep(ax[1], q_lens, ((b["max_d_err_mm"], "o-", f"{rname} SP-EKF"),), f"C{j}")
         ax[1].axhline(batch[f"{rname}_l1"]["max_d_err_mm_in_envelope"], color=f"C{j}", ls=":", label=f"{rname} batch minimum")
-        ax[2].semilogx(q_sorted, np.asarray(b["d_a1_err_equivalent_mm"])[q_order], "o-", color=f"C{j}", label=f"{rname} d_a1")
-        ax[2].semilogx(q_sorted, np.asarray(b["d_a2_err_equivalent_mm"])[q_order], "s--", color=f"C{j}", label=f"{rname} d_a2")
+        eq_lines = ((b["d_a1_err_equivalent_mm"], "o-", f"{rname} d_a1"), (b["d_a2_err_equivalent_mm"], "s--", f"{rname} d_a2"))
+        _plot_sweep(ax[2], q_lens, eq_lines, f"C{j}")
     ax[0].set_xlabel("step")
     ax[0].set_ylabel("max ‖d_est − d‖ in the envelope (mm)")
     ax[1].set_xlabel("Q_WKI,p on lengths (m², 1e-10 = the text)")

@@ -46,7 +46,7 @@ regressor's kinematics) every that many cycles and reuses them in between (DESIG
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -64,7 +64,8 @@ from tawe_engine.io import SensorFrame
 from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics, build_tawe_tree
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
-from tawe_engine.safety import Event, SafetyLimits, SafetySupervisor
+from tawe_engine.safety import XM430_W350_TORQUE_CONSTANT_NM_A, Event, SafetyLimits, SafetySupervisor
+from tawe_engine.schema import catalogue, check_fields, param, specs
 from tawe_engine.states import ENGINE_TRANSITIONS, EngineState, IllegalTransition, StateMachine
 from tawe_engine.telemetry import TELEMETRY
 
@@ -108,7 +109,10 @@ class PipelineConfig:
     controller: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
     control: ControllerConfig = DEFAULT_IORAC
     params: TaweParams = field(default_factory=TaweParams)
-    wrist_model: str = "frtw"
+    wrist_model: str = param(
+        "frtw", unit="", choices=("frtw", "fwtr", "wrwr", "ellipsoidal"), doc="the wrist model the controller's model assumes",
+        eq="eq. 2.11-2.16",
+    )  # fmt: skip
     wki: WKIConfig = field(default_factory=WKIConfig)
     vme: str = "default"
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
@@ -117,18 +121,33 @@ class PipelineConfig:
     )  # servo_position mode: the range of the servo joints' reference (rad)
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     tilt: TiltConfig = field(default_factory=TiltConfig)
-    upstream_stale_cycles: int = 2
-    rho_dot_cutoff_hz: float = 20.0
-    model_divisor: int = 2  # measured: the same suppression and tracking as every cycle (docs/engine.md)
-    wki_divisor: int = 4  # measured: cheaper and more accurate than every cycle (docs/engine.md)
-    wki_adapt: bool = True  # False: known kinematics, the EKF never updates
+    upstream_stale_cycles: int = param(
+        2, unit="cycles", kind="int", lo=0, hi=25,
+        doc="the controller pauses when the WKI or the VME is unhealthy for more than this many cycles (sec. 6.2.2)",
+    )  # fmt: skip
+    rho_dot_cutoff_hz: float = param(
+        20.0, unit="Hz", lo=0.0, lo_open=True, hi=125.0, hi_open=True, doc="cut-off of the filtered difference that gives ẏ"
+    )
+    model_divisor: int = param(
+        2, unit="cycles", kind="int", lo=1, hi=25,
+        doc="refresh the controller's model terms every N cycles (measured: as good as every cycle, docs/engine.md)",
+    )  # fmt: skip
+    wki_divisor: int = param(
+        4, unit="cycles", kind="int", lo=1, hi=25,
+        doc="run the WKI parameter update every N cycles (measured: cheaper and more accurate, docs/engine.md)",
+    )  # fmt: skip
+    wki_adapt: bool = param(True, unit="", doc="false: known kinematics, the EKF never updates (sec. 4.4.2)")
     trajectory: TrajectoryConfig | None = None  # prescribed r_y instead of the planner
+    # the servos' torque–current model (device calibration, not a parameter): measured current × k_t is the torque
+    # that the supervisor holds under torque_max_nm in every actuation mode
+    servo_torque_constant_nm_a: tuple[float, float] = (XM430_W350_TORQUE_CONSTANT_NM_A, XM430_W350_TORQUE_CONSTANT_NM_A)
 
     def __post_init__(self) -> None:
         if self.controller not in ("off", "pd", "smc", "iorac", "servo_position"):
             raise ConfigError("must be off, pd, smc, iorac or servo_position", field="controller.kind")
-        if not self.rate_hz > 0:
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ConfigError("must be positive", field="pipeline.rate_hz")
+        check_fields(self, "pipeline")
         for name, sub in (
             ("wki", self.wki.rate_hz),
             ("reference", self.reference.rate_hz),
@@ -139,17 +158,10 @@ class PipelineConfig:
                 raise ConfigError(f"must equal the cycle rate {self.rate_hz} Hz", field=f"{name}.rate_hz")
         if abs(self.control.dt * self.rate_hz - 1.0) > 1e-9:
             raise ConfigError("must be one cycle period", field="controller.dt")
-        if self.upstream_stale_cycles < 0 or self.model_divisor < 1 or self.wki_divisor < 1:
-            raise ConfigError("upstream_stale_cycles ≥ 0, model_divisor ≥ 1, wki_divisor ≥ 1", field="pipeline.model_divisor")
-        if not 0 < self.rho_dot_cutoff_hz < self.rate_hz / 2:
+        if not self.rho_dot_cutoff_hz < self.rate_hz / 2:
             raise ConfigError("must be below the Nyquist rate", field="pipeline.rho_dot_cutoff_hz")
         if self.trajectory is not None:
             PrescribedTrajectory(self.trajectory, self.reference)  # validates it against the range of motion
-
-
-# Parameters that may change while torque is enabled, and those that may not (with why).
-_LIVE_CONTROLLER = {"k_eps", "k_chi", "k_smc", "c_smc", "c_r1", "gamma_inv", "gamma_inv_bmflc", "adapt"}
-_LIVE_REFERENCE = {"cutoff_hz"}
 
 
 class Pipeline:
@@ -163,7 +175,7 @@ class Pipeline:
         tree = build_tawe_tree(c.params, WristModel(c.wrist_model))
         self.fk = ExoForwardKinematics(tree)
         self.tilt = TiltEstimator(c.tilt)
-        self.supervisor = SafetySupervisor(c.safety)
+        self.supervisor = SafetySupervisor(c.safety, torque_constant_nm_a=c.servo_torque_constant_nm_a)
         self.events: list[Event] = []
         self.row = TELEMETRY.row()
         self._sl = TELEMETRY.slices
@@ -307,8 +319,9 @@ class Pipeline:
             trip = self._estimate(frame, period_s)
         if trip is None and self._have_rho:
             trip = self.supervisor.check(
-                self.rho, self.rho_dot, frame.servo_current_a, frame.hw_error, heartbeat_age_s, overrun_streak
-            )
+                self.rho, self.rho_dot, frame.servo_current_a, frame.hw_error, heartbeat_age_s, overrun_streak,
+                self.sm.state.torque_enabled,
+            )  # fmt: skip
         if trip is None and self.sm.state is EngineState.RUNNING and self.controller is not None and not self.paused:
             trip = self._control()
         if trip is not None and not tripped:
@@ -476,110 +489,98 @@ def _finite(*arrays: Array) -> bool:
     return math.isfinite(total)
 
 
+def _sections(c: PipelineConfig) -> dict[str, Any]:
+    """The config objects behind each parameter section (vme.kind and controller.kind apart)."""
+    return {"controller": c.control, "safety": c.safety, "reference": c.reference, "wki": c.wki, "pipeline": c}
+
+
 def config_with_changes(c: PipelineConfig, changes: dict[str, Any], *, armed: bool) -> PipelineConfig:
     """``c`` with ``{"controller.k_chi": [..], "safety.torque_max_nm": 1.5, ...}`` applied, every
-    value validated (the config's own checks); raises ConfigError naming the field. With
-    ``armed`` (torque enabled) only controller gains, the reference bandwidth and *tighter* safety
-    limits are accepted. Pure: ``c`` is not changed (the service validates parameter sets with it)."""
+    value validated by its declaration (:mod:`tawe_engine.schema`: finite, in bounds, integral
+    counts, one entry per DOF) and then by the config's cross-field checks; raises ConfigError
+    naming the key. With ``armed`` (torque enabled) only fields declared ``live`` change, and
+    safety limits only tighter, judged field by field (NaN refused). Pure: ``c`` is not changed
+    (the service validates parameter sets with it)."""
     groups: dict[str, dict[str, Any]] = {}
     for key, value in changes.items():
         sec, _, name = key.partition(".")
         if not name:
             raise ConfigError("parameter names are section.field", field=key)
-        groups.setdefault(sec, {})[name] = tuple(value) if isinstance(value, list) else value
-    sections: dict[str, Any] = {
-        "controller": c.control,
-        "safety": c.safety,
-        "reference": c.reference,
-        "wki": c.wki,
-        "pipeline": c,
-    }
+        groups.setdefault(sec, {})[name] = value
+    sections = _sections(c)
     for sec, kv in groups.items():
-        if sec in sections:
-            _check_names(sections[sec], kv, sec, extra={"kind"} if sec == "controller" else set())
+        if sec == "vme":
+            if set(kv) != {"kind"}:
+                raise ConfigError("only vme.kind exists", field=f"vme.{sorted(set(kv) - {'kind'})[0]}")
+            continue
+        if sec not in sections:
+            raise ConfigError("unknown section (controller, safety, reference, wki, vme, pipeline)", field=_key_of(sec, kv))
+        known = set(specs(sections[sec])) | ({"kind"} if sec == "controller" else set())
+        for k in kv:
+            if k not in known:
+                raise ConfigError(f"unknown parameter (known: {', '.join(sorted(known))})", field=f"{sec}.{k}")
+        if armed and sec != "safety":
+            frozen = sorted(k for k in kv if k == "kind" or not specs(sections[sec])[k].live)
+            if frozen:
+                raise ConfigError(
+                    f"cannot change {sec}.{frozen[0]} while torque is enabled (disarm first)", field=f"{sec}.{frozen[0]}"
+                )
     new_cfg = c
     for sec, kv in groups.items():
-        if sec == "controller":
-            if armed and not set(kv) <= _LIVE_CONTROLLER:
-                bad = sorted(set(kv) - _LIVE_CONTROLLER)
-                raise ConfigError(
-                    f"cannot change {', '.join(bad)} while torque is enabled (disarm first)", field=f"controller.{bad[0]}"
-                )
+        kv = dict(kv)
+        if sec == "vme":
+            make_vme(_string(kv["kind"], "vme.kind"), fs=c.rate_hz)  # validates the name
+            new_cfg = replace(new_cfg, vme=kv["kind"])
+        elif sec == "controller":
             if "kind" in kv:
-                new_cfg = replace(new_cfg, controller=kv.pop("kind"))
+                new_cfg = replace(new_cfg, controller=_string(kv.pop("kind"), "controller.kind"))  # type: ignore[arg-type]
             new_cfg = replace(new_cfg, control=_replace_checked(new_cfg.control, kv, "controller"))
         elif sec == "safety":
             lim = _replace_checked(new_cfg.safety, kv, "safety")
             if armed:
-                looser = lim.is_at_most_as_permissive_as(new_cfg.safety)
+                looser = lim.relaxed_fields(new_cfg.safety)
                 if looser:
-                    raise ConfigError(f"cannot relax {', '.join(looser)} while torque is enabled", field="safety")
+                    raise ConfigError(f"cannot relax {', '.join(looser)} while torque is enabled", field=f"safety.{looser[0]}")
             new_cfg = replace(new_cfg, safety=lim)
         elif sec == "reference":
-            if armed and not set(kv) <= _LIVE_REFERENCE:
-                raise ConfigError("only cutoff_hz may change while torque is enabled", field="reference")
             new_cfg = replace(new_cfg, reference=_replace_checked(new_cfg.reference, kv, "reference"))
-        elif sec in ("wki", "vme", "pipeline"):
-            if armed:
-                raise ConfigError(f"cannot change the {sec} stage while torque is enabled (disarm first)", field=sec)
-            if sec == "wki":
-                new_cfg = replace(new_cfg, wki=_replace_checked(new_cfg.wki, kv, "wki"))
-            elif sec == "vme":
-                if set(kv) != {"kind"}:
-                    raise ConfigError("only vme.kind exists", field="vme")
-                make_vme(str(kv["kind"]), fs=c.rate_hz)  # validates the name
-                new_cfg = replace(new_cfg, vme=str(kv["kind"]))
-            else:
-                new_cfg = _replace_checked(new_cfg, kv, "pipeline")
+        elif sec == "wki":
+            new_cfg = replace(new_cfg, wki=_replace_checked(new_cfg.wki, kv, "wki"))
         else:
-            raise ConfigError("unknown section (controller, safety, reference, wki, vme, pipeline)", field=sec)
-    new_cfg = replace(new_cfg)  # re-run the whole-config validation
-    return new_cfg
+            new_cfg = _replace_checked(new_cfg, kv, "pipeline")
+    return replace(new_cfg)  # re-run the whole-config validation
+
+
+def _key_of(sec: str, kv: dict[str, Any]) -> str:
+    return f"{sec}.{next(iter(kv))}" if kv else sec
+
+
+def _string(v: Any, key: str) -> str:
+    if not isinstance(v, str):
+        raise ConfigError("must be a string", field=key)
+    return v
 
 
 def parameter_catalogue(c: PipelineConfig) -> list[dict[str, Any]]:
-    """Every parameter :func:`config_with_changes` accepts, with its value in ``c``:
-    ``[{"key": "controller.k_chi", "value": [..], "live": True}, ...]`` (``live``: may change
-    while torque is enabled — safety limits only tighter). Values are plain JSON types."""
-
-    def plain(v: Any) -> Any:
-        if isinstance(v, tuple | list):
-            return [plain(x) for x in v]
-        if isinstance(v, np.ndarray):
-            return v.tolist()
-        return v.item() if isinstance(v, np.generic) else v
-
-    out: list[dict[str, Any]] = [{"key": "controller.kind", "value": c.controller, "live": False}]
-    sections: dict[str, tuple[Any, set[str] | None]] = {
-        "controller": (c.control, _LIVE_CONTROLLER),
-        "safety": (c.safety, None),
-        "reference": (c.reference, _LIVE_REFERENCE),
-        "wki": (c.wki, set()),
-        "pipeline": (c, set()),
-    }
-    for sec, (obj, live) in sections.items():
-        for f in fields(obj):
-            v = getattr(obj, f.name)
-            if not f.init or f.name == "kind" or is_dataclass(v):
-                continue
-            if sec == "pipeline" and f.name in ("controller", "vme"):  # controller.kind, vme.kind
-                continue
-            if not isinstance(plain(v), int | float | str | bool | list | None):
-                continue
-            out.append({"key": f"{sec}.{f.name}", "value": plain(v), "live": live is None or f.name in live})
-    out.append({"key": "vme.kind", "value": c.vme, "live": False})
+    """Every parameter :func:`config_with_changes` accepts, with its value in ``c`` and its
+    declaration (unit, doc, bounds, kind, shape, live, tighter, eq; :func:`tawe_engine.schema.catalogue`).
+    ``live``: may change while torque is enabled (safety limits: always, only tighter)."""
+    out: list[dict[str, Any]] = [_kind_entry("controller.kind", c.controller, ("off", "pd", "smc", "iorac", "servo_position"))]
+    for sec, obj in _sections(c).items():
+        out += catalogue(obj, sec, live_override=True if sec == "safety" else None)
+    out.append(_kind_entry("vme.kind", c.vme, ("default", "svr", "bmflc", "iir")))
     return out
 
 
-def _check_names(obj: Any, kv: dict[str, Any], section: str, extra: set[str] | None = None) -> None:
-    known = {f for f in obj.__dataclass_fields__ if obj.__dataclass_fields__[f].init} | (extra or set())
-    for k in kv:
-        if k not in known:
-            raise ConfigError(f"unknown parameter (known: {', '.join(sorted(known))})", field=f"{section}.{k}")
+def _kind_entry(key: str, value: str, choices: tuple[str, ...]) -> dict[str, Any]:
+    return {
+        "key": key, "value": value, "unit": "", "doc": "which " + key.split(".")[0] + " runs", "kind": "str",
+        "minimum": None, "maximum": None, "exclusive_minimum": False, "exclusive_maximum": False, "shape": [],
+        "nullable": False, "choices": list(choices), "live": False, "tighter": None, "eq": "",
+    }  # fmt: skip
 
 
 def _replace_checked(obj: Any, kv: dict[str, Any], section: str) -> Any:
-    _check_names(obj, kv, section)
     try:
         return replace(obj, **kv)
     except ConfigError:

@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
 from tawe_engine.linalg import solve_square
+from tawe_engine.schema import check_fields, param
 
 __all__ = ["BMFLCTremorRegressor", "ControlModel", "ControllerConfig", "ModelTerms", "TrackingController", "f_smc"]
 
@@ -104,45 +105,73 @@ class ControllerConfig:
     Γ⁻¹ for the model parameters and ``gamma_inv_bmflc`` for the BMFLC amplitudes."""
 
     kind: Literal["pd", "smc", "iorac"] = "iorac"
-    dt: float = 1.0 / 250.0
-    k_eps: tuple[float, ...] = (4.0, 4.0)
-    k_chi: tuple[float, ...] = (0.25, 0.25)
-    k_smc: tuple[float, ...] = (0.5, 0.5)
-    c_smc: float = 50.0
-    c_r1: float = 2.0
-    gamma_inv: tuple[float, ...] = ()
-    gamma_inv_bmflc: float = 10.0
-    bmflc_freqs_hz: tuple[float, ...] = ()
-    bmflc_phase_inertia: tuple[float, ...] = ()  # per-DOF nominal M_y diagonal for phase compensation
-    p_hat0: tuple[float, ...] = ()
-    adapt: bool = True
+    dt: float = 1.0 / 250.0  # the cycle period, set from the cycle rate (not a parameter)
+    k_eps: tuple[float, ...] = param(
+        (4.0, 4.0), unit="1/s", shape=(-1,), lo=0.0, lo_open=True, hi=1000.0, live=True,
+        doc="K_ε, per DOF: the tracking error's convergence rate in χ = ε̇ + K_ε ε", eq="eq. 4.19",
+    )  # fmt: skip
+    k_chi: tuple[float, ...] = param(
+        (0.25, 0.25), unit="N·m·s/rad", shape=(-1,), lo=0.0, lo_open=True, hi=100.0, live=True,
+        doc="K_χ, per DOF: the feedback gain on χ", eq="eq. 4.20, 4.35",
+    )  # fmt: skip
+    k_smc: tuple[float, ...] = param(
+        (0.5, 0.5), unit="N·m", shape=(-1,), lo=0.0, lo_open=True, hi=100.0, live=True,
+        doc="K_SMC, per DOF: the sliding-mode term's gain (smc only)", eq="eq. 4.21-4.23",
+    )  # fmt: skip
+    c_smc: float = param(
+        50.0, unit="s/rad", lo=0.0, lo_open=True, hi=1e4, live=True, doc="slope of the SMC's sigmoid f_SMC", eq="eq. 4.23"
+    )
+    c_r1: float = param(
+        2.0, unit="1", lo=2.0, hi=1000.0, live=True,
+        doc="c_R1 of the inverse-optimal feedback (≥ 2: IO-RAC's stability proof needs it)", eq="eq. 4.32-4.35",
+    )  # fmt: skip
+    gamma_inv: tuple[float, ...] = param(
+        (), unit="SI", shape=(-1,), lo=0.0, hi=1e6, live=True,
+        doc="diagonal of Γ⁻¹ for the model parameters (empty: all ones)", eq="eq. 4.25, 4.36b",
+    )  # fmt: skip
+    gamma_inv_bmflc: float = param(
+        10.0, unit="SI", lo=0.0, hi=1e6, live=True, doc="Γ⁻¹ for the BMFLC tremor amplitudes", eq="eq. 4.40-4.41"
+    )
+    bmflc_freqs_hz: tuple[float, ...] = param(
+        (), unit="Hz", shape=(-1,), lo=0.0, lo_open=True, hi=50.0,
+        doc="frequencies of the BMFLC tremor term (empty: no active tremor compensation)", eq="eq. 4.40-4.41",
+    )  # fmt: skip
+    bmflc_phase_inertia: tuple[float, ...] = param(
+        (), unit="kg·m²", shape=(-1,), lo=0.0, lo_open=True, hi=1.0,
+        doc="per-DOF nominal M_y diagonal for the BMFLC phase compensation (empty: none)",
+    )  # fmt: skip
+    p_hat0: tuple[float, ...] = param(
+        (), unit="SI", shape=(-1,), lo=-1e3, hi=1e3, doc="initial model parameters p̂₀ (empty: zeros)", eq="eq. 4.24"
+    )
+    adapt: bool = param(True, unit="", live=True, doc="integrate the parameter update (false: p̂ frozen)", eq="eq. 4.25")
     # robustness of the update under measurement noise (not in the text; docs/control.md):
-    p_lower: tuple[float, ...] = ()  # box projection of the model parameters, one per parameter
-    p_upper: tuple[float, ...] = ()
-    bmflc_amplitude_max: float = math.inf  # box on each BMFLC amplitude
-    leakage: float = 0.0  # σ-modification: dp̂/dt −= σ (p̂ − p̂₀), 1/s
+    p_lower: tuple[float, ...] = param(
+        (), unit="SI", shape=(-1,), lo=-1e3, hi=1e3, doc="box projection of the model parameters: lower bounds (empty: none)"
+    )
+    p_upper: tuple[float, ...] = param(
+        (), unit="SI", shape=(-1,), lo=-1e3, hi=1e3, doc="box projection of the model parameters: upper bounds (empty: none)"
+    )
+    bmflc_amplitude_max: float | None = param(
+        None, unit="N·m", lo=0.0, lo_open=True, hi=100.0, nullable=True,
+        doc="box on each BMFLC amplitude (null: none)",
+    )  # fmt: skip
+    leakage: float = param(0.0, unit="1/s", lo=0.0, hi=1e3, doc="σ-modification: dp̂/dt −= σ (p̂ − p̂₀)")
     n_q: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         if self.kind not in ("pd", "smc", "iorac"):
             raise ConfigError("must be 'pd', 'smc' or 'iorac'", field="controller.kind")
+        check_fields(self, "controller")
         n = len(self.k_eps)
         object.__setattr__(self, "n_q", n)
         if n == 0 or len(self.k_chi) != n or len(self.k_smc) != n:
             raise ConfigError("k_eps, k_chi and k_smc need one value per DOF", field="controller.gains")
-        for name in ("k_eps", "k_chi", "k_smc"):
-            if any((not math.isfinite(v)) or v <= 0 for v in getattr(self, name)):
-                raise ConfigError("gains must be positive", field=f"controller.{name}")
-        if not (self.dt > 0 and self.c_smc > 0):
-            raise ConfigError("dt and c_smc must be positive", field="controller.dt")
-        if self.kind == "iorac" and self.c_r1 < 2.0:
-            raise ConfigError("IO-RAC needs c_R1 ≥ 2 for its stability proof (eq. 4.32)", field="controller.c_r1")
-        if any(g < 0 for g in self.gamma_inv) or self.gamma_inv_bmflc < 0:
-            raise ConfigError("Γ⁻¹ must be non-negative", field="controller.gamma_inv")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ConfigError("must be positive", field="controller.dt")
         if len(self.p_lower) != len(self.p_upper) or any(lo > hi for lo, hi in zip(self.p_lower, self.p_upper)):
             raise ConfigError("p_lower and p_upper need equal lengths and lower ≤ upper", field="controller.p_lower")
-        if not (self.bmflc_amplitude_max > 0) or not (math.isfinite(self.leakage) and self.leakage >= 0):
-            raise ConfigError("bmflc_amplitude_max > 0 and leakage ≥ 0", field="controller.leakage")
+        if len(self.bmflc_phase_inertia) not in (0, n):
+            raise ConfigError("needs one value per DOF (or none)", field="controller.bmflc_phase_inertia")
 
 
 class TrackingController:
@@ -182,7 +211,8 @@ class TrackingController:
             if len(config.p_lower) != n_p:
                 raise ConfigError(f"p_lower/p_upper need {n_p} entries", field="controller.p_lower")
             lo[:n_p], hi[:n_p] = config.p_lower, config.p_upper
-        lo[n_p:], hi[n_p:] = -config.bmflc_amplitude_max, config.bmflc_amplitude_max
+        amax = math.inf if config.bmflc_amplitude_max is None else config.bmflc_amplitude_max
+        lo[n_p:], hi[n_p:] = -amax, amax
         self._lo, self._hi = lo, hi
         self._bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
         np.clip(self.p_hat, lo, hi, out=self.p_hat)

@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
+from tawe_engine.schema import check_fields, param
 
 __all__ = ["PrescribedTrajectory", "ReferenceConfig", "ReferencePlanner", "TrajectoryConfig"]
 
@@ -42,19 +43,29 @@ Array = NDArray[np.float64]
 class ReferenceConfig:
     """lower/upper (n,) rad: the range the reference may use; cutoff_hz: tracker bandwidth."""
 
-    rate_hz: float = 250.0
-    cutoff_hz: float = 2.0
-    lower_rad: tuple[float, ...] = (math.radians(-70.0), math.radians(-35.0))
-    upper_rad: tuple[float, ...] = (math.radians(70.0), math.radians(25.0))
-    margin_rad: float = math.radians(5.0)
+    rate_hz: float = 250.0  # the cycle rate (not a parameter)
+    cutoff_hz: float = param(
+        2.0, unit="Hz", lo=0.0, lo_open=True, hi=62.5, live=True, doc="bandwidth of the reference tracker (< rate / 4)",
+        eq="eq. 5.3",
+    )  # fmt: skip
+    lower_rad: tuple[float, ...] = param(
+        (math.radians(-70.0), math.radians(-35.0)), unit="rad", shape=(-1,), lo=-math.pi / 2, hi=math.pi / 2,
+        doc="per DOF, the lowest angle the reference may use",
+    )  # fmt: skip
+    upper_rad: tuple[float, ...] = param(
+        (math.radians(70.0), math.radians(25.0)), unit="rad", shape=(-1,), lo=-math.pi / 2, hi=math.pi / 2,
+        doc="per DOF, the highest angle the reference may use",
+    )  # fmt: skip
+    margin_rad: float = param(
+        math.radians(5.0), unit="rad", lo=0.0, lo_open=True, hi=0.5, doc="the reference slows down within this of a bound"
+    )
 
     def __post_init__(self) -> None:
+        check_fields(self, "reference")
         if not (self.rate_hz > 0 and 0 < self.cutoff_hz < self.rate_hz / 4):
             raise ConfigError("need 0 < cutoff_hz < rate_hz / 4", field="reference.cutoff_hz")
         if len(self.lower_rad) != len(self.upper_rad) or not self.lower_rad:
             raise ConfigError("lower_rad and upper_rad need one value per DOF", field="reference.lower_rad")
-        if self.margin_rad <= 0:
-            raise ConfigError("must be positive", field="reference.margin_rad")
         for lo, hi in zip(self.lower_rad, self.upper_rad):
             if not hi - lo > 4.0 * self.margin_rad:
                 raise ConfigError("each range must exceed four margins", field="reference.upper_rad")

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from tawe_engine.dynamics.multibody import chol_factor, chol_solve_rows
 from tawe_engine.errors import ConfigError
 from tawe_engine.estimation.wki_model import WKILayout, wki_observe, wki_predict_kappa
+from tawe_engine.schema import check_fields, param
 
 __all__ = ["STATUS", "WKIConfig", "WKIEstimate", "WKIReference", "WristKinematicsIdentifier"]
 
@@ -62,58 +63,72 @@ class WKIConfig:
     The defaults are eq. 3.37-3.39 as printed, lengths in metres (module docstring).
     """
 
-    model: Literal["full", "simplified"] = "full"
-    sparsity: bool = True
-    flc_order: int = 2
-    rate_hz: float = 250.0
-    p0_angle: float = 1e-6  # P_xx,0 for dimensionless states (eq. 3.37a)
-    p0_length_m2: float = 1e-6
-    p0_attachment_m2: float | None = None  # P_xx,0 of d_a,1 and d_a,2 only; default p0_length_m2
-    q_input: float = 1e-6  # Q_WKI,ξ on the input quaternion (eq. 3.37a)
-    q_primary: float = 1e-8  # Q_WKI,p on ξ_a,1 and c_ξ (eq. 3.37b, 3.38)
-    q_secondary: float = 1e-10  # on c_FLC, κ, x_int
-    q_length_m2: float = 1e-10  # on d_a,1, d_a,2, D_lin, D_FLC
-    r_translation_m2: float = 1e-6  # R_WKI,d on the translation input (eq. 3.37c)
-    r_h_constraint: float = 1e-6  # R_WKI,h (eq. 3.37c): rotation constraint
-    r_h_translation_m2: float = 1e-6  # translation residual
-    r_h_norm: float = 1e-6  # ‖ξ_a1‖ − 1
-    r_h_integral: float = 1.0  # Euler integral
-    r_sp: float = 1.0  # R_WKI,sp (eq. 3.39)
-    a_sp: float = 10.0  # a_sp for dimensionless sparse parameters (eq. 3.39)
-    a_sp_length: float = 10.0  # a_sp for lengths, 1/m (eq. 3.39)
-    b_sp: float = 0.0
-    c_sp: float = 1e-5
-    c_sp0: float = 1e-5
-    c_int_s: float | None = None  # step of the Euler integral; default 1/rate_hz
-    secondary_release_steps: int = 0  # full model: FLC/linear terms frozen until this step (0: the text)
-    quat_norm_tolerance: float = 0.05
-    sparse_zero_tol: float = 1e-3  # |a_sp·x| below this counts as zero in reports
-    xi_a1_0: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-    d_a1_0: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    d_a2_0: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    c_xi_0: float = 0.0
+    model: Literal["full", "simplified"] = param(
+        "full", unit="", choices=("full", "simplified"), doc="full (eq. 3.14-3.16, FLC and linear terms) or simplified",
+        eq="eq. 3.14-3.16",
+    )  # fmt: skip
+    sparsity: bool = param(True, unit="", doc="add the sparsity observation f_sp (the SP-EKF)", eq="eq. 3.25-3.28")
+    flc_order: int = param(2, unit="", kind="int", lo=0, hi=4, doc="order n of the Fourier linear combiners", eq="eq. 3.14")
+    rate_hz: float = 250.0  # the cycle rate (not a parameter)
+    p0_angle: float = param(
+        1e-6, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="P_xx,0 of the dimensionless states", eq="eq. 3.37a"
+    )
+    p0_length_m2: float = param(1e-6, unit="m²", lo=0.0, lo_open=True, hi=1e6, doc="P_xx,0 of the lengths", eq="eq. 3.37a")
+    p0_attachment_m2: float | None = param(
+        None, unit="m²", lo=0.0, lo_open=True, hi=1.0, nullable=True, doc="P_xx,0 of d_a,1 and d_a,2 only (null: p0_length_m2)"
+    )
+    q_input: float = param(1e-6, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="Q_WKI,ξ on the input quaternion", eq="eq. 3.37a")
+    q_primary: float = param(1e-8, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="Q_WKI,p on ξ_a,1 and c_ξ", eq="eq. 3.37b, 3.38")
+    q_secondary: float = param(1e-10, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="Q on c_FLC, κ and x_int", eq="eq. 3.38")
+    q_length_m2: float = param(
+        1e-10, unit="m²", lo=0.0, lo_open=True, hi=1e6, doc="Q on d_a,1, d_a,2, D_lin and D_FLC", eq="eq. 3.38"
+    )
+    r_translation_m2: float = param(
+        1e-6, unit="m²", lo=0.0, lo_open=True, hi=1e6, doc="R_WKI,d on the translation input", eq="eq. 3.37c"
+    )
+    r_h_constraint: float = param(
+        1e-6, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="R_WKI,h of the rotation constraint", eq="eq. 3.37c"
+    )
+    r_h_translation_m2: float = param(
+        1e-6, unit="m²", lo=0.0, lo_open=True, hi=1e6, doc="R_WKI,h of the translation residual", eq="eq. 3.37c"
+    )
+    r_h_norm: float = param(1e-6, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="R_WKI,h of ‖ξ_a1‖ − 1", eq="eq. 3.37c")
+    r_h_integral: float = param(1.0, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="R_WKI,h of the Euler integral", eq="eq. 3.37c")
+    r_sp: float = param(1.0, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="R_WKI,sp of the sparsity observation", eq="eq. 3.39")
+    a_sp: float = param(
+        10.0, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="a_sp for dimensionless sparse parameters", eq="eq. 3.39"
+    )
+    a_sp_length: float = param(10.0, unit="1/m", lo=0.0, lo_open=True, hi=1e6, doc="a_sp for lengths", eq="eq. 3.39")
+    b_sp: float = param(0.0, unit="1", lo=-1e6, hi=1e6, doc="b_sp of the sparsity function", eq="eq. 3.27")
+    c_sp: float = param(1e-5, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="c_sp of the sparsity function", eq="eq. 3.27")
+    c_sp0: float = param(1e-5, unit="1", lo=0.0, lo_open=True, hi=1e6, doc="c_sp0 of the sparsity function", eq="eq. 3.27")
+    c_int_s: float | None = param(
+        None, unit="s", lo=0.0, lo_open=True, hi=1.0, nullable=True, doc="step of the Euler integral (null: 1 / rate)",
+        eq="eq. 3.33",
+    )  # fmt: skip
+    secondary_release_steps: int = param(
+        0, unit="steps", kind="int", lo=0, hi=10_000_000, doc="full model: FLC/linear terms frozen until this step (0: the text)"
+    )
+    quat_norm_tolerance: float = param(
+        0.05, unit="1", lo=0.0, lo_open=True, hi=0.5, hi_open=True, doc="a step whose ‖ξ_a1‖ leaves 1 ± this is rejected"
+    )
+    sparse_zero_tol: float = param(1e-3, unit="1", lo=0.0, hi=1.0, doc="|a_sp·x| below this counts as zero in reports")
+    xi_a1_0: tuple[float, float, float, float] = param(
+        (1.0, 0.0, 0.0, 0.0), unit="1", shape=(4,), lo=-1.0, hi=1.0, doc="initial ξ_a,1, a unit quaternion [w, x, y, z]"
+    )
+    d_a1_0: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="m", shape=(3,), lo=-0.3, hi=0.3, doc="initial d_a,1 (IMU1 → W1)"
+    )
+    d_a2_0: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="m", shape=(3,), lo=-0.3, hi=0.3, doc="initial d_a,2 (W2 → IMU2)"
+    )
+    c_xi_0: float = param(0.0, unit="1", lo=-10.0, hi=10.0, doc="initial c_ξ of the rotation constraint", eq="eq. 3.6")
     layout: WKILayout = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.model not in ("full", "simplified"):
-            raise ConfigError("must be 'full' or 'simplified'", field="wki.model")
-        if not 0 <= self.flc_order <= 4:
-            raise ConfigError("FLC order must be 0..4", field="wki.flc_order")
+        check_fields(self, "wki")
         if not self.rate_hz > 0.0:
             raise ConfigError("must be positive", field="wki.rate_hz")
-        for name in (
-            "p0_angle", "p0_length_m2", "q_input", "q_primary", "q_secondary", "q_length_m2", "r_translation_m2",
-            "r_h_constraint", "r_h_translation_m2", "r_h_norm", "r_h_integral", "r_sp", "a_sp", "a_sp_length", "c_sp", "c_sp0",
-        ):  # fmt: skip
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ConfigError("must be a positive finite number", field=f"wki.{name}")
-        if self.p0_attachment_m2 is not None and not (math.isfinite(self.p0_attachment_m2) and self.p0_attachment_m2 > 0.0):
-            raise ConfigError("must be a positive finite number", field="wki.p0_attachment_m2")
-        if self.secondary_release_steps < 0:
-            raise ConfigError("must be ≥ 0", field="wki.secondary_release_steps")
-        if not 0.0 < self.quat_norm_tolerance < 0.5:
-            raise ConfigError("must be in (0, 0.5)", field="wki.quat_norm_tolerance")
         n0 = math.sqrt(sum(v * v for v in self.xi_a1_0))
         if abs(n0 - 1.0) > 1e-6:
             raise ConfigError("initial ξ_a1 must be a unit quaternion", field="wki.xi_a1_0")

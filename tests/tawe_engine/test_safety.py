@@ -11,7 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tawe_engine.errors import ConfigError
-from tawe_engine.safety import HARD_TORQUE_CEILING_NM, SafetyLimits, SafetySupervisor
+from tawe_engine.safety import (
+    HARD_TORQUE_CEILING_NM,
+    XM430_CURRENT_CEILING_A,
+    XM430_VELOCITY_CEILING_RAD_S,
+    XM430_W350_TORQUE_CONSTANT_NM_A,
+    SafetyLimits,
+    SafetySupervisor,
+)
 from tawe_engine.states import ENGINE_TRANSITIONS, EngineState, IllegalTransition, StateMachine
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
@@ -87,10 +94,60 @@ def test_limits_validate_and_compare() -> None:
     with pytest.raises(ConfigError, match="rom_soft_rad"):
         SafetyLimits(rom_soft_rad=((-2.0, 1.0), (-0.5, 0.4)))
     base = SafetyLimits()
-    assert SafetyLimits(torque_max_nm=1.0).is_at_most_as_permissive_as(base) == []
-    assert base.is_at_most_as_permissive_as(SafetyLimits(torque_max_nm=1.0)) == ["torque_max_nm"]
-    wider = SafetyLimits(rom_hard_rad=((-1.6, 1.6), (-0.8, 0.6)))
-    assert wider.is_at_most_as_permissive_as(base) == ["rom_hard_rad"]
+    assert SafetyLimits(torque_max_nm=1.0).relaxed_fields(base) == []
+    assert base.relaxed_fields(SafetyLimits(torque_max_nm=1.0)) == ["torque_max_nm"]
+    narrow = SafetyLimits(rom_hard_rad=((-1.4, 1.4), (-0.7, 0.5)))
+    assert base.relaxed_fields(narrow) == ["rom_hard_rad"] and narrow.relaxed_fields(base) == []
+    assert SafetyLimits(ramp_s=0.5).relaxed_fields(base) == ["ramp_s"]  # a shorter ramp-in is not tighter
+    assert SafetyLimits(ramp_s=2.0).relaxed_fields(base) == []
+    # a hard range of motion beyond the workspace (Fig. 2.8) is refused, whatever the soft one
+    with pytest.raises(ConfigError, match=r"rom_hard_rad\[0\]"):
+        SafetyLimits(rom_hard_rad=((-1.6, 1.6), (-0.8, 0.6)))
+    with pytest.raises(ConfigError, match=r"rom_hard_rad\[1\]: DOF 1 \(RUD\): must lie within the workspace -45°…30°"):
+        SafetyLimits(rom_hard_rad=((-1.4, 1.4), (-0.7, 0.6)))
+
+
+def test_the_ceilings_are_the_hardware_ones() -> None:
+    """The XM430's register ranges and the linear torque model of devices/dxl/control_table.py."""
+    from devices.dxl.control_table import CURRENT_UNIT_A, MODELS, VELOCITY_UNIT_RAD_S
+
+    w350 = MODELS[1020]
+    assert XM430_CURRENT_CEILING_A == pytest.approx(w350.current_limit_max * CURRENT_UNIT_A, rel=1e-12)
+    assert XM430_VELOCITY_CEILING_RAD_S == pytest.approx(1023 * VELOCITY_UNIT_RAD_S, rel=1e-12)
+    assert XM430_W350_TORQUE_CONSTANT_NM_A == w350.torque_constant_nm_per_a
+
+
+def test_every_check_fails_closed() -> None:
+    """A NaN where a number is compared with a limit trips; a NaN current is "no reading" for
+    fewer than stale_frame_cycles cycles with torque on, and then trips."""
+    lim = SafetyLimits()
+    nan, z, nan2 = math.nan, np.zeros(2), np.full(2, np.nan)
+    assert SafetySupervisor(lim).check(z, z, z, 0, nan, 0)[0] == "heartbeat"  # type: ignore[index]
+    assert SafetySupervisor(lim).check(np.array([nan, 0.0]), z, z, 0, 0.0, 0)[0] == "rom_hard"  # type: ignore[index]
+    assert SafetySupervisor(lim).check(z, np.array([0.0, nan]), z, 0, 0.0, 0)[0] == "velocity"  # type: ignore[index]
+    assert SafetySupervisor(lim).check(z, z, np.array([np.inf, 0.0]), 0, 0.0, 0)[0] == "current_limit"  # type: ignore[index]
+    sup = SafetySupervisor(lim)
+    got = [sup.check(z, z, nan2, 0, 0.0, 0, torque_enabled=True) for _ in range(lim.stale_frame_cycles)]
+    assert got[:-1] == [None] * (lim.stale_frame_cycles - 1)
+    assert got[-1] is not None and got[-1][0] == "current_limit" and got[-1][1]["current_a"] == "unknown"
+    sup = SafetySupervisor(lim)
+    assert all(
+        sup.check(z, z, nan2, 0, 0.0, 0, torque_enabled=False) is None for _ in range(50)
+    )  # torque off: no reading is fine
+    out = np.zeros(2)
+    assert SafetySupervisor(lim).limit(np.array([0.5, 0.5]), np.eye(2), z, nan, out) and np.all(out == 0.0)  # NaN ramp: nothing
+
+
+def test_measured_torque_beyond_the_ceiling_trips() -> None:
+    """Servo-position mode: the servos' own loop makes the force; |I| k_t above torque_max_nm
+    (+10 %) trips, below it does not."""
+    lim = SafetyLimits(torque_max_nm=0.5, current_max_a=3.0)
+    kt = XM430_W350_TORQUE_CONSTANT_NM_A
+    z = np.zeros(2)
+    assert SafetySupervisor(lim).check(z, z, np.array([0.5 / kt, 0.0]), 0, 0.0, 0) is None
+    trip = SafetySupervisor(lim).check(z, z, np.array([0.0, -0.6 / kt]), 0, 0.0, 0)
+    assert trip is not None and trip[0] == "torque_limit" and trip[1]["motor"] == 1.0
+    assert trip[1]["torque_nm"] == pytest.approx(0.6)
 
 
 def test_engine_state_machine() -> None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from devices.dxl.bus import BusConfig, ServoBus, ServoConfig
+from devices.dxl.bus import ALERT_BIT, BusConfig, ServoBus, ServoConfig
 from devices.dxl.control_table import MODELS, OperatingMode
 from devices.sensor_board import EncoderCalibration, SensorBoard
 from tawe_engine.errors import DeviceFault
@@ -104,9 +104,15 @@ class DynamixelServos(Lifecycle):
 
 
 class HardwareSensors(Lifecycle):
-    """The sensor board's frame plus the servos' present current and hardware error bits
-    (one sync read per call; the error bits, one more sync read, every ``status_every`` calls;
-    temperature and voltage are for :meth:`ServoBus.read_status` outside the loop)."""
+    """The sensor board's frame plus the servos' present current and hardware error bits.
+
+    One sync read of the feedback per call. Its status packets carry the alert bit: when a servo
+    sets it, the Hardware Error Status is read in the same call for the cause, so a hardware
+    error trips the engine in the cycle that first sees it (it costs no bus time until then). The
+    Bus Watchdog's expiry sets no alert bit: the error status and the watchdog are also read every
+    ``status_every`` calls (an expired watchdog means the host was silent for ≥ watchdog_s, which
+    the stale-frame and overrun trips catch first). Temperature and voltage are for
+    :meth:`ServoBus.read_status` outside the loop."""
 
     def __init__(self, board: SensorBoard, bus: ServoBus, *, status_every: int = 25, bus_miss_limit: int = 3) -> None:
         super().__init__("hardware sensors")
@@ -140,8 +146,10 @@ class HardwareSensors(Lifecycle):
         new = self.board.read(frame)
         try:
             self.bus.read_feedback()
-            if self._n % self.status_every == 0:
+            if self.bus.alert or self._n % self.status_every == 0:
                 self._hw_error = self.bus.read_hw_errors()
+                if self.bus.alert and not self._hw_error:
+                    self._hw_error = ALERT_BIT  # an alert whose cause did not read back still trips
             self.bus_misses = 0
             frame.servo_current_a[:] = self.bus.current_a
         except DeviceFault:

@@ -6,8 +6,12 @@ Sensors, sampled at the start of each cycle from the plant state:
   2π/4096 rad;
 - one IMU on the exoskeleton base (E1, on the forearm; sec. 6.1.1): gyro = Rᵀω + N(0, σ_g),
   accelerometer = Rᵀ(a − g) + N(0, σ_a) (the quasi-static specific force of the base);
-- servo current = τ / k_t of the commanded torque (XM430-W350 torque constant, see
-  docs/architecture.md), NaN while torque is off.
+- servo current = τ / k_t of the torque the servos actually apply (XM430-W350 torque constant,
+  see docs/architecture.md): in current mode the command saturated at ``current_limit_a``, in
+  position mode the servo loop's clipped output; plus the current sensor's noise
+  (``current_sigma_a``, from its own generator ``current_rng``) and quantized to the XM430's
+  2.69 mA; NaN while torque is off. A joint driven against a stop therefore reads its full
+  current, and the current limit can trip in simulation.
 
 Servos: torque commands are held over the next cycle (zero-order hold); with torque off the
 exoskeleton is worn but unpowered (zero torque). In position mode (``servo_mode="position"``,
@@ -26,7 +30,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from devices.dxl.control_table import POSITION_KD_NMS_RAD, POSITION_KP_NM_RAD
+from devices.dxl.control_table import CURRENT_UNIT_A, POSITION_KD_NMS_RAD, POSITION_KP_NM_RAD
 from tawe_engine.dynamics.plant import Excitation, TawePlant
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import DeviceState, Lifecycle, SensorFrame
@@ -74,11 +78,18 @@ class SimulatedTawe:
         accel_sigma_m_s2: float = 0.05,
         servo_mode: str = "current",
         current_limit_a: tuple[float, float] = (1.0, 1.0),
+        current_sigma_a: float = 0.0,
+        current_rng: np.random.Generator | None = None,
     ) -> None:
         if servo_mode not in ("current", "position"):
             raise DeviceFault(f"servo mode must be current or position, not {servo_mode!r}")
         self.servo_mode = servo_mode
         self.current_limit_a = np.asarray(current_limit_a, dtype=float)
+        self._torque_limit = self.current_limit_a * XM430_TORQUE_CONSTANT_NM_A
+        self.current_sigma = current_sigma_a
+        self.current_rng = current_rng or np.random.default_rng(0)
+        self.applied = np.zeros(2)  # the torque the servos apply now (N·m)
+        self._current_noise = np.zeros(2)
         self.plant = plant
         self.excitation = excitation
         self.sub = plant_steps_per_cycle
@@ -92,14 +103,31 @@ class SimulatedTawe:
         self._g = np.array([0.0, 0.0, -plant.params.g])
         self._seq = 0
         self._noise = np.zeros(12)  # encoders (6), gyro (3), accelerometer (3), drawn in one call
+        self._hold: tuple[Array, float, float] | None = None
+
+    def hold_wrist(self, rho_rad: Array | None, *, stiffness_nm_rad: float = 300.0, damping_nms_rad: float = 3.0) -> None:
+        """Fault injection: hold the wrist at ``rho_rad`` (2,) — a jammed joint, a subject who
+        braces, a hard stop — by a stiff spring-damper on the wrist coordinates, applied at every
+        plant step; None releases it. Whatever the servos then push against shows in their
+        current."""
+        self._hold = None if rho_rad is None else (np.asarray(rho_rad, dtype=float).copy(), stiffness_nm_rad, damping_nms_rad)
+
+    def _hold_torque(self) -> None:
+        if self._hold is not None:
+            at, k, d = self._hold
+            pl = self.plant
+            pl.set_inputs(u_wrist=-k * (pl.q[:2] - at) - d * pl.qd[:2])
 
     def advance(self) -> None:
         """One cycle of plant time with the held servo command."""
         active = self.servos.state is DeviceState.ACTIVE
+        if self._hold is not None:  # fault injection: step by step, the hold needs the state
+            self._advance_held(active)
+            return
         if self.servo_mode == "position" and active:
             pl = self.plant
-            lim = self.current_limit_a * XM430_TORQUE_CONSTANT_NM_A
-            u = self.servos.torque
+            lim = self._torque_limit
+            u = self.applied
             for k in range(self.sub):  # the servo's loop runs faster than the host's cycle
                 np.subtract(self.servos.goal, pl.q[2:4], out=u)
                 u *= POSITION_KP_NM_RAD
@@ -108,11 +136,31 @@ class SimulatedTawe:
                 pl.set_inputs(u_act=u)
                 pl.step(1, evaluate_end=k == self.sub - 1)
             return
-        u = self.servos.torque if active else np.zeros(2)
+        u = self.applied
+        if active:
+            np.clip(self.servos.torque, -self._torque_limit, self._torque_limit, out=u)  # the servo's own Current Limit
+        else:
+            u[:] = 0.0
         self.plant.set_inputs(u_act=u)
         # the next sample evaluates the plant at this final state with this held torque: do it
         # in the same compiled call (saves a second entry into the kernels each cycle)
         self.plant.step(self.sub, evaluate_end=True)
+
+    def _advance_held(self, active: bool) -> None:
+        pl, u, lim = self.plant, self.applied, self._torque_limit
+        for k in range(self.sub):
+            if not active:
+                u[:] = 0.0
+            elif self.servo_mode == "position":
+                np.subtract(self.servos.goal, pl.q[2:4], out=u)
+                u *= POSITION_KP_NM_RAD
+                u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
+                np.clip(u, -lim, lim, out=u)
+            else:
+                np.clip(self.servos.torque, -lim, lim, out=u)
+            pl.set_inputs(u_act=u)
+            self._hold_torque()
+            pl.step(1, evaluate_end=k == self.sub - 1)
 
     def truth(self, out: dict[str, Array]) -> None:
         """Fill the simulation-only telemetry: true ρ, the intended voluntary ρ, tremor torque."""
@@ -136,7 +184,15 @@ class SimulatedTawe:
             frame.encoders_rad, frame.gyro_rad_s, frame.accel_m_s2,
         )  # fmt: skip
         if self.servos.state is DeviceState.ACTIVE:
-            frame.servo_current_a[:] = self.servos.torque / XM430_TORQUE_CONSTANT_NM_A
+            cur = frame.servo_current_a
+            np.divide(self.applied, XM430_TORQUE_CONSTANT_NM_A, out=cur)
+            if self.current_sigma > 0.0:
+                self.current_rng.standard_normal(out=self._current_noise)
+                self._current_noise *= self.current_sigma
+                cur += self._current_noise
+            cur /= CURRENT_UNIT_A
+            np.round(cur, out=cur)
+            cur *= CURRENT_UNIT_A
         else:
             frame.servo_current_a[:] = np.nan
         frame.seq = self._seq

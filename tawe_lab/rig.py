@@ -6,8 +6,9 @@ at its rate against the wall clock), the XM430 bus emulator whose two servos dri
 joints 1 and 2 (each servo's current — Goal Current, or its current-limited position PD — times
 k_t is the joint torque; present position and velocity are the joint's), and the sensor-board
 emulator streaming the six joint encoders and the IMU at 250 Hz from the same plant (sampled with
-the scenario's sensor noise). Faults come in over the control pipe (``FaultCommand``; ``unplug``
-closes the servo pty mid-run). At stop the rig returns its truth trace at 250 Hz: t, the true and
+the scenario's sensor noise). Faults come in over the control pipe (``FaultCommand``: the bus
+emulator's, plus ``unplug``, which closes the servo pty mid-run, and ``stall_board`` /
+``resume_board``, which stop and restart the board's stream). At stop the rig returns its truth trace at 250 Hz: t, the true and
 intended wrist angles, servo joint angles, tremor torque, servo torques.
 """
 
@@ -98,6 +99,7 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
     trace: list[list[float]] = []
     conn.send(("ready", servo_path, board_path, t0))
     servo_open = True
+    board_stalled = False
     try:
         while True:
             now = time.monotonic()
@@ -113,6 +115,10 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
                     if msg.kind == "unplug":
                         os.close(servo_m)
                         servo_open = False
+                    elif msg.kind == "stall_board":  # the board stops sending (frozen firmware, USB hiccup)
+                        board_stalled = True
+                    elif msg.kind == "resume_board":
+                        board_stalled = False
                     else:
                         bus.apply(msg)
                     conn.send(("ok", time.monotonic()))  # when it took effect (the clock is shared)
@@ -135,7 +141,8 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
                     frame_from_si(k_board, k_board * period, frame.encoders_rad, frame.gyro_rad_s, frame.accel_m_s2, cal)
                 )
                 try:
-                    os.write(board_m, raw)
+                    if not board_stalled:
+                        os.write(board_m, raw)
                 except BlockingIOError:
                     pass
                 trace.append([pl.t, *pl.q[:2], *pl.user_reference, *pl.q[2:4], *pl.tremor_torque, *coupling.u])

@@ -56,7 +56,7 @@ from devices.dxl.control_table import (
 )
 from tawe_engine.errors import DeviceFault
 
-__all__ = ["WATCHDOG_EXPIRED_BIT", "BusConfig", "LowLatencyPort", "ServoBus", "ServoConfig", "latency_timer_ms"]
+__all__ = ["ALERT_BIT", "WATCHDOG_EXPIRED_BIT", "BusConfig", "LowLatencyPort", "ServoBus", "ServoConfig", "latency_timer_ms"]
 
 Array = NDArray[np.float64]
 
@@ -121,6 +121,8 @@ class LowLatencyPort(PortHandler):  # type: ignore[misc]
 
 _ID, _LEN_L, _LEN_H, _INST, _ERR, _P0 = 4, 5, 6, 7, 8, 8
 WATCHDOG_EXPIRED_BIT = 1 << 8  # beyond the servo's own 8 error bits (reported by read_hw_errors)
+ALERT_BIT = 1 << 9  # a status packet's alert bit with no cause read back (fail closed: still a hardware error)
+STATUS_ALERT = 0x80  # Protocol 2.0 status packet, Error field bit 7: a hardware error is latched
 
 
 class CheckedPacketHandler(Protocol2PacketHandler):  # type: ignore[misc]
@@ -128,7 +130,12 @@ class CheckedPacketHandler(Protocol2PacketHandler):  # type: ignore[misc]
     wrong length is discarded: after a timed-out request its late reply may arrive during the
     next transaction, and the SDK matches replies on the ID only — a late 10-byte feedback
     packet was read as a 1-byte Hardware Error Status (bits 6: a false trip). A late reply of
-    the same shape can still pass; :meth:`ServoBus.read_feedback` clears the port on failure."""
+    the same shape can still pass; :meth:`ServoBus.read_feedback` clears the port on failure.
+    ``rx_error`` keeps each servo's Error field of its last sync-read status (the SDK drops it)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rx_error: dict[int, int] = {}
 
     @staticmethod
     def _status_len(tx: list[int]) -> int | None:
@@ -163,6 +170,8 @@ class CheckedPacketHandler(Protocol2PacketHandler):  # type: ignore[misc]
             if result != COMM_SUCCESS:
                 return [], result, 0
             if rx[_ID] == dxl_id and (rx[_LEN_L] | rx[_LEN_H] << 8) == length + 4:
+                # GroupSyncRead drops the Error field: keep it, for the alert bit
+                self.rx_error[dxl_id] = rx[_ERR]
                 return list(rx[_P0 + 1 : _P0 + 1 + length]), result, rx[_ERR]
 
 
@@ -236,6 +245,7 @@ class ServoBus:
         self.position_rad = np.zeros(n)
         self.velocity_rad_s = np.zeros(n)
         self.current_a = np.zeros(n)
+        self.alert = False  # a servo's last feedback status had the alert bit: a hardware error is latched
         self._read = GroupSyncRead(self.port, self.ph, FEEDBACK_START, FEEDBACK_LEN)
         for i in config.ids:
             self._read.addParam(i)
@@ -388,8 +398,10 @@ class ServoBus:
             if attempt:
                 self.stats.retries += 1
                 self.port.clearPort()
+            self.ph.rx_error.clear()
             res = self._read.txRxPacket()
             if res == COMM_SUCCESS:
+                self.alert = any(self.ph.rx_error.get(i, 0) & STATUS_ALERT for i in self.config.ids)
                 for k, i in enumerate(self.config.ids):
                     d = self._read.data_dict[i]
                     if len(d) != FEEDBACK_LEN:

@@ -14,9 +14,9 @@ from devices.dxl.bus import WATCHDOG_EXPIRED_BIT, BusConfig, ServoBus, ServoConf
 from devices.dxl.control_table import CURRENT_UNIT_A, MODELS, Item, OperatingMode
 from devices.dxl.emulator import EmulatedServo, FaultCommand
 from devices.emulate import Emulator, emulated_servos
-from devices.hardware import DynamixelServos
+from devices.hardware import DynamixelServos, HardwareSensors
 from tawe_engine.errors import DeviceFault
-from tawe_engine.io import DeviceState
+from tawe_engine.io import DeviceState, SensorFrame
 
 
 @pytest.fixture()
@@ -205,3 +205,29 @@ def test_a_late_reply_of_another_shape_is_not_taken_for_the_answer(bus: ServoBus
     time.sleep(0.035)  # the emulator is still holding the late reply: ask just before it comes
     # the late feedback (ID 1, 10 bytes) arrives while address 70 (1 byte) is read: it must be skipped
     assert bus.read(1, Item.HARDWARE_ERROR_STATUS) == 0
+
+
+class _QuietBoard:
+    """A sensor board that always has a new frame (the servo side is under test)."""
+
+    def configure(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def read(self, frame: SensorFrame) -> bool:
+        return True
+
+
+def test_a_hardware_error_reaches_the_frame_in_the_cycle_its_alert_bit_arrives(bus: ServoBus, emu: Emulator) -> None:
+    """The alert bit of the feedback's status packets is read every cycle; the cause (Hardware
+    Error Status) is read in that same cycle, not at the next every-25th status read."""
+    bus.configure(ServoConfig(mode=OperatingMode.CURRENT, current_limit_a=0.5))
+    hw = HardwareSensors(_QuietBoard(), bus, status_every=25)  # type: ignore[arg-type]
+    hw.configure()
+    f = SensorFrame()
+    for _ in range(3):  # the first call is a scheduled status read; the next two are not
+        hw.read(f)
+        assert f.hw_error == 0 and not bus.alert
+    emu.fault(FaultCommand("hw_error", dxl_id=2, bit=5))
+    hw.read(f)  # call 4 of 25: only the alert bit can have told it
+    assert bus.alert and f.hw_error == 1 << 5

@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from devices.sim_plant import ENCODER_LSB_RAD
+from devices.dxl.control_table import CURRENT_UNIT_A
+from devices.sim_plant import ENCODER_LSB_RAD, XM430_TORQUE_CONSTANT_NM_A
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import DeviceState, SensorFrame
+from tawe_engine.runtime.engine import run_headless
 from tawe_lab.scenario import parse_scenario
-from tawe_lab.sim import build_engine, build_simulation
+from tawe_lab.sim import build_engine, build_simulation, schedule_for
 
 
 def test_lifecycle_and_refused_writes() -> None:
@@ -51,3 +53,54 @@ def test_encoders_are_quantized_and_the_imu_measures_gravity() -> None:
     assert np.max(np.abs(e)) < 6 and 0.5 < np.std(e) < 1.5  # σ = 1 LSB noise, then 12-bit quantization
     assert seqs == list(range(50))
     assert abs(np.linalg.norm(frame.accel_m_s2) - 9.81) < 0.5  # the forearm is at rest: |f| ≈ g
+
+
+def test_the_current_reading_is_the_torque_the_servos_apply() -> None:
+    """Current mode: a command beyond the servo's Current Limit is applied (and read) at the
+    limit, in the XM430's 2.69 mA units; torque off reads NaN (no reading)."""
+    sc = parse_scenario({"servos": {"current_limit_a": [0.5, 0.8]}, "noise": {"current": False}})
+    eng = build_engine(build_simulation(sc))
+    eng.start()
+    dev, frame = eng.plant, SensorFrame()
+    assert dev is not None
+    eng.sensors.read(frame)
+    assert np.all(np.isnan(frame.servo_current_a))
+    eng.servos.activate()
+    eng.servos.write(np.array([5.0, -0.1]))
+    dev.advance()
+    eng.sensors.read(frame)
+    kt = XM430_TORQUE_CONSTANT_NM_A
+    np.testing.assert_allclose(dev.applied, [0.5 * kt, -0.1])  # saturated at 0.5 A, the other as commanded
+    np.testing.assert_allclose(frame.servo_current_a, [0.5, -0.1 / kt], atol=CURRENT_UNIT_A / 2 + 1e-12)
+    assert np.allclose(frame.servo_current_a / CURRENT_UNIT_A, np.round(frame.servo_current_a / CURRENT_UNIT_A))
+    eng.shutdown()
+
+
+def _prescribed_run(*, held: bool) -> dict[str, object]:
+    """IO-RAC pushing the wrist along a prescribed trajectory (sec. 4.4.2), with the wrist free or
+    held (a jammed joint); the supervisor's current limit at 0.5 A (0.9 N·m)."""
+    sc = parse_scenario(
+        {
+            "run": {"duration_s": 8.0, "seed": 1},
+            "controller": {"kind": "iorac", "exo_on_s": 1.0, "reference": "intended"},
+            "tremor": [{"dof": "wfe", "freq_hz": 5.0, "amplitude_nm": 0.1}],
+            "safety": {"current_max_a": 0.5},
+        }
+    )
+    sim = build_simulation(sc)
+    eng = build_engine(sim)
+    assert eng.plant is not None
+    if held:
+        eng.plant.hold_wrist(sim.plant.q[:2].copy())
+    r = run_headless(eng, 8 * 250, schedule=schedule_for(sc))
+    cur = r.channels()["servo_current_a"]
+    return {"trips": [e for e in r.events if e["kind"] == "trip"], "max_current_a": float(np.nanmax(np.abs(cur)))}
+
+
+def test_a_blocked_joint_trips_the_current_limit_in_simulation() -> None:
+    free = _prescribed_run(held=False)
+    assert free["trips"] == [] and free["max_current_a"] < 0.3  # measured 0.17 A
+    held = _prescribed_run(held=True)
+    trips = held["trips"]
+    assert isinstance(trips, list) and trips and trips[0]["cause"] == "current_limit"
+    assert abs(float(trips[0]["values"]["current_a"])) > 0.5

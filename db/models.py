@@ -32,7 +32,6 @@ __all__ = [
     "Run",
     "RunCreate",
     "RunPublic",
-    "SafetyLimitsCreate",
     "SafetyLimitsPublic",
     "SafetyLimitsSet",
     "SampleChunk",
@@ -202,11 +201,6 @@ class SafetyLimitsSet(SQLModel, table=True):
     created_at: datetime = Field(default_factory=utcnow)
 
 
-class SafetyLimitsCreate(SQLModel):
-    subject_id: int = Field(ge=1, le=MAX_ID)
-    limits: dict[str, Any]
-
-
 class SafetyLimitsPublic(SQLModel):
     id: int
     subject_id: int
@@ -254,7 +248,9 @@ class RunPublic(SQLModel):
     parameter_set_id: int | None
     safety_limits_id: int | None
     snapshot: dict[str, Any] = Field(
-        default_factory=dict, description='what the run was started with: {"parameters": {"section.field": value}, "mode"}'
+        default_factory=dict,
+        description='what the run was started with: {"parameters": {"section.field": value}, "mode", "safety_limits":'
+        ' {"source": "subject" or "scenario", "id", "version", "subject_id"}}',
     )
     created_by: str
     code_version: str

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlmodel import Session
@@ -25,7 +26,7 @@ from sqlmodel import Session
 from db.engine import init_db, make_engine
 from db.models import AuditLog
 from server.auth import PrincipalCache, bootstrap_admin, lookup
-from server.errors import AUTH_ERRORS
+from server.errors import AUTH_ERRORS, validation_error_response
 from server.routers import me, runs, scenarios, sessions, sets, subjects, tokens, users
 from server.supervisor import RunSupervisor, default_worker_factory
 from tawe_engine.telemetry import TELEMETRY
@@ -86,6 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             db.dispose()
 
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan)
+    app.add_exception_handler(RequestValidationError, validation_error_response)
     routers = (subjects, sessions, sets, runs, users, tokens, me, scenarios)
     for r in routers:
         app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token

@@ -72,7 +72,12 @@ class LabClient:
         return dict(self._call("POST", "/parameter-sets", json={"name": name, "values": values}))
 
     def create_safety_limits(self, subject_id: int, limits: dict[str, Any]) -> dict[str, Any]:
+        """A new version of the subject's limits (fields left out take the engine's defaults)."""
         return dict(self._call("POST", "/safety-limits", json={"subject_id": subject_id, "limits": limits}))
+
+    def safety_limits(self, subject_id: int) -> list[dict[str, Any]]:
+        """Every limits version of a subject, oldest first."""
+        return list(self._call("GET", "/safety-limits", params={"subject_id": subject_id}))
 
     def create_run(
         self,
@@ -82,6 +87,8 @@ class LabClient:
         parameter_set_id: int | None = None,
         safety_limits_id: int | None = None,
     ) -> dict[str, Any]:
+        """A run in the session. Its limits are a version of the session's subject: the one named,
+        else the subject's latest (the run's ``snapshot["safety_limits"]`` says which)."""
         body = {
             "session_id": session_id,
             "scenario": scenario,

@@ -8,12 +8,15 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
-from fastapi import HTTPException
+from fastapi import HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
-__all__ = ["AUTH_ERRORS", "ErrorBody", "errors", "invalid", "invalid_many"]
+__all__ = ["AUTH_ERRORS", "ErrorBody", "errors", "invalid", "invalid_many", "validation_error_response"]
 
 
 class ErrorBody(BaseModel):
@@ -45,3 +48,21 @@ def invalid(field: str | None, message: str, where: str = "body") -> HTTPExcepti
 def invalid_many(problems: list[tuple[tuple[str | int, ...], str]]) -> HTTPException:
     """A 422 with one entry per (location, message)."""
     return HTTPException(422, [{"loc": list(loc), "msg": msg, "type": "value_error"} for loc, msg in problems])
+
+
+def _echo(v: Any) -> Any:
+    """The refused input as JSON can carry it: NaN and ±infinity as the strings "NaN",
+    "Infinity", "-Infinity" (JSON has no such numbers; echoing them raw made the 422 a 500)."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return "NaN" if v != v else ("Infinity" if v > 0 else "-Infinity")
+    if isinstance(v, dict):
+        return {str(k): _echo(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_echo(x) for x in v]
+    return v if v is None or isinstance(v, str | int | float | bool) else str(v)
+
+
+def validation_error_response(_: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422 for a request that failed validation, with the refused input echoed safely."""
+    assert isinstance(exc, RequestValidationError)
+    return JSONResponse(status_code=422, content={"detail": _echo(list(exc.errors()))})

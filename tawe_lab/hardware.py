@@ -18,7 +18,7 @@ from tawe_engine.pipeline import Pipeline
 from tawe_engine.runtime.engine import Engine
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
 from tawe_lab.scenario import parse_scenario
-from tawe_lab.sim import engine_for_scenario, pipeline_config, servo_mode
+from tawe_lab.sim import engine_for_scenario, pipeline_config, servo_current_limits, servo_mode
 
 __all__ = ["hardware_engine", "hardware_worker_factory", "warm_up_engine"]
 
@@ -32,7 +32,7 @@ def hardware_engine(
         servo_port,
         board_port,
         servo_mode=servo_mode(sc),
-        current_limit_a=sc.servos.current_limit_a,
+        current_limit_a=servo_current_limits(sc),  # type: ignore[arg-type]
         latency_ms=latency_ms,
         watchdog_s=watchdog_s,
     )

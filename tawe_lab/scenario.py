@@ -11,21 +11,25 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from tawe_engine.control.controllers import ControllerConfig
 from tawe_engine.errors import ConfigError
+from tawe_engine.pipeline import PipelineConfig
+from tawe_engine.safety import XM430_CURRENT_CEILING_A, SafetyLimits
+from tawe_lab.config_schema import StrictSection, section_model
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "scenario_json_schema"]
 
 PosFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+ServoCurrent = Annotated[float, Field(gt=0.0, le=XM430_CURRENT_CEILING_A, allow_inf_nan=False)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+_Strict = StrictSection
 
 
 class RunSection(_Strict):
@@ -119,7 +123,7 @@ class TremorSection(_Strict):
         return self
 
 
-class ControllerSection(_Strict):
+class _ControllerChoices(_Strict):
     """[controller]: exoskeleton controller; ``off`` leaves the exoskeleton worn but unpowered.
 
     The engine arms at the first cycle and starts the controller at ``exo_on_s`` (output ramped
@@ -130,15 +134,9 @@ class ControllerSection(_Strict):
     kind: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
     active: bool = False
     exo_on_s: NonNegFloat = 2.0
-    k_eps: tuple[PosFloat, PosFloat] = (4.0, 4.0)
-    k_chi: tuple[PosFloat, PosFloat] = (0.25, 0.25)
-    k_smc: tuple[PosFloat, PosFloat] = (0.5, 0.5)
-    c_r1: Annotated[float, Field(ge=2.0, le=1000.0)] = 2.0
-    gamma_inv_bmflc: NonNegFloat = 1.0
     bmflc_band_hz: tuple[PosFloat, PosFloat] = (3.0, 7.0)
     bmflc_step_hz: Annotated[float, Field(ge=0.05, le=2.0)] = 0.25
     phase_compensation: bool = True
-    model_divisor: Annotated[int, Field(ge=1, le=25)] = 2
     wrist_model: Literal["frtw", "fwtr", "wrwr", "ellipsoidal"] | None = Field(
         default=None, description="kinematics the controller's model assumes; default: the subject's (known kinematics)"
     )
@@ -149,11 +147,28 @@ class ControllerSection(_Strict):
     )
 
     @model_validator(mode="after")
-    def _band(self) -> ControllerSection:
+    def _band(self) -> _ControllerChoices:
         lo, hi = self.bmflc_band_hz
         if not lo < hi:
             raise ValueError("bmflc_band_hz must be (low, high) with low < high")
         return self
+
+
+# The controller's gains and the model refresh rate: declared once, in the engine's configs.
+CONTROLLER_GAINS = ("k_eps", "k_chi", "k_smc", "c_r1", "gamma_inv_bmflc")
+# (to a type checker the generated sections are their bases; read their engine fields with
+# tawe_lab.config_schema.engine_values, which is typed through the dataclass they come from)
+if TYPE_CHECKING:
+    ControllerSection = _ControllerChoices
+else:
+    ControllerSection = section_model(
+        "ControllerSection",
+        [(ControllerConfig, CONTROLLER_GAINS), (PipelineConfig, ("model_divisor",))],
+        base=_ControllerChoices,
+        doc=_ControllerChoices.__doc__ or "",
+        defaults={"gamma_inv_bmflc": 1.0},
+        shapes={"k_eps": (2,), "k_chi": (2,), "k_smc": (2,)},
+    )
 
 
 class ServoSection(_Strict):
@@ -161,29 +176,26 @@ class ServoSection(_Strict):
     "servo_position"`` they run in current-based position mode and the limit is what bounds
     their force (sec. 6.3.2 used 0.2 and 0.15 A); otherwise in current mode."""
 
-    current_limit_a: tuple[Annotated[float, Field(gt=0.0, le=3.2)], Annotated[float, Field(gt=0.0, le=3.2)]] = (1.0, 1.0)
-
-
-class SafetySection(_Strict):
-    """[safety]: limits enforced by the engine's supervisor (DESIGN.md §6); may only be tighter
-    than the hardware ceiling of 2 N·m."""
-
-    torque_max_nm: Annotated[float, Field(gt=0.0, le=2.0)] = 2.0
-    velocity_max_rad_s: PosFloat = 10.0
-    ramp_s: NonNegFloat = 1.0
-    heartbeat_timeout_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
-    stale_frame_cycles: Annotated[int, Field(ge=1, le=25)] = Field(
-        default=3, description="cycles without a new sensor frame that trip the engine (3 = 12 ms)"
-    )
-    corrupt_frame_cycles: Annotated[int, Field(ge=1, le=25)] = Field(
-        default=3, description="consecutive invalid sensor frames (CRC, range, device read errors) that trip the engine"
-    )
-    overrun_limit: Annotated[int, Field(ge=2, le=50)] = Field(
-        default=5, description="missed deadlines in a row that trip the engine (5 = 20 ms without a cycle on time)"
+    current_limit_a: tuple[ServoCurrent, ServoCurrent] = Field(
+        default=(1.0, 1.0),
+        description="Current Limit per servo (A); the servos are given at most torque_max_nm / k_t of it"
+        " (tawe sim --json reports effective_current_limit_a)",
     )
 
 
-class EstimationSection(_Strict):
+if TYPE_CHECKING:
+    SafetySection = StrictSection
+else:
+    SafetySection = section_model(
+        "SafetySection",
+        [(SafetyLimits, None)],
+        doc="[safety]: the limits the engine's supervisor enforces (DESIGN.md §6), declared once in"
+        " tawe_engine.safety.SafetyLimits; none may exceed the hardware ceilings (2 N·m, the XM430's current and"
+        " velocity ranges, the workspace's range of motion).",
+    )
+
+
+class _EstimationChoices(_Strict):
     """[estimation]: WKI model (ch. 3) and voluntary-movement estimator (ch. 5)."""
 
     wki_model: Literal["full", "simplified"] = Field(
@@ -206,8 +218,16 @@ class EstimationSection(_Strict):
         description="identified: the WKI starts from the published subject and identifies this one; known: the"
         " controller and y use the subject's true kinematics and the EKF does not update (sec. 4.4.2)",
     )
-    wki_divisor: Annotated[int, Field(ge=1, le=25)] = Field(
-        default=4, description="run the WKI parameter update every N cycles (the output y is computed every cycle)"
+
+
+if TYPE_CHECKING:
+    EstimationSection = _EstimationChoices
+else:
+    EstimationSection = section_model(
+        "EstimationSection",
+        [(PipelineConfig, ("wki_divisor",))],
+        base=_EstimationChoices,
+        doc=_EstimationChoices.__doc__ or "",
     )
 
 
@@ -233,6 +253,9 @@ class NoiseSection(_Strict):
 
     encoder: bool | NonNegFloat = False
     imu: bool | NonNegFloat = False
+    current: bool | NonNegFloat = Field(
+        default=True, description="servo current sensor noise (A); true: two units of the XM430's 2.69 mA"
+    )
 
 
 class Scenario(_Strict):

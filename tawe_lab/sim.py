@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from devices.sim_plant import SimulatedTawe
+from tawe_engine.control.controllers import ControllerConfig
 from tawe_engine.control.reference import ReferenceConfig, TrajectoryConfig
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent, UserPIDGains
 from tawe_engine.errors import ConfigError
@@ -26,8 +27,9 @@ from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 from tawe_engine.pipeline import DEFAULT_IORAC, Pipeline, PipelineConfig
 from tawe_engine.runtime.engine import Engine, HeadlessResult, run_headless
-from tawe_engine.safety import SafetyLimits
+from tawe_engine.safety import SafetyLimits, effective_current_limit_a
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power, quasi_periodic
+from tawe_lab.config_schema import engine_values
 from tawe_lab.scenario import Scenario
 
 __all__ = [
@@ -47,6 +49,7 @@ ENCODER_LSB_RAD = 2.0 * math.pi / 4096.0  # 12-bit absolute encoders
 DEFAULT_ENCODER_NOISE_RAD = ENCODER_LSB_RAD
 DEFAULT_GYRO_NOISE_RADS = 0.01
 DEFAULT_ACCEL_NOISE_MS2 = 0.05
+DEFAULT_CURRENT_NOISE_A = 2 * 2.69e-3  # two units of the XM430's Present Current
 DOFS = ("wfe", "rud")
 ANALYSIS_DELAY_S = 2.0
 
@@ -62,6 +65,8 @@ class Simulation:
     encoder_sigma: float
     gyro_sigma: float
     accel_sigma: float
+    current_sigma: float
+    current_rng: np.random.Generator
 
 
 def _noise_level(v: bool | float, default: float) -> float:
@@ -82,8 +87,10 @@ def device_params(sc: Scenario) -> TaweParams:
 
 def build_simulation(sc: Scenario) -> Simulation:
     """Turn a validated scenario into a ready-to-run plant (seeded)."""
-    seeds = np.random.SeedSequence(sc.run.seed).spawn(3)
-    rng_vol, rng_trem, rng_noise = (np.random.default_rng(s) for s in seeds)
+    # the current sensor draws from a fourth stream: the first three (and so every earlier
+    # result) are those of spawn(3)
+    seeds = np.random.SeedSequence(sc.run.seed).spawn(4)
+    rng_vol, rng_trem, rng_noise, rng_current = (np.random.default_rng(s) for s in seeds)
     p = device_params(sc)
     s = sc.subject
     if s.hand_mass_kg is not None or s.hand_inertia_kgm2 is not None:
@@ -134,6 +141,8 @@ def build_simulation(sc: Scenario) -> Simulation:
         encoder_sigma=_noise_level(n.encoder, DEFAULT_ENCODER_NOISE_RAD),
         gyro_sigma=_noise_level(n.imu, DEFAULT_GYRO_NOISE_RADS),
         accel_sigma=_noise_level(n.imu, DEFAULT_ACCEL_NOISE_MS2) * (10.0 if not isinstance(n.imu, bool) else 1.0),
+        current_sigma=_noise_level(n.current, DEFAULT_CURRENT_NOISE_A),
+        current_rng=rng_current,
     )
 
 
@@ -175,13 +184,9 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         DEFAULT_IORAC,
         kind=law,
         dt=1.0 / fs,
-        k_eps=c.k_eps,
-        k_chi=c.k_chi,
-        k_smc=c.k_smc,
-        c_r1=c.c_r1,
-        gamma_inv_bmflc=c.gamma_inv_bmflc,
         bmflc_freqs_hz=freqs,
         bmflc_phase_inertia=phase,
+        **engine_values(c, ControllerConfig),
     )
     e = sc.estimation
     wki = WKIConfig(model=e.wki_model, sparsity=e.wki_sparsity, rate_hz=fs, p0_attachment_m2=e.wki_prior_length_m**2)
@@ -200,7 +205,6 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         trajectory = TrajectoryConfig(
             freq_hz=_nested(ex.ref_freq_hz), a=_nested(ex.ref_a), b=_nested(ex.ref_b), offset=tuple(map(float, ex.ref_offset))
         )
-    s = sc.safety
     return PipelineConfig(
         rate_hz=fs,
         controller=c.kind,
@@ -210,19 +214,11 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         wki=wki,
         vme=e.vme,
         reference=ReferenceConfig(rate_hz=fs),
-        safety=SafetyLimits(
-            torque_max_nm=s.torque_max_nm,
-            velocity_max_rad_s=s.velocity_max_rad_s,
-            ramp_s=s.ramp_s,
-            heartbeat_timeout_s=s.heartbeat_timeout_s,
-            overrun_limit=s.overrun_limit,
-            stale_frame_cycles=s.stale_frame_cycles,
-            corrupt_frame_cycles=s.corrupt_frame_cycles,
-        ),
+        safety=SafetyLimits(**engine_values(sc.safety, SafetyLimits)),
         tilt=replace(PipelineConfig().tilt, rate_hz=fs),
         servo_reference=replace(PipelineConfig().servo_reference, rate_hz=fs),
-        model_divisor=c.model_divisor,
-        wki_divisor=e.wki_divisor,
+        **engine_values(c, PipelineConfig),
+        **engine_values(e, PipelineConfig),
         wki_adapt=not known,
         trajectory=trajectory,
     )
@@ -240,6 +236,17 @@ def _nominal_wrist_inertia(p: TaweParams, wrist: str) -> tuple[float, ...]:
     return (float(T.M_ct[0, 0]), float(T.M_ct[1, 1]))
 
 
+def servo_current_limits(sc: Scenario) -> tuple[float, ...]:
+    """The Current Limit each servo is given (A): ``[servos] current_limit_a`` bounded by the
+    scenario's ``torque_max_nm`` (|I| k_t ≤ τ_max), so the servos themselves cannot exceed the
+    torque ceiling in any mode (in servo-position mode their loop, not the engine, sets the force).
+    The register is written at configuration; a later, tighter torque_max_nm is held by the
+    supervisor's measured-torque trip."""
+    lim = SafetyLimits(**engine_values(sc.safety, SafetyLimits))
+    kt = PipelineConfig().servo_torque_constant_nm_a
+    return effective_current_limit_a(tuple(sc.servos.current_limit_a), lim.torque_max_nm, kt)
+
+
 def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engine:
     """The engine wired to the simulated plant (sensors, servos, truth)."""
     sc = sim.scenario
@@ -252,7 +259,9 @@ def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engin
         gyro_sigma_rad_s=sim.gyro_sigma,
         accel_sigma_m_s2=sim.accel_sigma,
         servo_mode=servo_mode(sc),
-        current_limit_a=sc.servos.current_limit_a,
+        current_limit_a=servo_current_limits(sc),  # type: ignore[arg-type]
+        current_sigma_a=sim.current_sigma,
+        current_rng=sim.current_rng,
     )
     pipe = Pipeline(config or pipeline_config(sim))
     return Engine(pipe, dev.sensors, dev.servos, plant=dev)
@@ -358,6 +367,8 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
         },
         "wki_rho_error_rms_rad": {d: float(np.sqrt(np.mean((est[seg, j] - rho[seg, j]) ** 2))) for j, d in enumerate(DOFS)},
         "max_abs_u_exo_nm": float(np.max(np.abs(u))),
+        "servo_mode": servo_mode(sc),
+        "effective_current_limit_a": list(servo_current_limits(sc)),
         "max_abs_servo_current_a": [float(v) for v in np.nanmax(np.abs(ch["servo_current_a"]), axis=0)]
         if np.any(np.isfinite(ch["servo_current_a"]))
         else [0.0, 0.0],

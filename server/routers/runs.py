@@ -53,7 +53,8 @@ def _code_version() -> str:
 def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request: Request) -> Run:
     from tawe_lab.scenario import ScenarioError, parse_scenario
 
-    if db.get(LabSession, body.session_id) is None:
+    lab_session = db.get(LabSession, body.session_id)
+    if lab_session is None:
         raise invalid("session_id", f"no session {body.session_id}")
     try:
         sc = parse_scenario(body.scenario, "scenario")
@@ -66,18 +67,26 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
         if ps is None:
             raise invalid("parameter_set_id", f"no parameter set {body.parameter_set_id}")
         params.update(ps.values)
-    if body.safety_limits_id is not None:
-        lim_row = db.get(SafetyLimitsSet, body.safety_limits_id)
-        if lim_row is None:
-            raise invalid("safety_limits_id", f"no safety limits {body.safety_limits_id}")
+    # DESIGN.md §6: limits belong to a subject. A run uses a version of its session's subject's
+    # limits (the latest when none is named); they replace every safety.* of the scenario and the
+    # parameter set. A subject with no version yet runs with the scenario's [safety].
+    # They go into the scenario's [safety], so the engine is built with them (the servos' current
+    # limit too) and the run's scenario records what ran; a parameter set's safety.* apply after.
+    lim_row = _limits_version(db, body.safety_limits_id, lab_session.subject_id)
+    if lim_row is not None:
         lim = safety_limits_from(lim_row.limits)
-        params.update({f"safety.{k}": v for k, v in lim.as_dict().items()})
+        sc = parse_scenario({**sc.model_dump(mode="json"), "safety": json_safe(lim.as_dict())}, "scenario")
+    limits_used: dict[str, Any] = (
+        {"source": "subject", "id": lim_row.id, "version": lim_row.version, "subject_id": lim_row.subject_id}
+        if lim_row is not None
+        else {"source": "scenario", "id": None, "version": None, "subject_id": lab_session.subject_id}
+    )
     run = Run(
         session_id=body.session_id,
         scenario=sc.model_dump(mode="json"),
         parameter_set_id=body.parameter_set_id,
-        safety_limits_id=body.safety_limits_id,
-        snapshot={"parameters": json_safe(params), "mode": request.app.state.settings.mode},
+        safety_limits_id=lim_row.id if lim_row is not None else None,
+        snapshot={"parameters": json_safe(params), "mode": request.app.state.settings.mode, "safety_limits": limits_used},
         created_by=who.name,
         code_version=_code_version(),
         layout_signature=TELEMETRY.signature,
@@ -102,6 +111,22 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
         db.commit()
     db.refresh(run)
     return run
+
+
+def _limits_version(db: Session, limits_id: int | None, subject_id: int) -> SafetyLimitsSet | None:
+    """The named version (which must be one of ``subject_id``'s), else the subject's latest, else None."""
+    if limits_id is not None:
+        row = db.get(SafetyLimitsSet, limits_id)
+        if row is None:
+            raise invalid("safety_limits_id", f"no safety limits {limits_id}")
+        if row.subject_id != subject_id:
+            raise invalid(
+                "safety_limits_id",
+                f"safety limits {limits_id} belong to subject {row.subject_id}, not to this session's subject {subject_id}",
+            )
+        return row
+    q = select(SafetyLimitsSet).where(SafetyLimitsSet.subject_id == subject_id).order_by(col(SafetyLimitsSet.version).desc())
+    return db.exec(q).first()
 
 
 @router.get("", response_model=list[RunPublic])

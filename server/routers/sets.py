@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import re
 from dataclasses import fields
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from fastapi import APIRouter, HTTPException
-from pydantic import BaseModel, Field
-from sqlmodel import col, func, select
+from pydantic import BaseModel
+from sqlmodel import Field, SQLModel, col, func, select
 
 from db.models import (
+    MAX_ID,
     PARAMETER_KEY,
     PARAMETER_SECTIONS,
     ParameterSet,
     ParameterSetCreate,
     ParameterSetPublic,
-    SafetyLimitsCreate,
     SafetyLimitsPublic,
     SafetyLimitsSet,
     Subject,
@@ -28,24 +28,49 @@ from tawe_engine.errors import ConfigError
 from tawe_engine.pipeline import PipelineConfig, config_with_changes
 from tawe_engine.pipeline import parameter_catalogue as engine_parameter_catalogue
 from tawe_engine.safety import SafetyLimits
+from tawe_lab.config_schema import StrictSection, section_model
 
 router = APIRouter(tags=["parameter sets and safety limits"])
 SECTIONS = PARAMETER_SECTIONS
 
+# The limits document of a safety-limits version: generated from tawe_engine.safety.SafetyLimits
+# (bounds, units, integer counts, one (lower, upper) pair per DOF), so the API refuses what the
+# engine would, field by field, before anything is stored; fields left out take the engine's
+# defaults. The cross-field rules (soft inside hard inside the workspace) are the dataclass's.
+if TYPE_CHECKING:
+    SafetyLimitsDoc = StrictSection
+else:
+    SafetyLimitsDoc = section_model(
+        "SafetyLimitsDoc",
+        [(SafetyLimits, None)],
+        doc="Safety limits (SI), every field declared once in tawe_engine.safety.SafetyLimits.",
+        cross_check=False,
+    )
+
+
+class SafetyLimitsCreate(SQLModel):
+    subject_id: int = Field(ge=1, le=MAX_ID)
+    limits: SafetyLimitsDoc = Field(default_factory=SafetyLimitsDoc)
+
+
+def field_loc(field: str | None) -> tuple[str | int, ...]:
+    """``"safety.rom_hard_rad[0][1]"`` -> ``("rom_hard_rad", 0, 1)`` (the section dropped)."""
+    if not field:
+        return ()
+    head, *idx = field.replace("]", "").split("[")
+    return (head.split(".", 1)[-1], *(int(i) for i in idx))
+
 
 def safety_limits_from(doc: dict[str, Any]) -> SafetyLimits:
+    """The engine's limits from a stored or posted document; a 422 names the field."""
     known = {f.name for f in fields(SafetyLimits)}
     bad = sorted(set(doc) - known)
     if bad:
         raise invalid(f"limits.{bad[0]}", f"unknown field(s) {', '.join(bad)} (known: {', '.join(sorted(known))})")
-    kw: dict[str, Any] = {k: (tuple(tuple(x) for x in v) if k.startswith("rom_") else v) for k, v in doc.items()}
     try:
-        return SafetyLimits(**kw)
+        return SafetyLimits(**doc)
     except ConfigError as err:
-        field = err.field.removeprefix("safety.") if err.field else None
-        raise invalid_many([(("body", "limits", *([field] if field else [])), err.message)]) from None
-    except (TypeError, ValueError) as err:
-        raise invalid("limits", str(err)) from None
+        raise invalid_many([(("body", "limits", *field_loc(err.field)), err.message)]) from None
 
 
 @router.post("/parameter-sets", response_model=ParameterSetPublic, status_code=201)
@@ -60,8 +85,10 @@ def create_parameter_set(body: ParameterSetCreate, db: DbSession, _: Operator) -
     try:
         config_with_changes(PipelineConfig(), dict(body.values), armed=False)
     except ConfigError as err:
-        key = err.field if err.field in body.values else None
-        raise invalid_many([(("body", "values", *([key] if key else [])), err.message if key else str(err))]) from None
+        key = (err.field or "").split("[", 1)[0]
+        if key not in body.values:  # a rule between fields: name the first field it names
+            key = next((k for k in body.values if (err.field or "").startswith(k.split(".", 1)[0])), "")
+        raise invalid_many([(("body", "values", *([key] if key else [])), str(err))]) from None
     latest = db.exec(select(func.max(ParameterSet.version)).where(ParameterSet.name == body.name)).one()
     ps = ParameterSet(name=body.name, version=int(latest or 0) + 1, values=body.values)
     db.add(ps)
@@ -71,9 +98,23 @@ def create_parameter_set(body: ParameterSetCreate, db: DbSession, _: Operator) -
 
 
 class ParameterInfo(BaseModel):
+    """One declared engine parameter (tawe_engine.schema): the dashboard's forms are built from these."""
+
     key: str
     value: Any = Field(description="the engine's default")
+    unit: str
+    doc: str
+    kind: Literal["float", "int", "bool", "str"]
+    minimum: float | None
+    maximum: float | None
+    exclusive_minimum: bool
+    exclusive_maximum: bool
+    shape: list[int] = Field(description="[] a scalar, [n] n values ([-1]: any length), [n, 2] a (lower, upper) pair per DOF")
+    nullable: bool
+    choices: list[str]
     live: bool = Field(description="may change while torque is enabled (safety limits: only tighter)")
+    tighter: Literal["lower", "higher", "inside"] | None = Field(description="for a safety limit, which way is safer")
+    eq: str
 
 
 @router.get("/parameter-sets/catalogue", response_model=list[ParameterInfo])
@@ -100,7 +141,7 @@ def get_parameter_set(ps_id: PathId, db: DbSession, _: Viewer) -> ParameterSet:
 def create_safety_limits(body: SafetyLimitsCreate, db: DbSession, _: Operator) -> SafetyLimitsSet:
     if db.get(Subject, body.subject_id) is None:
         raise invalid("subject_id", f"no subject {body.subject_id}")
-    lim = safety_limits_from(body.limits)
+    lim = safety_limits_from(body.limits.model_dump())
     latest = db.exec(select(func.max(SafetyLimitsSet.version)).where(SafetyLimitsSet.subject_id == body.subject_id)).one()
     row = SafetyLimitsSet(subject_id=body.subject_id, version=int(latest or 0) + 1, limits=json_safe(lim.as_dict()))
     db.add(row)

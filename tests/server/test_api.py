@@ -227,7 +227,7 @@ def test_bad_input_gets_a_clear_error(client: TestClient) -> None:
     assert problems(r) == [(("body", "subject_id"), "no subject 12345")]
     r = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 3.0}}, headers=h())
     [(loc, msg)] = problems(r)
-    assert loc == ("body", "limits", "torque_max_nm") and "must be in (0, 2.0] N·m" in msg
+    assert loc == ("body", "limits", "torque_max_nm") and "less than or equal to 2" in msg
     r = c.post("/parameter-sets", json={"name": "g", "values": {"k_chi": [1, 1]}}, headers=h())
     [(loc, msg)] = problems(r)
     assert loc == ("body", "values", "k_chi") and "section.field" in msg
@@ -259,7 +259,9 @@ def test_parameter_set_and_limits_apply_and_version(client: TestClient) -> None:
     wait_for(lambda: any(e["kind"] == "parameters" for e in c.get(f"/runs/{rid}/events", headers=h()).json()))
     ev = c.get(f"/runs/{rid}/events", headers=h()).json()
     applied = next(e for e in ev if e["kind"] == "parameters")["values"]
-    assert applied["safety.torque_max_nm"] == "1.0" and applied["controller.k_chi"] in ("[0.2, 0.2]", "(0.2, 0.2)")
+    assert applied["controller.k_chi"] in ("[0.2, 0.2]", "(0.2, 0.2)")
+    # the subject's limits version is the run's [safety] (the engine was built with it)
+    assert run.json()["scenario"]["safety"]["torque_max_nm"] == 1.0 and run.json()["safety_limits_id"] == lim2["id"]
     c.post(f"/runs/{rid}/stop", headers=h())
 
 

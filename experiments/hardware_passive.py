@@ -61,7 +61,17 @@ def _scenario(duration: float) -> dict[str, Any]:
     return sc
 
 
-def _rig_run(sc: dict[str, Any], seconds: float, *, arm: bool, unplug_at: float | None = None) -> dict[str, Any]:
+def _rig_run(
+    sc: dict[str, Any],
+    seconds: float,
+    *,
+    arm: bool,
+    unplug_at: float | None = None,
+    fault: FaultCommand | None = None,
+) -> dict[str, Any]:
+    """A run of the scenario on the emulated rig in hardware mode; at ``unplug_at`` s the
+    ``fault`` (default: the servo cable pulled) is injected, and ``unplug_to_estop_s`` says how
+    long after it the telemetry first showed ESTOP."""
     from tawe_lab.hardware import hardware_engine, warm_up_engine
     from tawe_lab.rig import emulated_rig
 
@@ -88,7 +98,7 @@ def _rig_run(sc: dict[str, Any], seconds: float, *, arm: bool, unplug_at: float 
                     w.command("start")
                     armed = True
                 if unplug_at is not None and unplugged is None and el >= unplug_at:
-                    unplugged = rig.fault(FaultCommand("unplug"))
+                    unplugged = rig.fault(fault or FaultCommand("unplug"))
                 got, _ = reader.read()
                 if got.size:
                     rows.append(got)

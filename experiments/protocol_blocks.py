@@ -17,8 +17,9 @@ there: a script never clears an E-STOP, an operator does. The result then has ``
 and ``stopped_by`` naming the block and its reason, and the command exits 3.
 
 The self-contained command runs on whatever host it is given, often a shared or virtual one, so
-it uses ``tawe_lab.protocols.SHARED_HOST_SAFETY`` (reported under ``safety``); against a lab
-service the subject's own limits apply.
+it records ``tawe_lab.protocols.SHARED_HOST_SAFETY`` as the new subject's safety-limits version
+(reported under ``safety`` and ``safety_limits``) and runs every block with it; against a lab
+service the subject's own latest limits apply (DESIGN.md §6: limits belong to a subject).
 """
 
 from __future__ import annotations
@@ -47,13 +48,17 @@ def run_protocol(
     safety: dict[str, Any] | None = None,
     progress: Any = None,
 ) -> dict[str, Any]:
+    """The block design on a new subject. ``safety`` (a limits document) becomes that subject's
+    first safety-limits version and every block runs with it; without it the service applies the
+    subject's latest version (none for a new subject: the scenario's [safety])."""
     prog = progress or (lambda d, t: None)
     subj = lab.create_subject(subject_code or f"SIM-{int(time.time())}", notes="simulated subject, block design")
+    limits = lab.create_safety_limits(subj["id"], safety) if safety else None
     ses = lab.create_session(subj["id"], notes="passive/active block design")
     rows_out: list[dict[str, Any]] = []
     stopped_by: dict[str, Any] | None = None
     for i, kind in enumerate(BLOCKS):
-        run = lab.create_run(ses["id"], block_scenario(kind, block_s, safety))
+        run = lab.create_run(ses["id"], block_scenario(kind, block_s), safety_limits_id=limits["id"] if limits else None)
         rid = run["id"]
         lab.marker(rid, f"block {i + 1}: {kind}")
         if kind == "off":
@@ -101,6 +106,7 @@ def run_protocol(
     return {
         "subject_id": subj["id"],
         "session_id": ses["id"],
+        "safety_limits": None if limits is None else {k: limits[k] for k in ("id", "version", "limits")},
         "block_s": block_s,
         "complete": stopped_by is None,
         "stopped_by": stopped_by,

@@ -202,7 +202,9 @@ def _cmd_devices(args: argparse.Namespace) -> int:
     with progress_bar("devices selftest", 1.0) as update:
         doc = devices_cli.selftest(emulate=args.emulate, port=args.port, board_port=args.board, quick=args.quick, progress=update)
     _emit(doc, args.json)
-    return EXIT_OK if all(f["detected"] for f in doc["faults"]) else EXIT_SIM
+    if not doc["passed"]:
+        print("tawe devices selftest: FAILED — " + "; ".join(doc["problems"]), file=sys.stderr)
+    return EXIT_OK if doc["passed"] else EXIT_SIM
 
 
 def _cmd_planned(args: argparse.Namespace) -> int:

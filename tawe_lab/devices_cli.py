@@ -309,7 +309,22 @@ def selftest(
         if emulate:
             faults += _sensor_faults(board, board_emu)
         doc["faults"] = faults
-        doc["faults_all_detected"] = all(f["detected"] for f in faults)
+        doc["faults_injected"] = emulate
+        doc["faults_all_detected"] = all(f["detected"] for f in faults) if emulate else None
+        problems = [
+            *([f"{doc['dxl_failures']} servo bus cycles failed"] if doc["dxl_failures"] else []),
+            *([f"{doc['sensor_frames_dropped']} sensor frames dropped"] if doc["sensor_frames_dropped"] else []),
+            *([f"{doc['sensor_crc_errors']} sensor frames failed their CRC"] if doc["sensor_crc_errors"] else []),
+            *([f"sensor frames: {doc['sensor_frames']} of {doc['sensor_frames_expected']}"] if doc["sensor_frames"] < 0.99 * doc["sensor_frames_expected"] else []),
+            *[f"injected fault not detected: {f['kind']}" for f in faults if not f["detected"]],
+        ]  # fmt: skip
+        doc["problems"] = problems
+        doc["passed"] = not problems
+        doc["note"] = (
+            "emulated: faults were injected and each must be detected"
+            if emulate
+            else "real hardware: no faults were injected (only timing and a clean stream were checked)"
+        )
     doc["machine_floor"] = _stall_probe(2.0 if quick else 10.0)
     doc["goal_dxl_cycle_us_p99"] = 2000.0
     doc["machine"] = machine_info()

@@ -20,6 +20,7 @@ class FakeLab:
         self.abort_run = abort_run
         self.runs: dict[int, str] = {}
         self.calls: list[tuple[str, int]] = []
+        self.limits_ids: list[int | None] = []
 
     def create_subject(self, code: str, notes: str = "") -> dict[str, Any]:
         return {"id": 1, "code": code}
@@ -27,8 +28,12 @@ class FakeLab:
     def create_session(self, subject_id: int, notes: str = "") -> dict[str, Any]:
         return {"id": 1, "subject_id": subject_id}
 
-    def create_run(self, session_id: int, scenario: dict[str, Any]) -> dict[str, Any]:
+    def create_safety_limits(self, subject_id: int, limits: dict[str, Any]) -> dict[str, Any]:
+        return {"id": 7, "version": 1, "limits": limits}
+
+    def create_run(self, session_id: int, scenario: dict[str, Any], safety_limits_id: int | None = None) -> dict[str, Any]:
         rid = len(self.runs) + 1
+        self.limits_ids.append(safety_limits_id)
         kind = scenario["controller"]["kind"]
         self.runs[rid] = "off" if kind == "off" else ("active" if scenario["controller"]["active"] else "passive")
         self.calls.append(("create", rid))
@@ -80,6 +85,13 @@ def test_a_whole_protocol_reports_each_block_against_the_off_block() -> None:
     assert passive["max_abs_u_exo_nm"] == pytest.approx(0.4, abs=1e-3)
     assert ("arm", 1) not in lab.calls and ("stop", 1) in lab.calls  # the off block is never armed
     assert "Protocol stopped" not in doc["table"]
+    assert lab.limits_ids == [None] * 5 and doc["safety_limits"] is None  # no limits given: the service's choice
+
+
+def test_given_limits_become_the_subjects_version_and_every_block_runs_with_it() -> None:
+    lab = FakeLab()
+    doc = run_protocol(lab, block_s=0.0, safety={"overrun_limit": 25})  # type: ignore[arg-type]
+    assert lab.limits_ids == [7] * 5 and doc["safety_limits"] == {"id": 7, "version": 1, "limits": {"overrun_limit": 25}}
 
 
 def test_a_block_that_trips_ends_the_protocol_and_never_starts_another_run() -> None:

@@ -210,6 +210,8 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["complete"] is True and doc["safety"]["overrun_limit"] == 25  # SHARED_HOST_SAFETY
+    # ... recorded as the subject's limits version, which every block ran with
+    assert doc["safety_limits"]["version"] == 1 and doc["safety_limits"]["limits"]["overrun_limit"] == 25
     kinds = [b["kind"] for b in doc["blocks"]]
     assert kinds == ["off", "passive", "active", "passive", "active"]
     assert doc["blocks"][0]["state"] == "stopped" and doc["blocks"][0]["max_abs_u_exo_nm"] == 0.0
@@ -230,7 +232,8 @@ def test_devices_selftest_quick_against_the_emulators(tmp_path: Path) -> None:
         "dxl_dropped_status", "dxl_corrupt_status", "dxl_delayed_status", "dxl_overload", "dxl_bus_watchdog",
         "dxl_disconnect", "sensor_dropped_frames", "sensor_corrupt_frame", "sensor_garbage", "sensor_disconnect",
     }  # fmt: skip
-    assert all(kinds.values()) and doc["faults_all_detected"]
+    assert all(kinds.values()) and doc["faults_all_detected"] and doc["faults_injected"]
+    assert doc["passed"] is True and doc["problems"] == []
     assert doc["sensor_frames_dropped"] == 0 and doc["sensor_crc_errors"] == 0
     assert abs(doc["sensor_frames"] - doc["sensor_frames_expected"]) <= 0.01 * doc["sensor_frames_expected"]
     assert doc["servos"] == {"1": "XM430-W350", "2": "XM430-W350"}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from devices.dxl.emulator import FaultCommand
 from experiments.hardware_passive import T_ON, _rig_run, _scenario
 from tawe_engine.states import EngineState
 
@@ -29,3 +30,28 @@ def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state(
     assert trips and trips[0]["cause"] in ("device", "corrupt_frame")
     assert st[-1] == EngineState.ESTOP.value
     assert r["unplug_to_estop_s"] is not None and r["unplug_to_estop_s"] < 0.5
+
+
+def _first_trip(r: dict[str, object]) -> dict[str, object]:
+    trips = [e for e in r["events"] if e["kind"] == "trip"]  # type: ignore[attr-defined]
+    assert trips, f"no trip; events: {r['events']}"
+    return dict(trips[0])
+
+
+def test_a_stalled_sensor_stream_with_torque_on_trips_within_stale_frame_cycles() -> None:
+    sc = _scenario(60.0)
+    r = _rig_run(sc, T_ON + 4.0, arm=True, unplug_at=T_ON + 2.0, fault=FaultCommand("stall_board"))
+    trip = _first_trip(r)
+    n = sc["safety"]["stale_frame_cycles"]
+    assert trip["cause"] == "stale_frame" and trip["values"]["cycles_without_frame"] == float(n)  # type: ignore[index]
+    assert trip["values"]["from"] == "running"  # type: ignore[index]
+
+
+def test_a_servo_hardware_error_trips_from_its_alert_bit() -> None:
+    """The overload bit raised on servo 1 reaches the engine through the feedback's alert bit
+    (the every-25th-cycle status read would take up to 100 ms)."""
+    sc = _scenario(60.0)
+    r = _rig_run(sc, T_ON + 4.0, arm=True, unplug_at=T_ON + 2.0, fault=FaultCommand("hw_error", dxl_id=1, bit=5))
+    trip = _first_trip(r)
+    assert trip["cause"] == "hardware_error" and trip["values"]["bits"] == float(1 << 5)  # type: ignore[index]
+    assert r["unplug_to_estop_s"] is not None

@@ -553,17 +553,28 @@ const views = {
     // ---- safety limits of one subject
     const subj = h("select", { testid: "limits-subject" }, subjects.map(x => h("option", { value: x.id, selected: String(x.id) === params.get("subject") }, x.code)));
     const limList = h("tbody");
-    const defaults = Object.fromEntries(catalogue.filter(c => c.key.startsWith("safety.")).map(c => [c.key.slice(7), c.value]));
+    // one input per declared limit: bounds, step, unit and doc come from its declaration
+    const limitSpecs = catalogue.filter(c => c.key.startsWith("safety."));
+    const defaults = Object.fromEntries(limitSpecs.map(c => [c.key.slice(7), c.value]));
     const limInputs = {};
-    const limFields = Object.entries(defaults).map(([name, v]) => {
+    const DEG = 57.29578;
+    const limFields = limitSpecs.map(c => {
+      const name = c.key.slice(7), v = c.value;
       const err = h("div", { class: "error field-error", testid: `limit-error-${name}` });
+      const safer = { lower: "while armed only lower", higher: "while armed only higher", inside: "while armed only narrower" }[c.tighter] || "";
+      const title = `${c.doc}${c.unit ? ` [${c.unit}]` : ""}${safer ? `; ${safer}` : ""}`;
       let inputs;
       if (Array.isArray(v)) {  // range of motion: [[lo, hi] WFE, [lo, hi] RUD] in rad, edited in degrees
-        inputs = v.flat().map((x, k) => h("input", { type: "number", step: "0.5", value: (x * 57.29578).toFixed(1), size: 6,
-          testid: `limit-${name}-${k}`, title: ["WFE lower", "WFE upper", "RUD lower", "RUD upper"][k] + " (deg)" }));
-      } else inputs = [h("input", { type: "number", step: "any", value: v, testid: `limit-${name}` })];
+        inputs = v.flat().map((x, k) => h("input", { type: "number", step: "0.5", value: (x * DEG).toFixed(1), size: 6,
+          min: c.minimum == null ? null : (c.minimum * DEG).toFixed(1), max: c.maximum == null ? null : (c.maximum * DEG).toFixed(1),
+          testid: `limit-${name}-${k}`, title: ["WFE lower", "WFE upper", "RUD lower", "RUD upper"][k] + ` (deg): ${title}` }));
+      } else {
+        inputs = [h("input", { type: "number", step: c.kind === "int" ? "1" : "any", value: v, testid: `limit-${name}`, title,
+          min: c.minimum, max: c.maximum })];
+      }
       limInputs[name] = inputs;
-      return h("div", { class: "limit" }, h("label", {}, name.replaceAll("_", " ") + (Array.isArray(v) ? " (deg: WFE lower, upper; RUD lower, upper)" : "")), inputs, err);
+      const unit = Array.isArray(v) ? " (deg: WFE lower, upper; RUD lower, upper)" : c.unit ? ` (${c.unit})` : "";
+      return h("div", { class: "limit" }, h("label", { title }, name.replaceAll("_", " ") + unit), inputs, err);
     });
     const limErr = h("div", { class: "error", testid: "limits-error" });
     const loadLimits = async () => {
@@ -574,6 +585,7 @@ const views = {
     };
     subj.addEventListener("change", loadLimits);
     const limForm = h("form", {
+      novalidate: true,  // min/max are hints; the service judges and its 422 is shown at the field
       onsubmit: async ev => {
         ev.preventDefault();
         limErr.textContent = "";

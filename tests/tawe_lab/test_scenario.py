@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from tawe_engine.errors import ConfigError
-from tawe_lab.scenario import load_scenario, parse_scenario, scenario_json_schema
+from tawe_lab.scenario import ScenarioError, load_scenario, parse_scenario, scenario_json_schema
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -52,3 +52,31 @@ def test_bad_files(tmp_path: Path) -> None:
     bad.write_text("[run\nduration_s = 1", encoding="utf-8")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_scenario(bad)
+
+
+def test_the_limits_table_in_docs_is_current() -> None:
+    """docs/engine.md carries the table generated from SafetyLimits' declarations."""
+    from tawe_engine.safety import SafetyLimits
+    from tawe_lab.config_schema import markdown_table
+
+    text = (ROOT / "docs" / "engine.md").read_text(encoding="utf-8")
+    start = text.index("-->", text.index("<!-- limits table")) + 4
+    end = text.index("<!-- end of generated table -->")
+    assert text[start:end].strip() == markdown_table(SafetyLimits, "safety"), "regenerate the table in docs/engine.md"
+
+
+def test_every_safety_limit_is_a_scenario_key_with_its_bounds() -> None:
+    """The scenario's [safety] is generated from the declarations: same keys, same bounds."""
+    from tawe_engine.safety import SafetyLimits
+    from tawe_engine.schema import specs
+
+    schema = scenario_json_schema()
+    props = schema["$defs"]["SafetySection"]["properties"]  # type: ignore[index]
+    assert set(props) == set(specs(SafetyLimits))
+    t = props["torque_max_nm"]
+    assert (t["exclusiveMinimum"], t["maximum"]) == (0.0, 2.0)
+    assert props["overrun_limit"]["type"] == "integer" and props["overrun_limit"]["maximum"] == 50
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario({"safety": {"heartbeat_timeout_s": 5.0, "rom_hard_rad": [[-0.5, 0.5]]}})
+    locs = [loc for loc, _ in err.value.problems]
+    assert ("safety", "heartbeat_timeout_s") in locs and ("safety", "rom_hard_rad", 1) in locs  # the RUD pair is missing

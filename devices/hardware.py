@@ -92,6 +92,8 @@ class DynamixelServos(Lifecycle):
         self.require_active("torque write")
         if self.mode != "current":
             raise DeviceFault(f"{self.name}: in position mode, torque write refused")
+        if not np.all(np.isfinite(torque_nm)):
+            raise DeviceFault(f"{self.name}: a non-finite torque is refused")
         np.divide(torque_nm, self._kt, out=self._amps)
         np.clip(self._amps, -self.current_limit_a, self.current_limit_a, out=self._amps)
         self.bus.write_current(self._amps)
@@ -100,6 +102,8 @@ class DynamixelServos(Lifecycle):
         self.require_active("position write")
         if self.mode != "position":
             raise DeviceFault(f"{self.name}: in current mode, position write refused")
+        if not np.all(np.isfinite(q_rad)):
+            raise DeviceFault(f"{self.name}: a non-finite goal position is refused")
         self.bus.write_position(q_rad)
 
 

@@ -257,10 +257,14 @@ class SimServos(Lifecycle):
         self.require_active("torque write")
         if self._owner.servo_mode != "current":
             raise DeviceFault("sim servos are in position mode: torque write refused")
+        if not np.all(np.isfinite(torque_nm)):
+            raise DeviceFault("sim servos: a non-finite torque is refused")
         self.torque[:] = torque_nm
 
     def write_position(self, q_rad: Array) -> None:
         self.require_active("position write")
         if self._owner.servo_mode != "position":
             raise DeviceFault("sim servos are in current mode: position write refused")
+        if not np.all(np.isfinite(q_rad)):
+            raise DeviceFault("sim servos: a non-finite goal position is refused")
         self.goal[:] = q_rad

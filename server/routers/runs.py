@@ -74,7 +74,14 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
     # limit too) and the run's scenario records what ran; a parameter set's safety.* apply after.
     lim_row = _limits_version(db, body.safety_limits_id, lab_session.subject_id)
     if lim_row is not None:
-        lim = safety_limits_from(lim_row.limits)
+        try:
+            lim = safety_limits_from(lim_row.limits)
+        except ConfigError as err:  # stored before a bound was tightened: say so, never run with it
+            raise invalid(
+                "safety_limits_id",
+                f"version {lim_row.version} of subject {lim_row.subject_id}'s safety limits no longer passes validation"
+                f" ({err}); record a new version",
+            ) from None
         sc = parse_scenario({**sc.model_dump(mode="json"), "safety": json_safe(lim.as_dict())}, "scenario")
     limits_used: dict[str, Any] = (
         {"source": "subject", "id": lim_row.id, "version": lim_row.version, "subject_id": lim_row.subject_id}

@@ -62,15 +62,12 @@ def field_loc(field: str | None) -> tuple[str | int, ...]:
 
 
 def safety_limits_from(doc: dict[str, Any]) -> SafetyLimits:
-    """The engine's limits from a stored or posted document; a 422 names the field."""
+    """The engine's limits from a stored or posted document; raises ConfigError naming the field."""
     known = {f.name for f in fields(SafetyLimits)}
     bad = sorted(set(doc) - known)
     if bad:
-        raise invalid(f"limits.{bad[0]}", f"unknown field(s) {', '.join(bad)} (known: {', '.join(sorted(known))})")
-    try:
-        return SafetyLimits(**doc)
-    except ConfigError as err:
-        raise invalid_many([(("body", "limits", *field_loc(err.field)), err.message)]) from None
+        raise ConfigError(f"unknown field(s) {', '.join(bad)} (known: {', '.join(sorted(known))})", field=f"safety.{bad[0]}")
+    return SafetyLimits(**doc)
 
 
 @router.post("/parameter-sets", response_model=ParameterSetPublic, status_code=201)
@@ -141,7 +138,10 @@ def get_parameter_set(ps_id: PathId, db: DbSession, _: Viewer) -> ParameterSet:
 def create_safety_limits(body: SafetyLimitsCreate, db: DbSession, _: Operator) -> SafetyLimitsSet:
     if db.get(Subject, body.subject_id) is None:
         raise invalid("subject_id", f"no subject {body.subject_id}")
-    lim = safety_limits_from(body.limits.model_dump())
+    try:
+        lim = safety_limits_from(body.limits.model_dump())
+    except ConfigError as err:
+        raise invalid_many([(("body", "limits", *field_loc(err.field)), err.message)]) from None
     latest = db.exec(select(func.max(SafetyLimitsSet.version)).where(SafetyLimitsSet.subject_id == body.subject_id)).one()
     row = SafetyLimitsSet(subject_id=body.subject_id, version=int(latest or 0) + 1, limits=json_safe(lim.as_dict()))
     db.add(row)

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from devices.dxl.control_table import CURRENT_UNIT_A
 from devices.sim_plant import ENCODER_LSB_RAD, XM430_TORQUE_CONSTANT_NM_A
@@ -104,3 +108,51 @@ def test_a_blocked_joint_trips_the_current_limit_in_simulation() -> None:
     trips = held["trips"]
     assert isinstance(trips, list) and trips and trips[0]["cause"] == "current_limit"
     assert abs(float(trips[0]["values"]["current_a"])) > 0.5
+
+
+_SIMS: dict[str, object] = {}
+
+
+def _sim(mode: str) -> object:
+    """One simulation per servo mode, shared by the examples (building the plant is the slow part)."""
+    if mode not in _SIMS:
+        kind = "servo_position" if mode == "position" else "iorac"
+        _SIMS[mode] = build_simulation(parse_scenario({"controller": {"kind": kind}}))
+    return _SIMS[mode]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    mode=st.sampled_from(["current", "position"]),
+    torque_max=st.floats(0.05, 2.0),
+    limits=st.tuples(st.floats(0.01, 3.2), st.floats(0.01, 3.2)),
+    command=st.tuples(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6)) | st.tuples(st.just(math.nan), st.floats(-1.0, 1.0)),
+)
+def test_the_servos_never_apply_more_than_the_torque_ceiling(
+    mode: str, torque_max: float, limits: tuple[float, float], command: tuple[float, float]
+) -> None:
+    """For any valid torque_max_nm and servo Current Limit, and any command (NaN included), the
+    torque the simulated servos apply stays within min(torque_max_nm, 2 N·m), in current and in
+    servo-position mode (there the command is a goal angle, and the servos' loop makes the force)."""
+    from devices.sim_plant import SimulatedTawe
+    from tawe_engine.safety import HARD_TORQUE_CEILING_NM, effective_current_limit_a
+
+    sim = _sim(mode)
+    eff = effective_current_limit_a(limits, torque_max, (XM430_TORQUE_CONSTANT_NM_A,) * 2)
+    dev = SimulatedTawe(
+        sim.plant, sim.excitation, plant_steps_per_cycle=4, rng=np.random.default_rng(0),  # type: ignore[attr-defined]
+        servo_mode=mode, current_limit_a=eff,  # type: ignore[arg-type]
+    )  # fmt: skip
+    dev.servos.configure()
+    dev.servos.activate()
+    u = np.asarray(command, dtype=float)
+    write = dev.servos.write if mode == "current" else dev.servos.write_position
+    if not np.all(np.isfinite(u)):
+        with pytest.raises(DeviceFault, match="non-finite"):
+            write(u)
+        return
+    write(u if mode == "current" else np.clip(u, -3.0, 3.0))
+    dev.advance()
+    ceiling = min(torque_max, HARD_TORQUE_CEILING_NM)
+    assert np.all(np.abs(dev.applied) <= ceiling * (1 + 1e-12)), (dev.applied, ceiling)
+    dev.servos.deactivate()

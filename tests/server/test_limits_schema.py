@@ -161,3 +161,24 @@ def test_cross_field_rules_name_a_field_too(client: TestClient) -> None:
     )
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "limits", "rom_soft_rad", 0]
     assert c.get(f"/safety-limits?subject_id={sid}", headers=H).json() == []
+
+
+def test_a_stored_version_that_no_longer_validates_is_never_run(client: TestClient) -> None:
+    """A version stored before a bound was tightened (here a hard ROM beyond today's workspace
+    ceiling) is refused when a run would use it, with a message that says what to do."""
+    from sqlmodel import Session
+
+    from db.models import SafetyLimitsSet
+
+    c = client
+    sid = subject(c, "LIM-OLD")
+    old = SafetyLimits().as_dict() | {"rom_hard_rad": [[-1.6, 1.6], [-0.8, 0.6]]}
+    with Session(c.app.state.db) as db:  # type: ignore[attr-defined]
+        db.add(SafetyLimitsSet(subject_id=sid, version=1, limits=old))
+        db.commit()
+    r = post(c, "/runs", {"session_id": _session(c, sid), "scenario": SCENARIO})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "safety_limits_id"]
+    assert (
+        "no longer passes validation" in r.json()["detail"][0]["msg"] and "record a new version" in r.json()["detail"][0]["msg"]
+    )
+    assert c.get("/runs", headers=H).json() == []

@@ -81,6 +81,12 @@ def test_bad_input_gives_a_message_not_a_traceback(tmp_path: Path) -> None:
     ctl.write_text('[controller]\nkind = "mpc"\n', encoding="utf-8")
     r = tawe("sim", str(ctl))
     assert r.returncode == 2 and "controller.kind" in r.stderr
+    lim = tmp_path / "limits.toml"  # TOML has nan and inf literals
+    lim.write_text("[safety]\nstale_frame_cycles = nan\nheartbeat_timeout_s = inf\noverrun_limit = 2.5\n", encoding="utf-8")
+    r = tawe("sim", str(lim))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    for key in ("safety.stale_frame_cycles", "safety.heartbeat_timeout_s", "safety.overrun_limit"):
+        assert key in r.stderr, r.stderr
 
 
 def test_unavailable_commands_exit_non_zero() -> None:

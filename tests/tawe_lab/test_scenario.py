@@ -80,3 +80,30 @@ def test_every_safety_limit_is_a_scenario_key_with_its_bounds() -> None:
         parse_scenario({"safety": {"heartbeat_timeout_s": 5.0, "rom_hard_rad": [[-0.5, 0.5]]}})
     locs = [loc for loc, _ in err.value.problems]
     assert ("safety", "heartbeat_timeout_s") in locs and ("safety", "rom_hard_rad", 1) in locs  # the RUD pair is missing
+
+
+def test_every_bad_engine_value_in_a_scenario_is_refused_by_name() -> None:
+    """The scenario's generated engine sections refuse what the declarations refuse (the same
+    cases as the API's and the engine's tests), each problem located at its key."""
+    from tawe_engine.control.controllers import ControllerConfig
+    from tawe_engine.pipeline import PipelineConfig
+    from tawe_engine.safety import SafetyLimits
+    from tests.support.bad_values import field_cases
+
+    sections = [
+        ("safety", SafetyLimits, None),
+        ("controller", ControllerConfig, ("k_eps", "k_chi", "k_smc", "c_r1", "gamma_inv_bmflc")),
+        ("controller", PipelineConfig, ("model_divisor",)),
+        ("estimation", PipelineConfig, ("wki_divisor",)),
+    ]
+    n = 0
+    for sec, cls, only in sections:
+        for name, bad in field_cases(cls, only=only):
+            if bad is None:
+                continue  # a TOML key cannot be null; a missing key takes the default
+            with pytest.raises(ScenarioError) as err:
+                parse_scenario({sec: {name: bad}})
+            locs = [loc for loc, _ in err.value.problems]
+            assert any(loc[:2] == (sec, name) for loc in locs), (sec, name, bad, locs)
+            n += 1
+    assert n > 120

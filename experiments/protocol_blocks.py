@@ -47,6 +47,7 @@ def run_protocol(
     subject_code: str | None = None,
     safety: dict[str, Any] | None = None,
     progress: Any = None,
+    blocks: tuple[str, ...] = BLOCKS,
 ) -> dict[str, Any]:
     """The block design on a new subject. ``safety`` (a limits document) becomes that subject's
     first safety-limits version and every block runs with it; without it the service applies the
@@ -57,7 +58,7 @@ def run_protocol(
     ses = lab.create_session(subj["id"], notes="passive/active block design")
     rows_out: list[dict[str, Any]] = []
     stopped_by: dict[str, Any] | None = None
-    for i, kind in enumerate(BLOCKS):
+    for i, kind in enumerate(blocks):
         run = lab.create_run(ses["id"], block_scenario(kind, block_s), safety_limits_id=limits["id"] if limits else None)
         rid = run["id"]
         lab.marker(rid, f"block {i + 1}: {kind}")
@@ -95,7 +96,7 @@ def run_protocol(
                 "max_abs_u_exo_nm": float(np.nanmax(np.abs(u))) if u.size else 0.0,
             }
         )
-        prog(i + 1, len(BLOCKS))
+        prog(i + 1, len(blocks))
         if final["state"] in ("aborted", "failed"):
             stopped_by = {"block": i + 1, "run_id": rid, "state": final["state"], "reason": final.get("reason", "")}
             break
@@ -146,7 +147,10 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
 
     safety = dict(SHARED_HOST_SAFETY)
     with service_process("protocol-blocks-admin") as url, LabClient(url, "protocol-blocks-admin") as lab:
-        doc = run_protocol(lab, block_s=6.0 if quick else 20.0, safety=safety, progress=progress)
+        # --quick: one block of each kind, 6 s each (a smoke run of the whole path)
+        doc = run_protocol(
+            lab, block_s=6.0 if quick else 20.0, safety=safety, progress=progress, blocks=BLOCKS[:3] if quick else BLOCKS
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.md").write_text(doc["table"] + "\n", encoding="utf-8")
     return {

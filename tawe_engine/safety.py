@@ -6,7 +6,8 @@ that is allowed through. Trips (each an :class:`Event` with time, cause and valu
 
     rom_hard          a wrist angle outside the hard range of motion      (torque off this cycle)
     velocity          |ẏ| above velocity_max_rad_s
-    current_limit     a measured servo current above current_max_a (or none for stale_frame_cycles with torque on)
+    current_limit     a measured servo current above current_max_a
+    current_unknown   no servo current reading for stale_frame_cycles cycles with torque on
     torque_limit      a measured servo torque |I| k_t above torque_max_nm + 10 % (servo-position mode's ceiling)
     stale_frame       no new sensor frame for stale_frame_cycles cycles
     corrupt_frame     corrupt_frame_cycles invalid frames in a row
@@ -172,7 +173,7 @@ class SafetySupervisor:
 
     Fail closed: every comparison is written so that NaN trips (``not (x <= limit)``). A servo
     current that is NaN means "no reading this cycle" (a missed bus read, torque off); with
-    torque on, ``stale_frame_cycles`` such cycles in a row trip ``current_limit`` (unknown).
+    torque on, ``stale_frame_cycles`` such cycles in a row trip ``current_unknown``.
     ``torque_constant_nm_a`` (n_u,) turns a measured current into a torque: above
     ``torque_max_nm`` × (1 + 10 %) it trips ``torque_limit`` — in servo-position mode, where the
     servos' own loop sets the force, this is what holds the torque ceiling."""
@@ -255,7 +256,7 @@ class SafetySupervisor:
                 return "torque_limit", {"motor": float(i), "current_a": c, "torque_nm": abs(c) * self._kt[i]}
         self.unknown_current_count = self.unknown_current_count + 1 if (unknown and torque_enabled) else 0
         if not self.unknown_current_count < L.stale_frame_cycles:
-            return "current_limit", {"current_a": "unknown", "cycles_without_reading": float(self.unknown_current_count)}
+            return "current_unknown", {"cycles_without_reading": float(self.unknown_current_count)}
         return None
 
     def limit(self, u_exo: Array, J_u: Array, y: Array, ramp: float, out: Array) -> bool:

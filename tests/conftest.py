@@ -17,6 +17,16 @@ settings.register_profile("tawe", derandomize=True, deadline=None, print_blob=Tr
 settings.load_profile("tawe")
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests on the wall clock (``realtime``: engine workers, emulators, the rig, the browser)
+    run one after another on one xdist worker (``--dist loadgroup``), so they never share the
+    machine's two cores with each other; the numerical tests spread over the rest."""
+    for item in items:
+        if item.get_closest_marker("realtime") is not None:
+            item.add_marker(pytest.mark.xdist_group("wallclock"))
+
+
 @contextmanager
 def fresh_database(tmp_dir: Path) -> Iterator[str]:
     """The URL of a new, empty database: an SQLite file in ``tmp_dir``, or, when

@@ -18,6 +18,8 @@ from devices.hardware import DynamixelServos, HardwareSensors
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import DeviceState, SensorFrame
 
+pytestmark = pytest.mark.realtime  # the bus against the emulator in another process, on the wall clock
+
 
 @pytest.fixture()
 def emu() -> Iterator[Emulator]:

@@ -19,6 +19,8 @@ from devices.sensor_board import G0, BoardFrame, EncoderCalibration, FrameParser
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import SensorFrame
 
+pytestmark = pytest.mark.realtime  # the board emulator streams at 250 Hz on the wall clock
+
 frames = st.builds(
     BoardFrame,
     st.integers(0, 2**32 - 1),

@@ -21,6 +21,8 @@ from server.auth import issue_token
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 
+pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
+
 ADMIN = "admin-token-for-tests"
 SCENARIO: dict[str, Any] = {
     "run": {"duration_s": 60.0, "seed": 4},

@@ -17,6 +17,8 @@ from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.hardware import hardware_worker_factory
 from tawe_lab.rig import Rig, emulated_rig
 
+pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
+
 ADMIN = "admin-token-for-tests"
 H = {"Authorization": f"Bearer {ADMIN}"}
 

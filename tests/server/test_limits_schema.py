@@ -117,6 +117,7 @@ def _session(c: TestClient, sid: int) -> int:
 SCENARIO = {"run": {"duration_s": 10.0}, "controller": {"kind": "off"}}
 
 
+@pytest.mark.realtime  # its runs start engine workers
 def test_a_run_uses_a_version_of_its_own_subject_and_records_it(client: TestClient) -> None:
     c = client
     a, b = subject(c, "LIM-A"), subject(c, "LIM-B")

@@ -29,6 +29,8 @@ from schemathesis.specs.openapi.checks import (
 from server.app import Settings, create_app
 from tests.conftest import fresh_database
 
+pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
+
 ADMIN = "admin-token-for-the-fuzzer"
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
 CHECKS = [

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from sqlmodel import Session, select
 
 from db.engine import init_db, make_engine
@@ -22,6 +23,8 @@ from tawe_engine.signals import band_power
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.bench_runtime import _new_run, _stored
 from tawe_lab.sim import engine_for_scenario
+
+pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
 SCENARIO: dict[str, Any] = tomllib.loads((Path(__file__).resolve().parents[2] / "examples" / "passive.toml").read_text())
 SCENARIO["safety"] = {"heartbeat_timeout_s": 0.5}

@@ -129,7 +129,8 @@ def test_every_check_fails_closed() -> None:
     sup = SafetySupervisor(lim)
     got = [sup.check(z, z, nan2, 0, 0.0, 0, torque_enabled=True) for _ in range(lim.stale_frame_cycles)]
     assert got[:-1] == [None] * (lim.stale_frame_cycles - 1)
-    assert got[-1] is not None and got[-1][0] == "current_limit" and got[-1][1]["current_a"] == "unknown"
+    assert got[-1] is not None and got[-1][0] == "current_unknown"
+    assert got[-1][1]["cycles_without_reading"] == float(lim.stale_frame_cycles)
     sup = SafetySupervisor(lim)
     assert all(
         sup.check(z, z, nan2, 0, 0.0, 0, torque_enabled=False) is None for _ in range(50)

@@ -97,6 +97,7 @@ def test_unavailable_commands_exit_non_zero() -> None:
         assert r.stderr.strip()
 
 
+@pytest.mark.slow
 def test_workspace_quick(tmp_path: Path) -> None:
     out = tmp_path / "w.json"
     r = tawe("experiment", "workspace", "--quick", "--json", str(out), "--out-dir", str(tmp_path))
@@ -113,6 +114,7 @@ def test_workspace_quick(tmp_path: Path) -> None:
         assert Path(p).stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_crosscheck_quick(tmp_path: Path) -> None:
     r = tawe("experiment", "crosscheck", "--quick", "--out-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
@@ -132,6 +134,7 @@ def test_base_excitation_moves_the_wrist(tmp_path: Path) -> None:
     assert p_shaken > 100 * max(p_still, 1e-14)
 
 
+@pytest.mark.slow
 def test_wki_experiments_quick(tmp_path: Path) -> None:
     r = tawe("experiment", "wki-classify", "--quick", "--out-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
@@ -146,6 +149,7 @@ def test_wki_experiments_quick(tmp_path: Path) -> None:
     assert doc["rate_hz"] == 200.0 and doc["max_err_mm_after_warmup"] < 10.0
 
 
+@pytest.mark.slow
 def test_vme_synth_quick(tmp_path: Path) -> None:
     r = tawe("experiment", "vme-synth", "--quick", "--out-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
@@ -159,6 +163,7 @@ def test_vme_synth_quick(tmp_path: Path) -> None:
         assert doc["median_delay_ms"][k] <= 20.0 < doc["median_delay_ms"]["iir"]
 
 
+@pytest.mark.slow
 def test_arm4d_quick(tmp_path: Path) -> None:
     r = tawe("experiment", "arm4d", "--quick", "--out-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
@@ -210,8 +215,10 @@ def test_bench_loop_quick_keys(tmp_path: Path) -> None:
         assert c["cycle_us_p50"] <= c["cycle_us_p99"] <= c["cycle_us_max"]
 
 
+@pytest.mark.realtime
 def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> None:
-    """The example protocol: `tawe serve` in its own process, five runs over REST."""
+    """The example protocol: `tawe serve` in its own process, one run of each kind over REST
+    (--quick; the full design is five blocks)."""
     r = tawe("experiment", "protocol-blocks", "--quick", "--out-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
@@ -219,7 +226,7 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
     # ... recorded as the subject's limits version, which every block ran with
     assert doc["safety_limits"]["version"] == 1 and doc["safety_limits"]["limits"]["overrun_limit"] == 25
     kinds = [b["kind"] for b in doc["blocks"]]
-    assert kinds == ["off", "passive", "active", "passive", "active"]
+    assert kinds == ["off", "passive", "active"]
     assert doc["blocks"][0]["state"] == "stopped" and doc["blocks"][0]["max_abs_u_exo_nm"] == 0.0
     for b in doc["blocks"][1:]:
         assert b["state"] == "completed" and b["samples"] > 0
@@ -228,6 +235,7 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
     assert (tmp_path / "summary.md").read_text().startswith("| block | kind |")
 
 
+@pytest.mark.realtime
 def test_devices_selftest_quick_against_the_emulators(tmp_path: Path) -> None:
     out = tmp_path / "st.json"
     r = tawe("devices", "selftest", "--emulate", "--quick", "--json", str(out))

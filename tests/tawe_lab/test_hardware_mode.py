@@ -5,10 +5,13 @@ the passive position protocol runs, then the servo cable is pulled mid-run."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from devices.dxl.emulator import FaultCommand
 from experiments.hardware_passive import T_ON, _rig_run, _scenario
 from tawe_engine.states import EngineState
+
+pytestmark = pytest.mark.realtime  # the emulated rig and the worker on the wall clock
 
 
 def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state() -> None:
@@ -27,7 +30,8 @@ def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state(
     assert np.abs(r["trace"]["u_servo_nm"]).max() > 0.01
     # the cable: the engine latched ESTOP with a device or frame fault, soon after the pty closed
     trips = [e for e in r["events"] if e["kind"] == "trip"]
-    assert trips and trips[0]["cause"] in ("device", "corrupt_frame")
+    # (or, when the bus misses come first, the supervisor's "no current reading" with torque on)
+    assert trips and trips[0]["cause"] in ("device", "corrupt_frame", "current_unknown")
     assert st[-1] == EngineState.ESTOP.value
     assert r["unplug_to_estop_s"] is not None and r["unplug_to_estop_s"] < 0.5
 

@@ -19,6 +19,8 @@ from tawe_lab.browser import launch, sign_in
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 from tawe_lab.serve_process import service_process
 
+pytestmark = [pytest.mark.browser, pytest.mark.realtime]  # Chromium against the service and its workers
+
 ROOT = Path(__file__).resolve().parents[2]
 SHOTS = ROOT / "results" / "screenshots"
 TOKEN = "dashboard-test-admin-token"

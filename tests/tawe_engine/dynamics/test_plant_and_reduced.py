@@ -135,6 +135,20 @@ def test_invalid_config_and_divergence_are_reported() -> None:
         plant.step(10)
 
 
+# The folded evaluation and a fresh one are two differently compiled paths (the evaluation inlined
+# into the RK4 kernel, or called on its own): LLVM may contract a*b+c into an FMA or reassociate in
+# one and not the other, and which it does depends on the CPU numba compiles for (an AMD EPYC
+# without AVX-512 differed by 4.5e-13 on accelerations of order 1e2 where this machine matched bit
+# for bit). They must agree to a few ulps of the values' size, not to the bit.
+FOLD_RTOL = 1e-11
+FOLD_ATOL = 1e-12
+
+
+def _close(a: np.ndarray, b: np.ndarray) -> None:
+    scale = max(1.0, float(np.max(np.abs(b)))) if np.size(b) else 1.0
+    np.testing.assert_allclose(a, b, rtol=FOLD_RTOL, atol=FOLD_ATOL * scale)
+
+
 def test_the_evaluation_folded_into_the_step_equals_a_fresh_one() -> None:
     exc = Excitation(tremor=(TremorComponent(0, 5.0, 0.2),))
     folded, fresh = TawePlant(excitation=exc), TawePlant(excitation=exc)
@@ -147,17 +161,20 @@ def test_the_evaluation_folded_into_the_step_equals_a_fresh_one() -> None:
         folded.step(4, evaluate_end=True)
         fresh.step(4)
         xd_folded, xd_fresh = folded.evaluate(), fresh.evaluate()  # the first is served from the step
-        np.testing.assert_array_equal(folded.x, fresh.x)
-        np.testing.assert_array_equal(xd_folded, xd_fresh)
+        _close(folded.x, fresh.x)
+        _close(xd_folded, xd_fresh)
         for a, b in zip(folded.data.arrays()[:9], fresh.data.arrays()[:9], strict=True):  # R, quat, p, w, v, Jw, Jv, aw, av
-            np.testing.assert_array_equal(a, b)
-        np.testing.assert_array_equal(folded.user_reference, fresh.user_reference)
+            _close(a, b)
+        _close(folded.user_reference, fresh.user_reference)
+        fresh.x[:] = folded.x  # compare one step at a time: differences must not accumulate either way
     # a changed input or a written state is never served from the cache
     folded.set_inputs(u_act=np.array([1.0, 1.0]))
     fresh.set_inputs(u_act=np.array([1.0, 1.0]))
-    np.testing.assert_array_equal(folded.evaluate(), fresh.evaluate())
+    _close(folded.evaluate(), fresh.evaluate())
     folded.step(4, evaluate_end=True)
     fresh.step(4)
     folded.x[3] += 1e-3
     fresh.x[:] = folded.x
-    np.testing.assert_array_equal(folded.evaluate(), fresh.evaluate())
+    cached = folded.evaluate()
+    _close(cached, fresh.evaluate())
+    assert not np.allclose(cached, xd_folded)  # recomputed after the write, not the old cached value

@@ -21,6 +21,8 @@ from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.sim import engine_for_scenario
 
+pytestmark = pytest.mark.realtime  # the worker on the wall clock
+
 ROOT = Path(__file__).resolve().parents[3]
 SL = TELEMETRY.slices
 SCENARIO: dict[str, Any] = {

@@ -86,6 +86,7 @@ class SimulatedTawe:
         self.servo_mode = servo_mode
         self.current_limit_a = np.asarray(current_limit_a, dtype=float)
         self._torque_limit = self.current_limit_a * XM430_TORQUE_CONSTANT_NM_A
+        self._torque_floor = -self._torque_limit
         self.current_sigma = current_sigma_a
         self.current_rng = current_rng or np.random.default_rng(0)
         self.applied = np.zeros(2)  # the torque the servos apply now (N·m)
@@ -132,13 +133,13 @@ class SimulatedTawe:
                 np.subtract(self.servos.goal, pl.q[2:4], out=u)
                 u *= POSITION_KP_NM_RAD
                 u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
-                np.clip(u, -lim, lim, out=u)
+                np.clip(u, self._torque_floor, lim, out=u)
                 pl.set_inputs(u_act=u)
                 pl.step(1, evaluate_end=k == self.sub - 1)
             return
         u = self.applied
         if active:
-            np.clip(self.servos.torque, -self._torque_limit, self._torque_limit, out=u)  # the servo's own Current Limit
+            np.clip(self.servos.torque, self._torque_floor, self._torque_limit, out=u)  # the servo's own Current Limit
         else:
             u[:] = 0.0
         self.plant.set_inputs(u_act=u)
@@ -155,9 +156,9 @@ class SimulatedTawe:
                 np.subtract(self.servos.goal, pl.q[2:4], out=u)
                 u *= POSITION_KP_NM_RAD
                 u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
-                np.clip(u, -lim, lim, out=u)
+                np.clip(u, self._torque_floor, lim, out=u)
             else:
-                np.clip(self.servos.torque, -lim, lim, out=u)
+                np.clip(self.servos.torque, self._torque_floor, lim, out=u)
             pl.set_inputs(u_act=u)
             self._hold_torque()
             pl.step(1, evaluate_end=k == self.sub - 1)
@@ -184,15 +185,12 @@ class SimulatedTawe:
             frame.encoders_rad, frame.gyro_rad_s, frame.accel_m_s2,
         )  # fmt: skip
         if self.servos.state is DeviceState.ACTIVE:
-            cur = frame.servo_current_a
-            np.divide(self.applied, XM430_TORQUE_CONSTANT_NM_A, out=cur)
-            if self.current_sigma > 0.0:
-                self.current_rng.standard_normal(out=self._current_noise)
-                self._current_noise *= self.current_sigma
-                cur += self._current_noise
-            cur /= CURRENT_UNIT_A
-            np.round(cur, out=cur)
-            cur *= CURRENT_UNIT_A
+            cur, a, nz, sigma = frame.servo_current_a, self.applied, self._current_noise, self.current_sigma
+            if sigma > 0.0:
+                self.current_rng.standard_normal(out=nz)
+            for k in range(2):  # two scalars: cheaper in Python than six array calls (it runs every cycle)
+                c = float(a[k]) / XM430_TORQUE_CONSTANT_NM_A + (sigma * float(nz[k]) if sigma > 0.0 else 0.0)
+                cur[k] = round(c / CURRENT_UNIT_A) * CURRENT_UNIT_A
         else:
             frame.servo_current_a[:] = np.nan
         frame.seq = self._seq

@@ -15,23 +15,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from server.app import Settings, create_app
-from tawe_engine.control.controllers import ControllerConfig
-from tawe_engine.control.reference import ReferenceConfig
-from tawe_engine.estimation.wki import WKIConfig
-from tawe_engine.pipeline import PipelineConfig
 from tawe_engine.safety import SafetyLimits
 from tawe_engine.schema import Spec, specs
-from tests.support.bad_values import field_cases
+from tests.support.bad_values import SECTIONS, field_cases
 
 ADMIN = "admin-token-for-limits-tests"
 H = {"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}
-SECTIONS: dict[str, type] = {
-    "safety": SafetyLimits,
-    "controller": ControllerConfig,
-    "reference": ReferenceConfig,
-    "wki": WKIConfig,
-    "pipeline": PipelineConfig,
-}
 
 
 @pytest.fixture

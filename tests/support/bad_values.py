@@ -10,7 +10,21 @@ from typing import Any
 
 from hypothesis import strategies as st
 
+from tawe_engine.control.controllers import ControllerConfig
+from tawe_engine.control.reference import ReferenceConfig
+from tawe_engine.estimation.wki import WKIConfig
+from tawe_engine.pipeline import PipelineConfig
+from tawe_engine.safety import SafetyLimits
 from tawe_engine.schema import Spec, spec_of
+
+# the parameter sections of a parameter set / live change and the config each key lands in
+SECTIONS: dict[str, type] = {
+    "safety": SafetyLimits,
+    "controller": ControllerConfig,
+    "reference": ReferenceConfig,
+    "wki": WKIConfig,
+    "pipeline": PipelineConfig,
+}
 
 
 def _bad_scalars(s: Spec) -> list[Any]:

@@ -12,22 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tawe_engine.control.controllers import ControllerConfig
-from tawe_engine.control.reference import ReferenceConfig
 from tawe_engine.errors import ConfigError
-from tawe_engine.estimation.wki import WKIConfig
 from tawe_engine.pipeline import Pipeline, PipelineConfig, config_with_changes, parameter_catalogue
 from tawe_engine.safety import ROM_CEILING_RAD, SafetyLimits
 from tawe_engine.schema import specs
-from tests.support.bad_values import cases, field_cases
-
-SECTIONS: dict[str, type] = {
-    "safety": SafetyLimits,
-    "controller": ControllerConfig,
-    "reference": ReferenceConfig,
-    "wki": WKIConfig,
-    "pipeline": PipelineConfig,
-}
+from tests.support.bad_values import SECTIONS, cases, field_cases
 
 
 @pytest.mark.parametrize("section", list(SECTIONS))

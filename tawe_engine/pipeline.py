@@ -512,6 +512,8 @@ def config_with_changes(c: PipelineConfig, changes: dict[str, Any], *, armed: bo
         if sec == "vme":
             if set(kv) != {"kind"}:
                 raise ConfigError("only vme.kind exists", field=f"vme.{sorted(set(kv) - {'kind'})[0]}")
+            if armed:
+                raise ConfigError("cannot change vme.kind while torque is enabled (disarm first)", field="vme.kind")
             continue
         if sec not in sections:
             raise ConfigError("unknown section (controller, safety, reference, wki, vme, pipeline)", field=_key_of(sec, kv))

@@ -189,6 +189,7 @@ def test_parameter_updates_apply_atomically_and_unsafe_ones_are_refused() -> Non
         ({"safety.torque_max_nm": 1.8}, "cannot relax torque_max_nm while torque is enabled"),
         ({"controller.kind": "pd"}, "cannot change controller.kind while torque is enabled"),
         ({"wki.flc_order": 3}, "cannot change wki.flc_order while torque is enabled"),
+        ({"vme.kind": "iir"}, "cannot change vme.kind while torque is enabled"),
         ({"controller.k_chi": [0.3, -1.0]}, r"controller\.k_chi\[1\]: must be > 0"),
         ({"controller.k_chii": [0.3]}, "controller.k_chii: unknown parameter"),
         ({"safety.torque_max_nm": 3.0}, "safety.torque_max_nm"),

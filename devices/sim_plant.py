@@ -119,47 +119,34 @@ class SimulatedTawe:
             pl = self.plant
             pl.set_inputs(u_wrist=-k * (pl.q[:2] - at) - d * pl.qd[:2])
 
+    def _set_servo_torque(self, active: bool) -> None:
+        """The torque the servos apply for the next plant step(s), into :attr:`applied`: zero with
+        torque off; in position mode the servo's current-limited PD on the present state; in
+        current mode the held command saturated at the servo's Current Limit."""
+        pl, u = self.plant, self.applied
+        if not active:
+            u[:] = 0.0
+        elif self.servo_mode == "position":
+            np.subtract(self.servos.goal, pl.q[2:4], out=u)
+            u *= POSITION_KP_NM_RAD
+            u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
+            np.clip(u, self._torque_floor, self._torque_limit, out=u)
+        else:
+            np.clip(self.servos.torque, self._torque_floor, self._torque_limit, out=u)
+        pl.set_inputs(u_act=u)
+
     def advance(self) -> None:
         """One cycle of plant time with the held servo command."""
         active = self.servos.state is DeviceState.ACTIVE
-        if self._hold is not None:  # fault injection: step by step, the hold needs the state
-            self._advance_held(active)
+        pl = self.plant
+        if self._hold is None and not (active and self.servo_mode == "position"):
+            # the torque is constant over the cycle, and the next sample evaluates the plant at
+            # this final state with it: all steps and that evaluation in one compiled call
+            self._set_servo_torque(active)
+            pl.step(self.sub, evaluate_end=True)
             return
-        if self.servo_mode == "position" and active:
-            pl = self.plant
-            lim = self._torque_limit
-            u = self.applied
-            for k in range(self.sub):  # the servo's loop runs faster than the host's cycle
-                np.subtract(self.servos.goal, pl.q[2:4], out=u)
-                u *= POSITION_KP_NM_RAD
-                u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
-                np.clip(u, self._torque_floor, lim, out=u)
-                pl.set_inputs(u_act=u)
-                pl.step(1, evaluate_end=k == self.sub - 1)
-            return
-        u = self.applied
-        if active:
-            np.clip(self.servos.torque, self._torque_floor, self._torque_limit, out=u)  # the servo's own Current Limit
-        else:
-            u[:] = 0.0
-        self.plant.set_inputs(u_act=u)
-        # the next sample evaluates the plant at this final state with this held torque: do it
-        # in the same compiled call (saves a second entry into the kernels each cycle)
-        self.plant.step(self.sub, evaluate_end=True)
-
-    def _advance_held(self, active: bool) -> None:
-        pl, u, lim = self.plant, self.applied, self._torque_limit
-        for k in range(self.sub):
-            if not active:
-                u[:] = 0.0
-            elif self.servo_mode == "position":
-                np.subtract(self.servos.goal, pl.q[2:4], out=u)
-                u *= POSITION_KP_NM_RAD
-                u -= POSITION_KD_NMS_RAD * pl.qd[2:4]
-                np.clip(u, self._torque_floor, lim, out=u)
-            else:
-                np.clip(self.servos.torque, self._torque_floor, lim, out=u)
-            pl.set_inputs(u_act=u)
+        for k in range(self.sub):  # the servo's loop (or the injected hold) acts at every plant step
+            self._set_servo_torque(active)
             self._hold_torque()
             pl.step(1, evaluate_end=k == self.sub - 1)
 

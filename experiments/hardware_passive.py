@@ -66,11 +66,11 @@ def _rig_run(
     seconds: float,
     *,
     arm: bool,
-    unplug_at: float | None = None,
+    fault_at: float | None = None,
     fault: FaultCommand | None = None,
 ) -> dict[str, Any]:
-    """A run of the scenario on the emulated rig in hardware mode; at ``unplug_at`` s the
-    ``fault`` (default: the servo cable pulled) is injected, and ``unplug_to_estop_s`` says how
+    """A run of the scenario on the emulated rig in hardware mode; at ``fault_at`` s the
+    ``fault`` (default: the servo cable pulled) is injected, and ``fault_to_estop_s`` says how
     long after it the telemetry first showed ESTOP."""
     from tawe_lab.hardware import hardware_engine, warm_up_engine
     from tawe_lab.rig import emulated_rig
@@ -86,7 +86,7 @@ def _rig_run(
         reader = w.ring.reader(from_start=True)
         rows: list[np.ndarray] = []
         t0 = time.monotonic()
-        unplugged: float | None = None
+        injected: float | None = None
         safe_at: float | None = None
         armed = False
         try:
@@ -97,12 +97,12 @@ def _rig_run(
                     w.command("arm")
                     w.command("start")
                     armed = True
-                if unplug_at is not None and unplugged is None and el >= unplug_at:
-                    unplugged = rig.fault(fault or FaultCommand("unplug"))
+                if fault_at is not None and injected is None and el >= fault_at:
+                    injected = rig.fault(fault or FaultCommand("unplug"))
                 got, _ = reader.read()
                 if got.size:
                     rows.append(got)
-                    if unplugged is not None and safe_at is None:
+                    if injected is not None and safe_at is None:
                         st = got[:, TELEMETRY.slices["engine_state"]][:, 0]
                         if np.any(st == EngineState.ESTOP.value):
                             safe_at = time.monotonic()
@@ -120,7 +120,7 @@ def _rig_run(
         "events": events,
         "stats": stats,
         "timing": timing_summary(data) if data.size else {},
-        "unplug_to_estop_s": (safe_at - unplugged) if (safe_at is not None and unplugged is not None) else None,
+        "fault_to_estop_s": (safe_at - injected) if (safe_at is not None and injected is not None) else None,
     }
 
 
@@ -153,7 +153,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     prog(0.45, 1.0)
     on = _rig_run(sc, T, arm=True)
     prog(0.75, 1.0)
-    cable = _rig_run(sc, min(T, 12.0), arm=True, unplug_at=T_ON + 4.0)
+    cable = _rig_run(sc, min(T, 12.0), arm=True, fault_at=T_ON + 4.0)
     prog(0.98, 1.0)
 
     t_meas = T_ON + 3.0
@@ -199,7 +199,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
         "cycles_without_new_frame_fraction": float(np.mean(frames == 0)) if frames.size else None,
         "cycles_with_two_or_more_frames_fraction": float(np.mean(frames >= 2)) if frames.size else None,
         "cable_pull": {
-            "unplug_to_estop_s": cable["unplug_to_estop_s"],
+            "unplug_to_estop_s": cable["fault_to_estop_s"],
             "reached_safe_state": bool(cable_trips),
             "trip": cable_trips[0] if cable_trips else None,
         },

@@ -64,7 +64,7 @@ from tawe_engine.io import SensorFrame
 from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics, build_tawe_tree
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
-from tawe_engine.safety import XM430_W350_TORQUE_CONSTANT_NM_A, Event, SafetyLimits, SafetySupervisor
+from tawe_engine.safety import TAWE_SERVO_TORQUE_CONSTANTS_NM_A, Event, SafetyLimits, SafetySupervisor
 from tawe_engine.schema import catalogue, check_fields, param, specs
 from tawe_engine.states import ENGINE_TRANSITIONS, EngineState, IllegalTransition, StateMachine
 from tawe_engine.telemetry import TELEMETRY
@@ -140,7 +140,7 @@ class PipelineConfig:
     trajectory: TrajectoryConfig | None = None  # prescribed r_y instead of the planner
     # the servos' torque–current model (device calibration, not a parameter): measured current × k_t is the torque
     # that the supervisor holds under torque_max_nm in every actuation mode
-    servo_torque_constant_nm_a: tuple[float, float] = (XM430_W350_TORQUE_CONSTANT_NM_A, XM430_W350_TORQUE_CONSTANT_NM_A)
+    servo_torque_constant_nm_a: tuple[float, float] = TAWE_SERVO_TORQUE_CONSTANTS_NM_A
 
     def __post_init__(self) -> None:
         if self.controller not in ("off", "pd", "smc", "iorac", "servo_position"):
@@ -517,12 +517,13 @@ def config_with_changes(c: PipelineConfig, changes: dict[str, Any], *, armed: bo
             continue
         if sec not in sections:
             raise ConfigError("unknown section (controller, safety, reference, wki, vme, pipeline)", field=_key_of(sec, kv))
-        known = set(specs(sections[sec])) | ({"kind"} if sec == "controller" else set())
+        declared = specs(sections[sec])
+        known = set(declared) | ({"kind"} if sec == "controller" else set())
         for k in kv:
             if k not in known:
                 raise ConfigError(f"unknown parameter (known: {', '.join(sorted(known))})", field=f"{sec}.{k}")
         if armed and sec != "safety":
-            frozen = sorted(k for k in kv if k == "kind" or not specs(sections[sec])[k].live)
+            frozen = sorted(k for k in kv if k == "kind" or not declared[k].live)
             if frozen:
                 raise ConfigError(
                     f"cannot change {sec}.{frozen[0]} while torque is enabled (disarm first)", field=f"{sec}.{frozen[0]}"

@@ -39,6 +39,7 @@ from tawe_engine.schema import check_fields, param, relaxed_fields
 __all__ = [
     "HARD_TORQUE_CEILING_NM",
     "ROM_CEILING_RAD",
+    "TAWE_SERVO_TORQUE_CONSTANTS_NM_A",
     "XM430_CURRENT_CEILING_A",
     "XM430_VELOCITY_CEILING_RAD_S",
     "XM430_W350_TORQUE_CONSTANT_NM_A",
@@ -55,6 +56,7 @@ HARD_TORQUE_CEILING_NM = 2.0  # sec. 2.1.2: the servos' usable torque in TAWE; l
 XM430_CURRENT_CEILING_A = 1193 * 2.69e-3  # the XM430's Current Limit (38) range: 1193 units of 2.69 mA = 3.21 A
 XM430_VELOCITY_CEILING_RAD_S = 1023 * 0.229 * 2.0 * math.pi / 60.0  # Velocity Limit (44) range: 1023 × 0.229 rev/min = 24.5 rad/s
 XM430_W350_TORQUE_CONSTANT_NM_A = 4.1 / 2.3  # stall 4.1 N·m at 2.3 A, 12 V (e-Manual): the linear torque–current model
+TAWE_SERVO_TORQUE_CONSTANTS_NM_A = (XM430_W350_TORQUE_CONSTANT_NM_A, XM430_W350_TORQUE_CONSTANT_NM_A)  # TAWE's two W350s
 # The exoskeleton's workspace (Fig. 2.8, DESIGN.md §5): WFE −85…85°, RUD −45…30°, [[lo, hi] WFE, [lo, hi] RUD]. The design
 # is verified well-conditioned inside it only, so no hard range of motion may reach beyond it.
 ROM_CEILING_RAD = ((math.radians(-85.0), math.radians(85.0)), (math.radians(-45.0), math.radians(30.0)))
@@ -182,7 +184,7 @@ class SafetySupervisor:
         self,
         limits: SafetyLimits | None = None,
         n_q: int = 2,
-        torque_constant_nm_a: tuple[float, ...] = (XM430_W350_TORQUE_CONSTANT_NM_A, XM430_W350_TORQUE_CONSTANT_NM_A),
+        torque_constant_nm_a: tuple[float, ...] = TAWE_SERVO_TORQUE_CONSTANTS_NM_A,
     ) -> None:
         self.limits = limits or SafetyLimits()
         self.n_q = n_q

@@ -153,17 +153,14 @@ def _shape_text(shape: tuple[int, ...]) -> str:
 def check_fields(obj: Any, section: str) -> None:
     """Validate and normalize every declared field of the frozen dataclass ``obj`` in place;
     raises :class:`ConfigError` naming ``section.field`` (and the element, ``[k]``)."""
-    for f in fields(obj):
-        s = spec_of(f)
-        if s is None:
-            continue
-        where = f"{section}.{f.name}"
-        v = getattr(obj, f.name)
+    for name, s in specs(obj).items():
+        where = f"{section}.{name}"
+        v = getattr(obj, name)
         if v is None:
             if not s.nullable:
                 raise ConfigError("is required", field=where)
             continue
-        object.__setattr__(obj, f.name, _normalize(v, s, s.shape, where))
+        object.__setattr__(obj, name, _normalize(v, s, s.shape, where))
 
 
 def _flat(v: Any) -> list[float]:
@@ -179,16 +176,12 @@ def relaxed_fields(new: Any, old: Any) -> list[str]:
     for name, s in specs(old).items():
         if s.tighter is None:
             continue
-        a, b = getattr(new, name), getattr(old, name)
-        if s.tighter == "inside":
-            pa, pb = _flat(a), _flat(b)
-            ok = len(pa) == len(pb) and all(
-                (x >= y) if k % 2 == 0 else (x <= y) for k, (x, y) in enumerate(zip(pa, pb))
-            )  # [lo, hi] pairs: lower may rise, upper may fall
+        fa, fb = _flat(getattr(new, name)), _flat(getattr(old, name))
+        if s.tighter == "inside":  # [lo, hi] pairs: the lower bound may rise, the upper may fall
+            tight = [(x >= y) if k % 2 == 0 else (x <= y) for k, (x, y) in enumerate(zip(fa, fb))]
         else:
-            fa, fb = _flat(a), _flat(b)
-            ok = len(fa) == len(fb) and all((x <= y) if s.tighter == "lower" else (x >= y) for x, y in zip(fa, fb))
-        if not ok:
+            tight = [(x <= y) if s.tighter == "lower" else (x >= y) for x, y in zip(fa, fb)]
+        if len(fa) != len(fb) or not all(tight):
             out.append(name)
     return out
 
@@ -203,14 +196,11 @@ def catalogue(obj: Any, section: str, *, live_override: bool | None = None) -> l
     """One entry per declared field: key, value (in ``obj``), unit, doc, kind, bounds, shape,
     live, tighter, eq. ``live_override`` forces ``live`` (safety limits: always, only tighter)."""
     out = []
-    for f in fields(obj):
-        s = spec_of(f)
-        if s is None:
-            continue
+    for name, s in specs(obj).items():
         out.append(
             {
-                "key": f"{section}.{f.name}",
-                "value": _plain(getattr(obj, f.name)),
+                "key": f"{section}.{name}",
+                "value": _plain(getattr(obj, name)),
                 "unit": s.unit,
                 "doc": s.doc,
                 "kind": s.kind,

@@ -27,7 +27,7 @@ from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 from tawe_engine.pipeline import DEFAULT_IORAC, Pipeline, PipelineConfig
 from tawe_engine.runtime.engine import Engine, HeadlessResult, run_headless
-from tawe_engine.safety import SafetyLimits, effective_current_limit_a
+from tawe_engine.safety import TAWE_SERVO_TORQUE_CONSTANTS_NM_A, SafetyLimits, effective_current_limit_a
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power, quasi_periodic
 from tawe_lab.config_schema import engine_values
 from tawe_lab.scenario import Scenario
@@ -214,7 +214,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         wki=wki,
         vme=e.vme,
         reference=ReferenceConfig(rate_hz=fs),
-        safety=SafetyLimits(**engine_values(sc.safety, SafetyLimits)),
+        safety=scenario_limits(sc),
         tilt=replace(PipelineConfig().tilt, rate_hz=fs),
         servo_reference=replace(PipelineConfig().servo_reference, rate_hz=fs),
         **engine_values(c, PipelineConfig),
@@ -236,15 +236,19 @@ def _nominal_wrist_inertia(p: TaweParams, wrist: str) -> tuple[float, ...]:
     return (float(T.M_ct[0, 0]), float(T.M_ct[1, 1]))
 
 
+def scenario_limits(sc: Scenario) -> SafetyLimits:
+    """The engine's limits from the scenario's [safety]."""
+    return SafetyLimits(**engine_values(sc.safety, SafetyLimits))
+
+
 def servo_current_limits(sc: Scenario) -> tuple[float, ...]:
     """The Current Limit each servo is given (A): ``[servos] current_limit_a`` bounded by the
     scenario's ``torque_max_nm`` (|I| k_t ≤ τ_max), so the servos themselves cannot exceed the
     torque ceiling in any mode (in servo-position mode their loop, not the engine, sets the force).
     The register is written at configuration; a later, tighter torque_max_nm is held by the
     supervisor's measured-torque trip."""
-    lim = SafetyLimits(**engine_values(sc.safety, SafetyLimits))
-    kt = PipelineConfig().servo_torque_constant_nm_a
-    return effective_current_limit_a(tuple(sc.servos.current_limit_a), lim.torque_max_nm, kt)
+    torque_max = scenario_limits(sc).torque_max_nm
+    return effective_current_limit_a(tuple(sc.servos.current_limit_a), torque_max, TAWE_SERVO_TORQUE_CONSTANTS_NM_A)
 
 
 def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engine:

@@ -17,7 +17,7 @@ import numpy as np
 
 from tawe_engine.errors import ConfigError
 from tawe_engine.pipeline import Pipeline, PipelineConfig
-from tawe_engine.safety import SafetyLimits, SafetySupervisor
+from tawe_engine.safety import TAWE_SERVO_TORQUE_CONSTANTS_NM_A, SafetyLimits, SafetySupervisor
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.serve_process import service_process
 from tawe_lab.sim import servo_current_limits
@@ -82,7 +82,7 @@ def engine_checks() -> None:
         {"controller": {"kind": "servo_position"}, "servos": {"current_limit_a": [3.2, 3.2]}, "safety": {"torque_max_nm": 0.5}}
     )
     eff = servo_current_limits(sc)
-    kt = PipelineConfig().servo_torque_constant_nm_a
+    kt = TAWE_SERVO_TORQUE_CONSTANTS_NM_A
     check(
         "servo-position mode: the servos' Current Limit holds torque_max_nm",
         all(i * k <= 0.5 + 1e-12 for i, k in zip(eff, kt)),

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.realtime  # the emulated rig and the worker on the wall
 
 def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state() -> None:
     sc = _scenario(60.0)
-    r = _rig_run(sc, T_ON + 5.0, arm=True, unplug_at=T_ON + 3.0)
+    r = _rig_run(sc, T_ON + 5.0, arm=True, fault_at=T_ON + 3.0)
     tel = r["telemetry"]
     st = tel["engine_state"]
     run = st == EngineState.RUNNING.value
@@ -33,7 +33,7 @@ def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state(
     # (or, when the bus misses come first, the supervisor's "no current reading" with torque on)
     assert trips and trips[0]["cause"] in ("device", "corrupt_frame", "current_unknown")
     assert st[-1] == EngineState.ESTOP.value
-    assert r["unplug_to_estop_s"] is not None and r["unplug_to_estop_s"] < 0.5
+    assert r["fault_to_estop_s"] is not None and r["fault_to_estop_s"] < 0.5
 
 
 def _first_trip(r: dict[str, object]) -> dict[str, object]:
@@ -44,7 +44,7 @@ def _first_trip(r: dict[str, object]) -> dict[str, object]:
 
 def test_a_stalled_sensor_stream_with_torque_on_trips_within_stale_frame_cycles() -> None:
     sc = _scenario(60.0)
-    r = _rig_run(sc, T_ON + 4.0, arm=True, unplug_at=T_ON + 2.0, fault=FaultCommand("stall_board"))
+    r = _rig_run(sc, T_ON + 4.0, arm=True, fault_at=T_ON + 2.0, fault=FaultCommand("stall_board"))
     trip = _first_trip(r)
     n = sc["safety"]["stale_frame_cycles"]
     assert trip["cause"] == "stale_frame" and trip["values"]["cycles_without_frame"] == float(n)  # type: ignore[index]
@@ -55,7 +55,7 @@ def test_a_servo_hardware_error_trips_from_its_alert_bit() -> None:
     """The overload bit raised on servo 1 reaches the engine through the feedback's alert bit
     (the every-25th-cycle status read would take up to 100 ms)."""
     sc = _scenario(60.0)
-    r = _rig_run(sc, T_ON + 4.0, arm=True, unplug_at=T_ON + 2.0, fault=FaultCommand("hw_error", dxl_id=1, bit=5))
+    r = _rig_run(sc, T_ON + 4.0, arm=True, fault_at=T_ON + 2.0, fault=FaultCommand("hw_error", dxl_id=1, bit=5))
     trip = _first_trip(r)
     assert trip["cause"] == "hardware_error" and trip["values"]["bits"] == float(1 << 5)  # type: ignore[index]
-    assert r["unplug_to_estop_s"] is not None
+    assert r["fault_to_estop_s"] is not None

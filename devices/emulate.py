@@ -4,7 +4,6 @@ context managers for tests and ``tawe devices selftest --emulate``."""
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -14,6 +13,7 @@ from typing import Any
 from devices.dxl.emulator import EmulatedServo, FaultCommand, ServoBusEmulator, serve
 from devices.pty import open_pty
 from devices.sensor_emulator import serve_board
+from tawe_engine.runtime.processes import process_context
 
 __all__ = ["Emulator", "emulated_board", "emulated_servos"]
 
@@ -57,7 +57,7 @@ class Emulator:
 
 @contextmanager
 def _run(target: Any, args: tuple[Any, ...]) -> Iterator[Emulator]:
-    ctx = mp.get_context("spawn")
+    ctx = process_context("devices.emulate")
     parent, child = ctx.Pipe()
     p = ctx.Process(target=target, args=(child, *args), daemon=True)
     p.start()

@@ -35,7 +35,7 @@ import numpy as np
 
 from server.client import LabClient
 from tawe_engine.signals import band_power
-from tawe_lab.protocols import BLOCKS, SETTLE_S, SHARED_HOST_SAFETY, block_scenario
+from tawe_lab.protocols import BLOCKS, SETTLE_S, SHARED_HOST_SAFETY, block_kinds, block_scenario
 
 __all__ = ["BLOCKS", "run", "run_protocol"]
 
@@ -149,7 +149,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     with service_process("protocol-blocks-admin") as url, LabClient(url, "protocol-blocks-admin") as lab:
         # --quick: one block of each kind, 6 s each (a smoke run of the whole path)
         doc = run_protocol(
-            lab, block_s=6.0 if quick else 20.0, safety=safety, progress=progress, blocks=BLOCKS[:3] if quick else BLOCKS
+            lab, block_s=6.0 if quick else 20.0, safety=safety, progress=progress, blocks=block_kinds(1 if quick else 2)
         )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.md").write_text(doc["table"] + "\n", encoding="utf-8")

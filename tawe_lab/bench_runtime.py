@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import functools
 import math
-import multiprocessing as mp
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tawe_engine.runtime.processes import process_context
 from tawe_lab.machine import machine_info, pin_one_core
 
 __all__ = ["bench_loop", "bench_persist", "bench_rt", "bench_service"]
@@ -136,7 +136,7 @@ def _one_rt(seconds: float, loaded: bool, spin_s: float | None, prog: Any, offse
     cfg = WorkerConfig(cpu=cpus[-1]) if spin_s is None else WorkerConfig(cpu=cpus[-1], spin_s=spin_s)
     w = EngineWorker(functools.partial(engine_for_scenario, sc.model_dump()), cfg)
     w.start()
-    ctx = mp.get_context("spawn")
+    ctx = process_context("tawe_lab.bench_runtime")
     stop = ctx.Event()
     q: Any = ctx.Queue()
     load = None
@@ -201,7 +201,7 @@ def _noise_probe(seconds: float, cpu: int, spin_s: float | None = None) -> dict[
     ~0.2 ms pure-Python job every 4 ms on absolute deadlines, no engine, no IPC — spinning the
     whole period (``spin_s`` None) or, like the worker, sleeping until ``spin_s`` before each
     deadline. A job that ends after the next deadline is a miss a perfect engine would have had."""
-    ctx = mp.get_context("spawn")
+    ctx = process_context("tawe_lab.bench_runtime")
     q: Any = ctx.Queue()
     p = ctx.Process(target=_noise_main, args=(seconds, cpu, q, spin_s), daemon=True)
     p.start()

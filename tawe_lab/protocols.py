@@ -11,10 +11,20 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BLOCKS", "SETTLE_S", "SHARED_HOST_SAFETY", "block_design", "block_scenario"]
+__all__ = ["BLOCKS", "SETTLE_S", "SHARED_HOST_SAFETY", "block_design", "block_kinds", "block_scenario"]
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCKS = ("off", "passive", "active", "passive", "active")
+MAX_PAIRS = 5
+
+
+def block_kinds(pairs: int = 2) -> tuple[str, ...]:
+    """The blocks of the design: "off", then ``pairs`` (1..MAX_PAIRS) passive-active pairs."""
+    if not 1 <= pairs <= MAX_PAIRS:
+        raise ValueError(f"pairs must be 1..{MAX_PAIRS}, not {pairs}")
+    return ("off",) + ("passive", "active") * pairs
+
+
+BLOCKS = block_kinds()  # off, passive, active, passive, active
 SETTLE_S = 2.0  # the first seconds after start (ramp-in, transients) are left out of a block's metrics
 # Safety limits for runs on a shared or virtual host (CI, this 2-core VM), which stalls for
 # 10-100 ms now and then (docs/hardware.md): the defaults (3 stale or corrupt frames, 5 missed
@@ -44,14 +54,16 @@ def block_scenario(kind: str, seconds: float, safety: dict[str, Any] | None = No
     return sc
 
 
-def block_design(block_s: float = 20.0, safety: dict[str, Any] | None = None) -> dict[str, Any]:
-    """``{"name", "description", "block_s", "settle_s", "blocks": [{"block", "kind", "scenario"}]}``;
-    an "off" block is recorded without arming (stopped after ``block_s``), the others are armed,
-    started and end by their duration."""
+def block_design(block_s: float = 20.0, safety: dict[str, Any] | None = None, pairs: int = 2) -> dict[str, Any]:
+    """``{"name", "description", "block_s", "settle_s", "blocks": [{"block", "kind", "scenario"}]}``
+    for :func:`block_kinds` (``pairs``); an "off" block is recorded without arming (stopped
+    after ``block_s``), the others are armed, started and end by their duration."""
     return {
         "name": "passive-active-blocks",
         "description": "exoskeleton off, then passive and active suppression alternating (one run per block)",
         "block_s": block_s,
         "settle_s": SETTLE_S,
-        "blocks": [{"block": i + 1, "kind": k, "scenario": block_scenario(k, block_s, safety)} for i, k in enumerate(BLOCKS)],
+        "blocks": [
+            {"block": i + 1, "kind": k, "scenario": block_scenario(k, block_s, safety)} for i, k in enumerate(block_kinds(pairs))
+        ],
     }

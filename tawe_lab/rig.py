@@ -14,7 +14,6 @@ intended wrist angles, servo joint angles, tremor torque, servo torques.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import select
 import time
@@ -33,6 +32,7 @@ from devices.pty import open_pty
 from devices.sensor_board import EncoderCalibration, encode_frame
 from devices.sensor_emulator import frame_from_si
 from tawe_engine.io import SensorFrame
+from tawe_engine.runtime.processes import process_context
 
 __all__ = ["Rig", "RigCoupling", "emulated_rig"]
 
@@ -190,7 +190,7 @@ class Rig:
 
 @contextmanager
 def emulated_rig(scenario: dict[str, Any]) -> Iterator[Rig]:
-    ctx = mp.get_context("spawn")
+    ctx = process_context("tawe_lab.rig")
     parent, child = ctx.Pipe()
     p = ctx.Process(target=_rig_main, args=(child, scenario), daemon=True)
     p.start()

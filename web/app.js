@@ -319,13 +319,14 @@ const views = {
     };
     // a scripted protocol instead of one run: its blocks come from the service (tawe_lab.protocols)
     const blockS = h("input", { type: "number", min: 5, max: 600, step: 1, value: 20, testid: "protocol-block-s", size: 5 });
+    const pairs = h("input", { type: "number", min: 1, max: 5, step: 1, value: 2, testid: "protocol-pairs", size: 3 });
     const perr = h("div", { class: "error" });
     const startProtocol = async ev => {
       ev.preventDefault();
       perr.textContent = "";
       if (S.protocol && !S.protocol.done) { perr.textContent = "a protocol is running already"; return; }
       try {
-        const [proto] = await api("GET", `/scenarios/protocols?block_s=${Number(blockS.value)}`);
+        const [proto] = await api("GET", `/scenarios/protocols?block_s=${Number(blockS.value)}&pairs=${Number(pairs.value)}`);
         const sid = await sessionId(proto.description);
         runProtocol(proto, sid, setIds());
         location.hash = "#/protocol";
@@ -345,7 +346,7 @@ const views = {
         h("p", {}, "Block design: exoskeleton off, then passive and active suppression alternating, one run per block, ",
           "for the subject, session, parameter set and safety limits chosen above; each block armed and started by this page ",
           "(E-STOP ends the protocol)."),
-        h("label", {}, "Block length (s)"), blockS, " ",
+        h("label", {}, "Block length (s)"), blockS, " ", h("label", {}, "Passive-active pairs after the off block"), pairs, " ",
         h("button", { testid: "start-protocol", disabled: !canWrite() }, "Start the protocol"), perr));
   },
 

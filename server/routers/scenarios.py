@@ -10,7 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 
 from server.deps import Viewer
-from tawe_lab.protocols import block_design
+from tawe_lab.protocols import MAX_PAIRS, block_design
 from tawe_lab.scenario import scenario_json_schema
 
 router = APIRouter(prefix="/scenarios", tags=["scenarios"])
@@ -30,11 +30,13 @@ def examples(_: Viewer) -> list[dict[str, Any]]:
 
 @router.get("/protocols")
 def protocols(
-    _: Viewer, block_s: Annotated[float, Query(ge=5.0, le=600.0, description="length of each block")] = 20.0
+    _: Viewer,
+    block_s: Annotated[float, Query(ge=5.0, le=600.0, description="length of each block")] = 20.0,
+    pairs: Annotated[int, Query(ge=1, le=MAX_PAIRS, description="passive-active block pairs after the off block")] = 2,
 ) -> list[dict[str, Any]]:
     """The scripted protocols the dashboard can run (``tawe_lab.protocols``), each a list of
     blocks with the scenario of each."""
-    return [block_design(block_s)]
+    return [block_design(block_s, pairs=pairs)]
 
 
 @router.get("/schema")

@@ -1,4 +1,4 @@
-"""The engine worker: a spawned process running the 250 Hz cycle on an asyncio loop with
+"""The engine worker: a process (forked from a preloaded process server) running the 250 Hz cycle on an asyncio loop with
 absolute deadlines (DESIGN.md §2, §8).
 
 Parent side, :class:`EngineWorker`::
@@ -40,6 +40,7 @@ threads are limited to one in the worker (set in its environment before numpy lo
 from __future__ import annotations
 
 import asyncio
+import functools
 import gc
 import itertools
 import multiprocessing as mp
@@ -58,12 +59,11 @@ from numpy.typing import NDArray
 
 from tawe_engine.errors import TaweError
 from tawe_engine.runtime.engine import Engine
+from tawe_engine.runtime.processes import one_thread_numerics, process_context
 from tawe_engine.runtime.ring import TelemetryRing
 from tawe_engine.telemetry import TELEMETRY
 
 __all__ = ["EngineWorker", "TimingStats", "WorkerConfig", "WorkerError", "raise_priority", "timing_summary"]
-
-THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 class WorkerError(TaweError, RuntimeError):
@@ -355,16 +355,18 @@ def raise_priority(nice: int) -> bool:
         return False
 
 
-def _heartbeat_relay(to_worker: Connection, pings: Connection, parent_pid: int, interval_s: float, hang_timeout_s: float) -> None:
-    """A tiny process that sends the worker a heartbeat every ``interval_s`` while its parent
-    (the service) exists and has pinged it within ``hang_timeout_s``. It does not share the
-    service's interpreter lock, so a busy service does not look dead; a dead service (checked
-    with ``os.getppid`` every interval) or one hung for ``hang_timeout_s`` stops the heartbeat,
-    and the worker goes safe 100 ms later. A "silence" message stops it at once (fault injection)."""
+def _heartbeat_relay(to_worker: Connection, pings: Connection, interval_s: float, hang_timeout_s: float) -> None:
+    """A tiny process that sends the worker a heartbeat every ``interval_s`` while the service
+    exists and has pinged it within ``hang_timeout_s``. It does not share the service's
+    interpreter lock, so a busy service does not look dead; a dead service (its ping pipe at
+    EOF, or this process re-parented: checked every interval) or one hung for ``hang_timeout_s``
+    stops the heartbeat, and the worker goes safe 100 ms later. A "silence" message stops it at
+    once (fault injection)."""
     raise_priority(-10)
+    parent = os.getppid()  # the service's process server (tawe_engine.runtime.processes), which ends with it
     last_ping = time.monotonic()
     silent = False
-    while os.getppid() == parent_pid:
+    while os.getppid() == parent:
         try:
             while pings.poll():
                 msg = pings.recv()
@@ -402,6 +404,12 @@ def _warm_up(setup: Callable[[], Engine], cfg: WorkerConfig) -> None:
 # --------------------------------------------------------------------------- parent handle
 
 
+def _module_of(fn: Callable[..., object] | None) -> str | None:
+    while isinstance(fn, functools.partial):
+        fn = fn.func
+    return getattr(fn, "__module__", None)
+
+
 class EngineWorker:
     """Parent-side handle of one worker process (see the module docstring)."""
 
@@ -433,14 +441,13 @@ class EngineWorker:
 
     # lifecycle
     def start(self, timeout_s: float = 120.0) -> None:
-        ctx = mp.get_context("spawn")
-        parent, child = ctx.Pipe(duplex=True)
-        hb_recv, hb_send = ctx.Pipe(duplex=False)  # relay -> worker
-        ping_recv, ping_send = ctx.Pipe(duplex=False)  # this process -> relay
-        saved = {k: os.environ.get(k) for k in THREAD_ENV}
-        for k in THREAD_ENV:
-            os.environ[k] = "1"
-        try:
+        # forked from the process server, which has the engine and the setup's module loaded
+        # (tawe_engine.runtime.processes); one BLAS thread also where it falls back to spawn
+        with one_thread_numerics():
+            ctx = process_context(*(m for m in (_module_of(self.setup), _module_of(self.warm_up)) if m))
+            parent, child = ctx.Pipe(duplex=True)
+            hb_recv, hb_send = ctx.Pipe(duplex=False)  # relay -> worker
+            ping_recv, ping_send = ctx.Pipe(duplex=False)  # this process -> relay
             self.process = ctx.Process(
                 target=_worker_main,
                 args=(self.setup, child, self.config, hb_recv, self.warm_up),
@@ -451,17 +458,11 @@ class EngineWorker:
             cfg = self.config
             self.relay = ctx.Process(
                 target=_heartbeat_relay,
-                args=(hb_send, ping_recv, os.getpid(), cfg.heartbeat_interval_s, cfg.hang_timeout_s),
+                args=(hb_send, ping_recv, cfg.heartbeat_interval_s, cfg.hang_timeout_s),
                 daemon=True,
                 name="tawe-heartbeat",
             )
             self.relay.start()
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
         child.close()
         hb_recv.close()
         hb_send.close()

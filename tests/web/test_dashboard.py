@@ -269,24 +269,26 @@ def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser
     page.get_by_test_id("run-subject").select_option(label="P-WEB-3")
     page.get_by_test_id("run-safety-limits").select_option(index=1)
     page.get_by_test_id("protocol-block-s").fill("5")
+    page.get_by_test_id("protocol-pairs").fill("1")  # off, passive, active (the default design has two pairs)
     page.get_by_test_id("start-protocol").click()
-    expect(page.get_by_test_id("protocol-state")).to_contain_text("block 1 of 5", timeout=30_000)
+    expect(page.get_by_test_id("protocol-state")).to_contain_text("block 1 of 3", timeout=30_000)
     expect(page.get_by_test_id("protocol-state")).to_have_text("completed", timeout=240_000)
-    for b in range(1, 6):
+    for b in range(1, 4):
         expect(page.get_by_test_id(f"protocol-block-{b}")).to_have_text("stopped" if b == 1 else "completed")
     rows = page.get_by_test_id("protocol-summary").locator("tbody tr")
-    expect(rows).to_have_count(5)
+    expect(rows).to_have_count(3)
+    assert [rows.nth(b).locator("td").nth(1).inner_text() for b in range(3)] == ["off", "passive", "active"]
     # the passive and active blocks reduce the tremor against the "off" block
-    for b in (2, 3, 4, 5):
+    for b in (2, 3):
         red = rows.nth(b - 1).locator("td").nth(4).inner_text()
         wfe = float(red.split("%")[0])
         assert 50.0 < wfe < 100.0, (b, red)
     page.screenshot(path=str(SHOTS / "protocol.png"))
-    # the subject's page: one session holding the five runs
+    # the subject's page: one session holding the three runs
     page.goto(f"{base_url}/ui/#/subjects")
     page.get_by_test_id("subject-P-WEB-3").click()
     expect(page.locator(".session")).to_have_count(1)
-    expect(page.locator(".session tbody tr")).to_have_count(5)
+    expect(page.locator(".session tbody tr")).to_have_count(3)
     page.close()
 
 

@@ -36,33 +36,28 @@ browser:
 	  echo "make: installing chromium (Debian) for the browser tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
-# The suite in three passes. The numerical tests spread over both cores (pytest-xdist); the
-# tests on the wall clock (marker `realtime`: engine workers, emulators, the rig, the service,
-# the browser) then run alone, one after another, so no test's deadlines share the machine
-# with another test's number crunching. Last, the numerical tests again with numba compiling for
-# a generic x86-64 CPU (no AVX): a result that holds only on this machine's instruction set fails
-# here, not on the next machine. `pytest -m "not slow and not realtime"` is the inner loop.
-PYTEST := $(VENV)/bin/pytest -p no:cacheprovider
-NUMERIC_TESTS := tests/tawe_engine tests/devices/test_sim_plant.py tests/experiments
+# The suite (tools/run_tests.py, docs/architecture.md "Tests"): the numerical tests over both
+# cores (pytest-xdist); the tests on the wall clock (marker `realtime`: engine workers, emulators,
+# the rig, the service, the browser) one after another; the numerical tests again with numba
+# compiling for a generic x86-64 CPU (no AVX), so a result that holds only on this machine's
+# instruction set fails here; the database and service tests on PostgreSQL (Debian's, installed
+# with apt when missing; a throwaway server on a unix socket, a fresh database per test; the
+# schemathesis pass is not repeated there: it fuzzes validation, not the database). Where the
+# engine's worker gets SCHED_FIFO, the CPU-bound passes run beside the wall-clock ones at
+# niceness 19; elsewhere every pass runs alone. `pytest -m "not slow and not realtime"` is the
+# inner loop.
+unit: $(STAMP) browser postgres
+	$(PY) tools/run_tests.py
 
-unit: $(STAMP) browser
-	$(PYTEST) -n 2 --dist loadgroup -m "not realtime"
-	$(PYTEST) -m realtime
-	NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$(CURDIR)/.numba-generic $(PYTEST) -n 2 -m "not realtime" $(NUMERIC_TESTS)
-
-# The database and service tests again on PostgreSQL (Debian's, installed with apt when missing):
-# tools/with_postgres.py starts a throwaway server on a unix socket and every test gets a fresh
-# database in it. The schemathesis pass is not repeated there: it fuzzes the API's validation,
-# which does not depend on the database.
 postgres:
 	@ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || { \
 	  echo "make: installing postgresql (Debian) for the PostgreSQL tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null; }
 
 test-postgres: $(STAMP) postgres
-	$(PY) tools/with_postgres.py -- $(PYTEST) tests/db tests/server --ignore=tests/server/test_openapi_fuzz.py
+	$(PY) tools/run_tests.py --only postgres-numerics postgres-realtime
 
-test: lint typecheck unit test-postgres
+test: lint typecheck unit
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache .numba-generic

@@ -1,9 +1,10 @@
-"""Emulators in their own processes (spawned): each opens its pty, reports the slave path
+"""Emulators in their own processes (tawe_engine.runtime.processes): each opens its pty, reports the slave path
 through its pipe, then serves until told to stop. ``emulated_servos`` / ``emulated_board`` are
 context managers for tests and ``tawe devices selftest --emulate``."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -14,29 +15,41 @@ from devices.dxl.emulator import EmulatedServo, FaultCommand, ServoBusEmulator, 
 from devices.pty import open_pty
 from devices.sensor_emulator import serve_board
 from tawe_engine.runtime.processes import process_context
+from tawe_engine.runtime.scheduling import Scheduling, apply_scheduling
 
-__all__ = ["Emulator", "emulated_board", "emulated_servos"]
+__all__ = ["EMULATOR_RT_PRIORITY", "Emulator", "emulated_board", "emulated_servos", "hardware_like_scheduling"]
+
+# The emulators stand for hardware, which never waits for a scheduler: they run SCHED_FIFO at this
+# priority where permitted (below the engine's worker, 80, and its heartbeat relay, 70; above
+# every normal process) on the first core (the worker has the last), so that load on the machine
+# does not show up as a slow servo or a late sensor frame. A spinning emulator (``spin=True``)
+# stays under the default scheduler: at real time it would take its core from everything else.
+EMULATOR_RT_PRIORITY = 60
+
+
+def hardware_like_scheduling() -> Scheduling:
+    """SCHED_FIFO at EMULATOR_RT_PRIORITY on the first core, where permitted."""
+    return apply_scheduling(fifo_priority=EMULATOR_RT_PRIORITY, cpu=min(os.sched_getaffinity(0)))
 
 
 def _servo_main(conn: Connection, ids: tuple[int, ...], model: int, wire_baud: float, spin: bool) -> None:
+    if not spin:
+        hardware_like_scheduling()
     master, slave, path = open_pty()
     conn.send(("ready", path))
     try:
         serve(master, ServoBusEmulator([EmulatedServo(i, model) for i in ids], wire_baud=wire_baud), conn, spin=spin)
     finally:
-        import os
-
         os.close(slave)
 
 
 def _board_main(conn: Connection, rate_hz: float) -> None:
+    hardware_like_scheduling()
     master, slave, path = open_pty()
     conn.send(("ready", path))
     try:
         serve_board(master, control=conn, rate_hz=rate_hz)
     finally:
-        import os
-
         os.close(slave)
 
 

@@ -119,6 +119,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "mode": settings.mode,
             "active_run": None if act is None or act.sm.state.final else {"id": act.run_id, "state": act.sm.state.value},
             "engine_alive": bool(act is not None and act.worker.alive),
+            # how the newest engine worker is scheduled (SCHED_FIFO where permitted; its
+            # warnings say what was not): {scheduler, priority, niceness, cpus, memory_locked, warnings}
+            "engine_scheduling": sup.scheduling,
             "estop_latched": sup.latched,  # {"run_id", "reason"} until an admin clears it
             "telemetry_layout": TELEMETRY.signature,
             "viewer_port": settings.viewer_port,

@@ -114,6 +114,7 @@ class RunSupervisor:
         self.db = db
         self.worker_factory = worker_factory
         self.active: _Active | None = None
+        self.scheduling: dict[str, Any] | None = None  # the newest worker's (Scheduling.as_dict): /health, run records
         self._lock = threading.RLock()
         self.latched = self._latch_from_db()
 
@@ -187,6 +188,7 @@ class RunSupervisor:
             except WorkerError:
                 worker.kill()
                 raise
+            self.scheduling = getattr(worker, "scheduling", None)
             act = _Active(run_id, worker, duration_s, float(scenario.get("run", {}).get("control_rate_hz", 250.0)))
             act.scenario = scenario
             act.simulated = self.worker_factory is default_worker_factory

@@ -267,6 +267,11 @@ class Pipeline:
     def marker(self, label: str) -> None:
         self.events.append(Event(self.t, "marker", label))
 
+    def warning(self, cause: str, message: str) -> None:
+        """Record something the operator should know that does not stop the run (for example
+        that the loop did not get real-time scheduling)."""
+        self.events.append(Event(self.t, "warning", cause, {"message": message}))
+
     def update_parameters(self, changes: dict[str, Any]) -> None:
         """Apply ``{"controller.k_chi": [..], "safety.torque_max_nm": 1.5, ...}`` atomically:
         everything is validated first (:func:`config_with_changes`, refusing what is unsafe while

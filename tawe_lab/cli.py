@@ -182,7 +182,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         # the E-STOP's path and the engine's heartbeat go through this process: a browser on the
         # same machine must not starve it (Chromium raises its own display threads to -8 when
         # permitted; docs/dashboard.md); the engine worker stays above it at -10
-        from tawe_engine.runtime.worker import raise_priority
+        from tawe_engine.runtime.scheduling import raise_priority
 
         raise_priority(args.nice)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning")

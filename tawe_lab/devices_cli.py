@@ -21,6 +21,7 @@ from devices.dxl.emulator import FaultCommand
 from devices.sensor_board import SensorBoard
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import SensorFrame
+from tawe_engine.runtime.scheduling import DEFAULT_RT_PRIORITY, realtime_section
 from tawe_lab.machine import machine_info
 
 __all__ = ["scan", "selftest"]
@@ -253,6 +254,9 @@ def selftest(
     sensor_s = 5.0 if quick else 60.0
     doc: dict[str, Any] = {"emulated": emulate, "quick": quick, "period_s": PERIOD_S}
     with ExitStack() as stack:
+        # the bus and the sensor stream are measured as the engine's worker drives them: at its
+        # real-time priority on the last core, where permitted (tawe_engine.runtime.scheduling)
+        doc["scheduling"] = stack.enter_context(realtime_section(DEFAULT_RT_PRIORITY)).as_dict()
         if emulate:
             servo_emu = stack.enter_context(emulated_servos())
             board_emu = stack.enter_context(emulated_board())

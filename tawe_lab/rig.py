@@ -28,11 +28,13 @@ import numpy as np
 from devices.dxl.control_table import MODELS
 from devices.dxl.emulator import EmulatedServo, FaultCommand, ServoBusEmulator, hold_reply
 from devices.dxl.protocol import PacketParser
+from devices.emulate import hardware_like_scheduling
 from devices.pty import open_pty
 from devices.sensor_board import EncoderCalibration, encode_frame
 from devices.sensor_emulator import frame_from_si
 from tawe_engine.io import SensorFrame
 from tawe_engine.runtime.processes import process_context
+from tawe_engine.runtime.scheduling import raise_priority
 
 __all__ = ["Rig", "RigCoupling", "emulated_rig"]
 
@@ -77,13 +79,11 @@ def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
     from tawe_lab.scenario import parse_scenario
     from tawe_lab.sim import build_simulation
 
-    # The rig stands in for hardware that never waits for a scheduler: first core, high priority
-    # (best effort; the engine's worker takes the last core).
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-        os.nice(-15)
-    except (OSError, AttributeError):
-        pass
+    # The rig stands in for hardware that never waits for a scheduler: the first core (the engine's
+    # worker takes the last), SCHED_FIFO below the worker and its relay where permitted, else
+    # niceness -15 (devices.emulate.hardware_like_scheduling)
+    if not hardware_like_scheduling().realtime:
+        raise_priority(-15)
     sim = build_simulation(parse_scenario(scenario))
     servo_m, servo_s, servo_path = open_pty()
     board_m, board_s, board_path = open_pty()

@@ -112,10 +112,12 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
         if isinstance(err, SupervisorError):
             raise HTTPException(409, run.reason) from None
         raise invalid(f"scenario.{err.field}" if isinstance(err, ConfigError) and err.field else "scenario", run.reason) from None
+    run.snapshot = {**run.snapshot, "scheduling": sup.scheduling}  # what the engine of this run got (docs/engine.md)
+    db.add(run)
     if ps is not None:
         ps.locked = True
         db.add(ps)
-        db.commit()
+    db.commit()
     db.refresh(run)
     return run
 

@@ -14,6 +14,7 @@ thread (``THREAD_ENV``, set before numpy loads there): every child runs single-t
 and one process never competes with the 250 Hz loop for cores with its own thread pool. Modules
 the first caller did not name are imported by each child that needs them (correct, only slower).
 The server ends when its parent process does; a child's ``os.getppid()`` is the server's pid.
+It starts under the default scheduler on every core, whatever its starter runs with.
 """
 
 from __future__ import annotations
@@ -56,6 +57,35 @@ def process_context(*preload: str) -> ForkServerContext | SpawnContext:
     modules = ["tawe_engine.runtime.worker"]
     modules += [m for m in preload if m not in modules]
     ctx.set_forkserver_preload(modules)  # read when the server starts; a running server keeps its own
-    with one_thread_numerics():
+    with one_thread_numerics(), _ordinary_scheduling():
         mp.forkserver.ensure_running()
     return ctx
+
+
+@contextmanager
+def _ordinary_scheduling() -> Iterator[None]:
+    """The default scheduler on every core for the block, then as before: the process server
+    inherits the scheduling of the process that starts it, and every child inherits the
+    server's, so a pinned real-time caller would otherwise pin all of them to its core."""
+    try:
+        policy, param, cpus = os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        yield
+        return
+    every = set(range(os.cpu_count() or 1))
+    if policy == os.SCHED_OTHER and cpus >= every:
+        yield
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, every)
+    except OSError:
+        pass
+    try:
+        yield
+    finally:
+        try:
+            os.sched_setscheduler(0, policy, param)
+            os.sched_setaffinity(0, cpus)
+        except OSError:
+            pass

@@ -50,7 +50,7 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
 from typing import Any, Literal
 
@@ -61,9 +61,19 @@ from tawe_engine.errors import TaweError
 from tawe_engine.runtime.engine import Engine
 from tawe_engine.runtime.processes import one_thread_numerics, process_context
 from tawe_engine.runtime.ring import TelemetryRing
+from tawe_engine.runtime.scheduling import (
+    DEFAULT_RT_PRIORITY,
+    Scheduling,
+    apply_scheduling,
+    current_scheduling,
+    raise_priority,
+)
 from tawe_engine.telemetry import TELEMETRY
 
-__all__ = ["EngineWorker", "TimingStats", "WorkerConfig", "WorkerError", "raise_priority", "timing_summary"]
+__all__ = ["RELAY_PRIORITY_BELOW_WORKER", "EngineWorker", "TimingStats", "WorkerConfig", "WorkerError", "timing_summary"]
+
+
+RELAY_PRIORITY_BELOW_WORKER = 10  # the heartbeat relay runs SCHED_FIFO this far below the worker
 
 
 class WorkerError(TaweError, RuntimeError):
@@ -81,11 +91,19 @@ class WorkerConfig:
     check_heartbeat: bool = True
     stats_interval_s: float = 0.5
     cpu: int | None = -1  # pin the worker to this core (-1: the last allowed core; None: no pinning)
-    nice: int = -10  # run the worker at this niceness (absolute) when permitted (best effort, ignored otherwise)
+    rt_priority: int | None = (
+        DEFAULT_RT_PRIORITY  # SCHED_FIFO priority of the loop (1-99) when permitted; None: the default scheduler
+    )
+    lock_memory: bool = True  # mlockall before the first deadline when permitted (tawe_engine.runtime.scheduling)
+    nice: int = -10  # niceness (absolute) when permitted; what counts where SCHED_FIFO is not granted
     max_cycles: int | None = None  # stop by itself after this many cycles (benchmarks, tests)
     exit_grace_s: float = 1.0  # after the parent died: keep the ring mapped this long, then exit
     warm_up_cycles: int = 600  # run a throwaway engine this long first: every kernel compiled or loaded
     gc_slack_s: float = 0.002  # collect garbage (generation 0) only with this much time to the next deadline
+
+    def __post_init__(self) -> None:
+        if self.rt_priority is not None and not 1 + RELAY_PRIORITY_BELOW_WORKER <= self.rt_priority <= 99:
+            raise ValueError(f"rt_priority must be {1 + RELAY_PRIORITY_BELOW_WORKER}..99 or None, not {self.rt_priority}")
 
 
 class TimingStats:
@@ -137,9 +155,16 @@ def timing_summary(rows: NDArray[np.float64]) -> dict[str, float]:
 
 class _Worker:
     def __init__(
-        self, engine: Engine, conn: Connection, ring: TelemetryRing, cfg: WorkerConfig, hb_conn: Connection | None = None
+        self,
+        engine: Engine,
+        conn: Connection,
+        ring: TelemetryRing,
+        cfg: WorkerConfig,
+        hb_conn: Connection | None = None,
+        scheduling: Scheduling | None = None,
     ) -> None:
         self.engine = engine
+        self.scheduling = scheduling or current_scheduling()
         self.conn = conn
         self.hb_conn = hb_conn
         self.ring = ring
@@ -241,7 +266,9 @@ class _Worker:
         last_start = t_next - T
         next_stats = pc() + cfg.stats_interval_s
         gone_at: float | None = None
-        self._send("ready", 0, {"ring": self.ring.name, "signature": TELEMETRY.signature})
+        self._send(
+            "ready", 0, {"ring": self.ring.name, "signature": TELEMETRY.signature, "scheduling": self.scheduling.as_dict()}
+        )
         while self.running:
             if realtime:
                 wait = t_next - pc() - cfg.spin_s
@@ -307,12 +334,7 @@ def _worker_main(
     hb_conn: Connection | None = None,
     warm_up: Callable[[], Engine] | None = None,
 ) -> None:
-    if cfg.cpu is not None and hasattr(os, "sched_setaffinity"):
-        try:
-            allowed = sorted(os.sched_getaffinity(0))
-            os.sched_setaffinity(0, {allowed[-1] if cfg.cpu < 0 else cfg.cpu})
-        except (OSError, IndexError):
-            pass
+    pinned = apply_scheduling(fifo_priority=None, cpu=cfg.cpu)  # first: the warm-up's pages on this core
     if cfg.nice:
         raise_priority(cfg.nice)
     ring: TelemetryRing | None = None
@@ -323,7 +345,20 @@ def _worker_main(
         engine = setup()
         engine.start()
         ring = TelemetryRing(TELEMETRY.width, cfg.ring_capacity, tag=int(TELEMETRY.signature[:8], 16))
-        w = _Worker(engine, conn, ring, cfg, hb_conn)
+        # real time only now: the warm-up and the set-up (seconds of compiling on a fresh
+        # clone) must not hold a core against everything else; everything is allocated
+        # (a loop that never sleeps — headless lock-step, or spinning the whole period — stays
+        # under the default scheduler: at real-time priority it would hold its core, and the
+        # kernel's RT throttling would stop it for 50 ms of every second)
+        realtime = cfg.mode == "realtime"
+        sleeps = realtime and cfg.spin_s < 1.0 / cfg.rate_hz
+        sched = apply_scheduling(fifo_priority=cfg.rt_priority if sleeps else None, lock_memory=cfg.lock_memory and realtime)
+        spins = realtime and not sleeps and cfg.rt_priority is not None
+        notes = ("SCHED_FIFO not used: the loop spins the whole period",) if spins else ()
+        sched = replace(sched, warnings=pinned.warnings + notes + sched.warnings)
+        for text in sched.warnings:
+            engine.pipeline.warning("scheduling", text)
+        w = _Worker(engine, conn, ring, cfg, hb_conn, sched)
         asyncio.run(w.run())
         w._send("stats", 0, w.stats.summary())
         w._flush_events()
@@ -341,28 +376,18 @@ def _worker_main(
         conn.close()
 
 
-def raise_priority(nice: int) -> bool:
-    """Run this process at niceness ``nice`` (absolute, unlike ``os.nice``: a worker started by a
-    service that raised its own priority lands where it is configured, not below it) when that
-    is higher than the present priority and permitted; True when done. The order on one machine:
-    engine worker and heartbeat relay −10, service −9 (``tawe serve --nice``), everything else."""
-    try:
-        if os.getpriority(os.PRIO_PROCESS, 0) <= nice:
-            return False
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
-        return True
-    except (OSError, AttributeError):  # not permitted for this user (or not POSIX): as it is
-        return False
-
-
-def _heartbeat_relay(to_worker: Connection, pings: Connection, interval_s: float, hang_timeout_s: float) -> None:
+def _heartbeat_relay(
+    to_worker: Connection, pings: Connection, interval_s: float, hang_timeout_s: float, rt_priority: int | None
+) -> None:
     """A tiny process that sends the worker a heartbeat every ``interval_s`` while the service
     exists and has pinged it within ``hang_timeout_s``. It does not share the service's
     interpreter lock, so a busy service does not look dead; a dead service (its ping pipe at
     EOF, or this process re-parented: checked every interval) or one hung for ``hang_timeout_s``
     stops the heartbeat, and the worker goes safe 100 ms later. A "silence" message stops it at
-    once (fault injection)."""
-    raise_priority(-10)
+    once (fault injection). SCHED_FIFO at ``rt_priority`` (above the service, below the worker)
+    when permitted, else niceness −10."""
+    if rt_priority is None or not apply_scheduling(fifo_priority=rt_priority).realtime:
+        raise_priority(-10)
     parent = os.getppid()  # the service's process server (tawe_engine.runtime.processes), which ends with it
     last_ping = time.monotonic()
     silent = False
@@ -438,6 +463,7 @@ class EngineWorker:
         self._closing = False
         self.relay: mp.process.BaseProcess | None = None
         self._ping: Connection | None = None
+        self.scheduling: dict[str, Any] | None = None  # the worker's, once ready (Scheduling.as_dict)
 
     # lifecycle
     def start(self, timeout_s: float = 120.0) -> None:
@@ -458,7 +484,13 @@ class EngineWorker:
             cfg = self.config
             self.relay = ctx.Process(
                 target=_heartbeat_relay,
-                args=(hb_send, ping_recv, cfg.heartbeat_interval_s, cfg.hang_timeout_s),
+                args=(
+                    hb_send,
+                    ping_recv,
+                    cfg.heartbeat_interval_s,
+                    cfg.hang_timeout_s,
+                    None if cfg.rt_priority is None else cfg.rt_priority - RELAY_PRIORITY_BELOW_WORKER,
+                ),
                 daemon=True,
                 name="tawe-heartbeat",
             )
@@ -617,6 +649,7 @@ class EngineWorker:
             with self._cond:
                 if kind == "ready":
                     self.ring = TelemetryRing(TELEMETRY.width, name=payload["ring"])
+                    self.scheduling = dict(payload["scheduling"])
                     self._ready.set()
                 elif kind == "reply":
                     self._replies[mid] = (bool(payload), rest[0] if rest else None)

@@ -287,7 +287,12 @@ def test_one_active_run_and_a_crashed_worker_fails_the_run(client: TestClient) -
 def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClient) -> None:
     c = client
     sc = dict(SCENARIO, run={"duration_s": 3.0, "seed": 2})
-    rid = new_run(c, sc)["id"]
+    created = new_run(c, sc)
+    rid = created["id"]
+    # the run records how its engine is scheduled (SCHED_FIFO where permitted), as /health shows it
+    sched = created["snapshot"]["scheduling"]
+    assert sched == c.get("/health").json()["engine_scheduling"] and sched["scheduler"] in ("fifo", "other")
+    assert set(sched) == {"scheduler", "priority", "niceness", "cpus", "memory_locked", "warnings"}
     with c.websocket_connect(f"/ws/runs/{rid}/telemetry?hz=20") as ws:
         ws.send_json({"token": ADMIN})
         f1 = ws.receive_json()["frame"]

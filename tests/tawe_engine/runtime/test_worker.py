@@ -69,6 +69,17 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
         w.wait_until_healthy()  # a busy machine can overrun the first cycles (a fault while idle)
         assert w.command("arm")["state"] == "armed"
         assert w.command("start")["state"] == "running"
+        # the loop runs SCHED_FIFO 80 on the last core, its relay 70, where permitted; else a warning says so
+        sch, warned = w.scheduling, [e["values"]["message"] for e in w.events() if e["kind"] == "warning"]
+        assert sch is not None and sch["cpus"] == [max(os.sched_getaffinity(0))]
+        assert w.process is not None and w.relay is not None and w.process.pid is not None and w.relay.pid is not None
+        if sch["scheduler"] == "fifo":
+            assert sch["priority"] == 80 and os.sched_getscheduler(w.process.pid) == os.SCHED_FIFO
+            assert os.sched_getscheduler(w.relay.pid) == os.SCHED_FIFO and os.sched_getparam(w.relay.pid).sched_priority == 70
+            assert not [m for m in warned if "SCHED_FIFO" in m]
+        else:
+            assert sch["priority"] == 0 and [m for m in warned if m.startswith("SCHED_FIFO 80 not permitted")]
+        assert sch["memory_locked"] != any(m.startswith("memory not locked") for m in warned)
         time.sleep(0.5)
         sent_at = time.time()
         rep = w.estop("test")
@@ -196,7 +207,7 @@ def test_raise_priority_sets_an_absolute_niceness_and_never_lowers_priority() ->
     import resource
 
     code = (
-        "import os; from tawe_engine.runtime.worker import raise_priority as r; "
+        "import os; from tawe_engine.runtime.scheduling import raise_priority as r; "
         "os.setpriority(os.PRIO_PROCESS, 0, 5); a = r(7); p1 = os.getpriority(os.PRIO_PROCESS, 0); "
         "b = r(2); print(a, p1, b, os.getpriority(os.PRIO_PROCESS, 0))"
     )

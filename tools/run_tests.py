@@ -1,0 +1,134 @@
+"""The test passes of `make test` (docs/architecture.md "Tests"), run the fastest way this machine
+allows while keeping every wall-clock test honest.
+
+Passes:
+
+- ``numerics``: everything not marked ``realtime``, over both cores (pytest-xdist);
+- ``generic-cpu``: the numerical tests again with numba compiling for a generic x86-64 CPU (no
+  AVX), so a result that holds only on this machine's instruction set fails here;
+- ``realtime``: the tests on the wall clock (engine workers, emulators, the rig, the service,
+  the browser), one after another;
+- ``postgres-*``: the database and service tests on a throwaway PostgreSQL server (without the
+  schemathesis pass, which fuzzes validation, not the database).
+
+Where the engine's worker gets SCHED_FIFO (root, or an rtprio grant: probed in a child process
+first), the CPU-bound passes run *beside* the wall-clock ones, at niceness 19: the worker, its
+heartbeat relay and the emulators run real-time above them, the service and the browser at
+niceness 0 come first, and the numerics take what is left (the wall-clock passes leave most of
+the CPU idle). No two wall-clock passes ever overlap: they would share the worker's core. Where
+SCHED_FIFO is not granted, every pass runs alone, one after another, as load would otherwise
+delay the worker's deadlines under the default scheduler (docs/engine.md).
+
+Each pass's output goes to ``results/test-logs/<pass>.log``; a failing pass prints its log.
+Exit status: 0 when every pass passed.
+
+    python tools/run_tests.py [--serial] [--only PASS ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV = Path(sys.executable).parent
+PYTEST = [str(VENV / "pytest"), "-p", "no:cacheprovider"]
+NUMERIC_TESTS = ["tests/tawe_engine", "tests/devices/test_sim_plant.py", "tests/experiments"]
+POSTGRES = [sys.executable, "tools/with_postgres.py", "--"]
+PG_TESTS = ["tests/db", "tests/server", "--ignore=tests/server/test_openapi_fuzz.py"]
+LOGS = ROOT / "results" / "test-logs"
+
+
+@dataclass
+class Pass:
+    name: str
+    argv: list[str]
+    env: dict[str, str] = field(default_factory=dict)
+    seconds: float = 0.0
+    returncode: int | None = None
+
+
+def passes() -> dict[str, Pass]:
+    generic = {"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(ROOT / ".numba-generic")}
+    all_ = [
+        # the kernels the workers load, compiled once before the first worker needs them (a
+        # worker compiling cold on a loaded machine would take most of its start-up timeout)
+        Pass("warm-kernels", [str(VENV / "tawe"), "sim", "examples/active_fixed.toml", "--duration", "8"]),
+        Pass("numerics", [*PYTEST, "-n", "2", "--dist", "loadgroup", "-m", "not realtime"]),
+        Pass("generic-cpu", [*PYTEST, "-n", "2", "-m", "not realtime", *NUMERIC_TESTS], generic),
+        Pass("realtime", [*PYTEST, "-m", "realtime"]),
+        Pass("postgres-numerics", [*POSTGRES, *PYTEST, "-m", "not realtime", *PG_TESTS]),
+        Pass("postgres-realtime", [*POSTGRES, *PYTEST, "-m", "realtime", *PG_TESTS]),
+    ]
+    return {p.name: p for p in all_}
+
+
+def realtime_permitted() -> bool:
+    """Whether a child process can switch itself to SCHED_FIFO (as the engine's worker does)."""
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
+def run_chain(chain: list[Pass], *, background: bool, lock: threading.Lock) -> None:
+    for p in chain:
+        log = LOGS / f"{p.name}.log"
+        with lock:
+            print(f"[tests] {p.name}: started{' (background, niceness 19)' if background else ''}", flush=True)
+        t0 = time.monotonic()
+        with log.open("w", encoding="utf-8") as out:
+            argv = ["nice", "-n", "19", *p.argv] if background else p.argv
+            p.returncode = subprocess.call(argv, cwd=ROOT, env={**os.environ, **p.env}, stdout=out, stderr=subprocess.STDOUT)
+        p.seconds = time.monotonic() - t0
+        text = log.read_text(encoding="utf-8", errors="replace")
+        tally = next((ln.strip("= ") for ln in reversed(text.splitlines()) if " passed" in ln or " failed" in ln), "")
+        with lock:
+            verdict = "passed" if p.returncode == 0 else f"FAILED (exit {p.returncode})"
+            print(f"[tests] {p.name}: {verdict} in {p.seconds:.0f} s" + (f": {tally}" if tally else ""), flush=True)
+            if p.returncode != 0:
+                print(f"----- {log.relative_to(ROOT)} -----\n{text}----- end of {p.name} -----", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--serial", action="store_true", help="every pass alone, one after another")
+    ap.add_argument("--only", nargs="+", metavar="PASS", help="run only these passes")
+    args = ap.parse_args(argv)
+    table = passes()
+    chosen = list(table) if not args.only else args.only
+    unknown = [n for n in chosen if n not in table]
+    if unknown:
+        ap.error(f"unknown pass {', '.join(unknown)}; the passes: {', '.join(table)}")
+    LOGS.mkdir(parents=True, exist_ok=True)
+    lock = threading.Lock()
+    t0 = time.monotonic()
+    rt = realtime_permitted()
+    parallel = rt and not args.serial
+    how = "wall-clock passes beside the CPU-bound ones" if parallel else "one pass after another"
+    print(f"[tests] SCHED_FIFO {'granted' if rt else 'not granted'}: {how}", flush=True)
+    wall = [table[n] for n in ("warm-kernels", "realtime", "postgres-realtime") if n in chosen]
+    cpu = [table[n] for n in ("numerics", "generic-cpu", "postgres-numerics") if n in chosen]
+    if parallel:
+        bg = threading.Thread(target=run_chain, args=(cpu,), kwargs={"background": True, "lock": lock})
+        bg.start()
+        run_chain(wall, background=False, lock=lock)
+        bg.join()
+    else:  # the numerics first: they also compile the kernels the workers load
+        order = [
+            table[n] for n in ("numerics", "realtime", "generic-cpu", "postgres-numerics", "postgres-realtime") if n in chosen
+        ]
+        run_chain(order, background=False, lock=lock)
+    done = [table[n] for n in chosen if table[n].returncode is not None]
+    failed = [p.name for p in done if p.returncode != 0]
+    summary = ", ".join(f"{p.name} {p.seconds:.0f} s" for p in done if p.returncode is not None)
+    print(f"[tests] {'FAILED: ' + ', '.join(failed) if failed else 'all passed'} in {time.monotonic() - t0:.0f} s ({summary})")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -19,8 +19,8 @@ upper bound: the ring is polled every 5 ms) and the trip event.
 
 This VM stalls for 10-100 ms now and then (docs/hardware.md), so the rig runs use
 ``tawe_lab.protocols.SHARED_HOST_SAFETY`` (``stale_frame_cycles = 10``, ``corrupt_frame_cycles =
-10``, ``overrun_limit = 25``, ``heartbeat_timeout_s = 0.5``) instead of the defaults (3, 3, 5 and
-0.1 s), and the servos' Bus Watchdog at 0.5 s instead of 0.1 s (a stall of the
+10``, ``heartbeat_timeout_s = 0.5``) with ``overrun_limit = 50`` (``RIG_OVERRUN_LIMIT``: the
+rig's pty round trips) instead of the defaults (3, 3, 5 and 0.1 s), and the servos' Bus Watchdog at 0.5 s instead of 0.1 s (a stall of the
 worker longer than the watchdog stops the servos, which the engine then reports as a hardware
 error and trips on — correct, but it ends the measurement); on the lab machine keep the defaults.
 """
@@ -54,10 +54,18 @@ VM_WATCHDOG_S = 0.5  # the servos' Bus Watchdog (default 0.1 s): this VM's worke
 DOFS = ("wfe", "rud")
 
 
+# On the emulated rig a cycle's two bus transactions go through ptys (kernel work items, the
+# rig process) and take 3-4 ms at p99 (docs/hardware.md): runs of 25 late cycles, the shared-host
+# limit, happen now and then with nothing wrong, more often on a loaded machine. The rig's runs
+# allow the limit's ceiling, 50 late cycles in a row (200 ms); every other limit is the shared
+# host's.
+RIG_OVERRUN_LIMIT = 50
+
+
 def _scenario(duration: float) -> dict[str, Any]:
     sc = copy.deepcopy(tomllib.loads(EXAMPLE.read_text(encoding="utf-8")))
     sc["run"]["duration_s"] = duration
-    sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY}
+    sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY, "overrun_limit": RIG_OVERRUN_LIMIT}
     return sc
 
 

@@ -12,7 +12,7 @@ Passes:
   schemathesis pass, which fuzzes validation, not the database).
 
 Where the engine's worker gets SCHED_FIFO (root, or an rtprio grant: probed in a child process
-first), the CPU-bound passes run *beside* the wall-clock ones, at niceness 19: the worker, its
+first), the CPU-bound passes (numerics, generic-cpu) run *beside* the wall-clock ones, at niceness 19: the worker, its
 heartbeat relay and the emulators run real-time above them, the service and the browser at
 niceness 0 come first, and the numerics take what is left (the wall-clock passes leave most of
 the CPU idle). No two wall-clock passes ever overlap: they would share the worker's core. Where
@@ -111,8 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     parallel = rt and not args.serial
     how = "wall-clock passes beside the CPU-bound ones" if parallel else "one pass after another"
     print(f"[tests] SCHED_FIFO {'granted' if rt else 'not granted'}: {how}", flush=True)
-    wall = [table[n] for n in ("warm-kernels", "realtime", "postgres-realtime") if n in chosen]
-    cpu = [table[n] for n in ("numerics", "generic-cpu", "postgres-numerics") if n in chosen]
+    # (postgres-numerics is short and CPU-light: it ends the wall-clock chain, which is the
+    # shorter one, rather than the background's)
+    wall = [table[n] for n in ("warm-kernels", "realtime", "postgres-realtime", "postgres-numerics") if n in chosen]
+    cpu = [table[n] for n in ("numerics", "generic-cpu") if n in chosen]
     if parallel:
         bg = threading.Thread(target=run_chain, args=(cpu,), kwargs={"background": True, "lock": lock})
         bg.start()

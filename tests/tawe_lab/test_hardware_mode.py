@@ -15,7 +15,7 @@ pytestmark = pytest.mark.realtime  # the emulated rig and the worker on the wall
 
 
 def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state() -> None:
-    sc = _scenario(60.0)
+    sc = _scenario(60.0)  # the rig's limits: experiments.hardware_passive.RIG_OVERRUN_LIMIT
     r = _rig_run(sc, T_ON + 5.0, arm=True, fault_at=T_ON + 3.0)
     tel = r["telemetry"]
     st = tel["engine_state"]
@@ -31,7 +31,7 @@ def test_the_protocol_runs_on_the_rig_and_a_pulled_cable_reaches_the_safe_state(
     # the cable: the engine latched ESTOP with a device or frame fault, soon after the pty closed
     trips = [e for e in r["events"] if e["kind"] == "trip"]
     # (or, when the bus misses come first, the supervisor's "no current reading" with torque on)
-    assert trips and trips[0]["cause"] in ("device", "corrupt_frame", "current_unknown")
+    assert trips and trips[0]["cause"] in ("device", "corrupt_frame", "current_unknown"), r["events"]
     assert st[-1] == EngineState.ESTOP.value
     assert r["fault_to_estop_s"] is not None and r["fault_to_estop_s"] < 0.5
 
@@ -42,12 +42,18 @@ def _first_trip(r: dict[str, object]) -> dict[str, object]:
     return dict(trips[0])
 
 
+def _trip_is(r: dict[str, object], cause: str) -> dict[str, object]:
+    trip = _first_trip(r)
+    assert trip["cause"] == cause, f"first trip {trip}, expected {cause}; events: {r['events']}"
+    return trip
+
+
 def test_a_stalled_sensor_stream_with_torque_on_trips_within_stale_frame_cycles() -> None:
     sc = _scenario(60.0)
     r = _rig_run(sc, T_ON + 4.0, arm=True, fault_at=T_ON + 2.0, fault=FaultCommand("stall_board"))
-    trip = _first_trip(r)
+    trip = _trip_is(r, "stale_frame")
     n = sc["safety"]["stale_frame_cycles"]
-    assert trip["cause"] == "stale_frame" and trip["values"]["cycles_without_frame"] == float(n)  # type: ignore[index]
+    assert trip["values"]["cycles_without_frame"] == float(n)  # type: ignore[index]
     assert trip["values"]["from"] == "running"  # type: ignore[index]
 
 
@@ -56,6 +62,6 @@ def test_a_servo_hardware_error_trips_from_its_alert_bit() -> None:
     (the every-25th-cycle status read would take up to 100 ms)."""
     sc = _scenario(60.0)
     r = _rig_run(sc, T_ON + 4.0, arm=True, fault_at=T_ON + 2.0, fault=FaultCommand("hw_error", dxl_id=1, bit=5))
-    trip = _first_trip(r)
-    assert trip["cause"] == "hardware_error" and trip["values"]["bits"] == float(1 << 5)  # type: ignore[index]
+    trip = _trip_is(r, "hardware_error")
+    assert trip["values"]["bits"] == float(1 << 5)  # type: ignore[index]
     assert r["fault_to_estop_s"] is not None

@@ -346,12 +346,17 @@ class RunSupervisor:
         w = act.worker
         if act.sm.state.final:
             return
+        ended_tripped = False
         if not w.alive:
             # the process can be gone before its last messages are read: the receiver sets
             # `stopped` at the pipe's end (prompt once the process has exited), so wait for it
             # before judging how the worker ended — outside the lock an e-stop would need
             if w.process is not None and not w.process.is_alive():
                 w.stopped.wait(1.0)
+            if w.finished_cleanly:  # its last rows first: an end by a trip (a signal, a fault) is a trip
+                self._drain(act, final=False)
+            ended_tripped = w.finished_cleanly and act.latest[TELEMETRY.slices["engine_state"]][0] == EngineState.ESTOP.value
+        if not w.alive and not ended_tripped:
             if not act.lock.acquire(timeout=0.05):  # a request is ending the run right now
                 return
             try:

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import functools
 import math
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -13,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from tawe_engine.runtime.processes import process_context
+from tawe_engine.runtime.scheduling import DEFAULT_RT_PRIORITY, apply_scheduling
 from tawe_lab.machine import machine_info, pin_one_core
 
 __all__ = ["bench_loop", "bench_persist", "bench_rt", "bench_service"]
@@ -192,32 +196,33 @@ def _one_rt(seconds: float, loaded: bool, spin_s: float | None, prog: Any, offse
         "markers_sent": markers,
         "load_process": load_out,
         "worker_cpu": cfg.cpu,
+        "scheduling": w.scheduling,
         "final_cycles": final.get("cycles"),
     }
 
 
-def _noise_probe(seconds: float, cpu: int, spin_s: float | None = None) -> dict[str, Any]:
-    """The machine's own floor, measured in a spawned process on the worker's core: a fixed
+def _noise_probe(seconds: float, cpu: int, spin_s: float | None = None, fifo_priority: int | None = None) -> dict[str, Any]:
+    """The machine's own floor, measured in a process of its own on the worker's core: a fixed
     ~0.2 ms pure-Python job every 4 ms on absolute deadlines, no engine, no IPC — spinning the
     whole period (``spin_s`` None) or, like the worker, sleeping until ``spin_s`` before each
-    deadline. A job that ends after the next deadline is a miss a perfect engine would have had."""
+    deadline; under the default scheduler or at SCHED_FIFO ``fifo_priority``. A job that ends
+    after the next deadline is a miss a perfect engine would have had; a job's *lateness* is its
+    start minus its deadline."""
     ctx = process_context("tawe_lab.bench_runtime")
     q: Any = ctx.Queue()
-    p = ctx.Process(target=_noise_main, args=(seconds, cpu, q, spin_s), daemon=True)
+    p = ctx.Process(target=_noise_main, args=(seconds, cpu, q, spin_s, fifo_priority), daemon=True)
     p.start()
     out: dict[str, Any] = q.get(timeout=seconds + 60)
     p.join(5)
     return out
 
 
-def _noise_main(seconds: float, cpu: int, q: Any, spin_s: float | None = None) -> None:
-    import os
-
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {cpu})
+def _noise_main(seconds: float, cpu: int, q: Any, spin_s: float | None = None, fifo_priority: int | None = None) -> None:
+    sched = apply_scheduling(fifo_priority=fifo_priority, cpu=cpu)
     T = 0.004
     n = int(seconds / T)
     work = np.zeros(n)
+    lateness = np.zeros(n)
     pc = time.perf_counter
     t_next = pc() + T
     late = 0
@@ -229,6 +234,7 @@ def _noise_main(seconds: float, cpu: int, q: Any, spin_s: float | None = None) -
         while pc() < t_next:
             pass
         t0 = pc()
+        lateness[k] = t0 - t_next
         x = 0.0
         for i in range(4000):
             x += i * 0.5
@@ -251,16 +257,31 @@ def _noise_main(seconds: float, cpu: int, q: Any, spin_s: float | None = None) -
             "spin_s": spin_s,
             "missed_deadlines": late,
             "miss_fraction": late / n,
+            "deadline_miss_fraction": late / n,
+            "lateness_us_p99": float(np.percentile(lateness * 1e6, 99)),
+            "lateness_us_max": float(np.max(lateness) * 1e6),
+            "scheduler": sched.scheduler,
+            "priority": sched.priority,
         }
     )
 
 
-def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None = None) -> dict[str, Any]:
-    """Wall-clock 250 Hz loop in the spawned worker (asyncio, absolute deadlines, spin before
-    each deadline, BLAS limited to one thread), full pipeline armed and running against the sim
-    plant; once alone and once with a second process reading the telemetry ring and a stream of
-    commands. Percentiles are over the measured window (the first second after start is left out)."""
+def _burners(n: int) -> list[subprocess.Popen[bytes]]:
+    """``n`` processes that burn a core each (pure Python, not pinned, the default scheduler)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None = None, load: int = 0) -> dict[str, Any]:
+    """Wall-clock 250 Hz loop in the worker (asyncio, absolute deadlines, spin before each
+    deadline, BLAS limited to one thread, SCHED_FIFO where permitted), full pipeline armed and
+    running against the sim plant; once alone and once with a second process reading the
+    telemetry ring and a stream of commands; with ``load`` CPU-burning processes beside it all
+    along. Then the machine's floor on the worker's core under the same load, with the default
+    scheduler and with SCHED_FIFO. Percentiles are over the measured window (the first second
+    after start is left out)."""
     s = float(seconds if seconds is not None else (3.0 if quick else 20.0))
+    if load < 0:
+        raise ValueError("load must be >= 0")
     prog = progress or (lambda d, t: None)
     full = 1.0 / 250.0
     plan = [
@@ -270,22 +291,43 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
         ("spin_whole_period", True, full),
     ]
     runs: dict[str, dict[str, Any]] = {}
-    for i, (mode, loaded, spin) in enumerate(plan):
-        runs[f"{mode}_{'loaded' if loaded else 'unloaded'}"] = _one_rt(s, loaded, spin, prog, i * s, len(plan) * s)
+    cpus = sorted(os.sched_getaffinity(0))
+    total = (len(plan) + 2) * s
+    burners = _burners(load)
+    try:
+        for i, (mode, loaded, spin) in enumerate(plan):
+            runs[f"{mode}_{'loaded' if loaded else 'unloaded'}"] = _one_rt(s, loaded, spin, prog, i * s, total)
+        floor = {
+            "default": _noise_probe(s, cpus[-1], 0.003),
+            "fifo": _noise_probe(s, cpus[-1], 0.003, DEFAULT_RT_PRIORITY),
+        }
+        prog(total, total)
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
     default = [runs["default_unloaded"], runs["default_loaded"]]
-    cpus = sorted(__import__("os").sched_getaffinity(0))
-    noise = {"spin_whole_period": _noise_probe(s, cpus[-1]), "sleep_then_spin_3ms": _noise_probe(s, cpus[-1], 0.003)}
+    sched = runs["default_unloaded"].get("scheduling") or {}
     return {
         "bench": "rt",
-        "what": "wall-clock worker loop, full pipeline running on the sim plant, without and with IPC/telemetry load",
+        "what": "wall-clock worker loop, full pipeline running on the sim plant, without and with IPC/telemetry load,"
+        f" {load} CPU-burning processes beside it",
         "scenario": str(SCENARIO.relative_to(ROOT)),
+        "scheduler": sched.get("scheduler"),
+        "priority": sched.get("priority"),
+        "memory_locked": sched.get("memory_locked"),
+        "scheduling_warnings": sched.get("warnings", []),
+        "load_processes": load,
         "deadline_miss_fraction": max(r["deadline_miss_fraction"] or 0.0 for r in default),
         "start_jitter_us_p99": max(r.get("start_jitter_us_p99", 0.0) for r in default),
+        "compute_us_p99": max(r.get("compute_us_p99", 0.0) for r in default),
+        "rows_dropped": sum(int(r["rows_dropped_by_reader"]) for r in default),
         "headline": "worst of the two runs with the default WorkerConfig (sleep, then spin spin_s before each deadline)",
         "runs": runs,
-        "machine_noise": noise,
+        "machine_floor": floor,
         "goal_deadline_miss_fraction": 0.001,
-        "goal_start_jitter_us_p99": 500.0,
+        "goal_start_jitter_us_p99": 200.0,
+        "goal_rows_dropped": 0,
         "machine": machine_info(),
     }
 

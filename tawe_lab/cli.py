@@ -137,6 +137,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             print("tawe bench: --seconds must be positive", file=sys.stderr)
             return EXIT_INPUT
         kw["seconds"] = args.seconds
+    if args.load is not None:
+        if args.name != "rt":
+            print("tawe bench: --load applies to `tawe bench rt` only", file=sys.stderr)
+            return EXIT_INPUT
+        if not 0 <= args.load <= 64:
+            print("tawe bench: --load must be 0..64 processes", file=sys.stderr)
+            return EXIT_INPUT
+        kw["load"] = args.load
     with progress_bar(f"bench {args.name}", 1.0) as update:
         doc = BENCHES[args.name](quick=args.quick, progress=update, **kw)
     _emit(doc, args.json)
@@ -233,6 +241,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true")
     b.add_argument("--json", metavar="OUT")
     b.add_argument("--seconds", type=float, default=None, metavar="S", help="duration of each wall-clock run (bench rt)")
+    b.add_argument("--load", type=int, default=None, metavar="N", help="N CPU-burning processes beside the loop (bench rt)")
     b.set_defaults(func=_cmd_bench)
     v = sub.add_parser("serve", help="the lab service (REST API, live telemetry)")
     mode = v.add_mutually_exclusive_group()

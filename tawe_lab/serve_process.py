@@ -12,11 +12,12 @@ import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 
-__all__ = ["service_process"]
+__all__ = ["ServiceProcess", "service_process", "started_service"]
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,20 +28,30 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+@dataclass(frozen=True)
+class ServiceProcess:
+    url: str
+    process: subprocess.Popen[bytes]
+    db_url: str
+
+
 @contextmanager
-def service_process(
+def started_service(
     token: str, *, start_timeout_s: float = 60.0, db_url: str | None = None, with_viewer: bool = False
-) -> Iterator[str]:
-    """Yield the service's base URL once /health answers; ``token`` is its admin token; the
-    database is ``db_url`` or a fresh SQLite file in a temporary directory; ``with_viewer``
-    starts the viser 3D view on a free port (/health tells which)."""
+) -> Iterator[ServiceProcess]:
+    """The service's process, its base URL (once /health answers) and its database: ``token``
+    is its admin token; the database is ``db_url`` or a fresh SQLite file in a temporary
+    directory; ``with_viewer`` starts the viser 3D view on a free port (/health tells which).
+    It is terminated (SIGTERM, then SIGKILL after 20 s) when the block ends, if still running."""
     with tempfile.TemporaryDirectory() as tmp:
         port = _free_port()
         env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
         db = db_url or f"sqlite:///{tmp}/service.db"
         viewer = str(_free_port()) if with_viewer else "0"
         cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", db, "--viewer-port", viewer]
-        proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # its own process group: a Ctrl-C meant for the caller does not reach it (the block's end
+        # stops it with SIGTERM), and a signal can be sent to the service with its workers
+        proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
         try:
             url = f"http://127.0.0.1:{port}"
             deadline = time.monotonic() + start_timeout_s
@@ -54,10 +65,20 @@ def service_process(
                     err = proc.stderr.read().decode() if proc.stderr and proc.poll() is not None else ""
                     raise RuntimeError(f"the service did not start: {err[-2000:]}")
                 time.sleep(0.2)
-            yield url
+            yield ServiceProcess(url, proc, db)
         finally:
-            proc.terminate()
+            if proc.poll() is None:
+                proc.terminate()
             try:
                 proc.wait(20)
             except subprocess.TimeoutExpired:
                 proc.kill()
+
+
+@contextmanager
+def service_process(
+    token: str, *, start_timeout_s: float = 60.0, db_url: str | None = None, with_viewer: bool = False
+) -> Iterator[str]:
+    """:func:`started_service`'s base URL."""
+    with started_service(token, start_timeout_s=start_timeout_s, db_url=db_url, with_viewer=with_viewer) as svc:
+        yield svc.url

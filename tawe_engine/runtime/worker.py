@@ -33,7 +33,9 @@ Failing safe: the engine's supervisor trips on heartbeat loss (no message from t
 SafetyLimits.heartbeat_timeout_s, counted in executed cycles so that a stall of the whole machine,
 which stops this loop as well, does not count as a silent parent) and on repeated misses; the worker also checks that its
 parent still exists (a SIGKILLed parent is noticed within one cycle through ``os.getppid``),
-then trips, writes a last frame with torque off, shuts the devices down and exits. BLAS/OpenMP
+then trips, writes a last frame with torque off, shuts the devices down and exits; SIGTERM and
+SIGINT do the same (trip with the signal's name, a last frame with torque off, devices shut down,
+"stopped" sent). BLAS/OpenMP
 threads are limited to one in the worker (set in its environment before numpy loads).
 """
 
@@ -45,6 +47,7 @@ import gc
 import itertools
 import multiprocessing as mp
 import os
+import signal
 import threading
 import time
 import traceback
@@ -162,6 +165,7 @@ class _Worker:
         cfg: WorkerConfig,
         hb_conn: Connection | None = None,
         scheduling: Scheduling | None = None,
+        signals: list[str] | None = None,
     ) -> None:
         self.engine = engine
         self.scheduling = scheduling or current_scheduling()
@@ -172,6 +176,7 @@ class _Worker:
         self.inbox: deque[tuple[str, int, Any]] = deque()
         self.stats = TimingStats()
         self.running = True
+        self.signals = signals if signals is not None else []  # SIGTERM / SIGINT received: go safe, then end
         self.ppid = os.getppid()
         self.parent_gone = False
         self.miss_streak = 0
@@ -292,6 +297,10 @@ class _Worker:
             self._on_readable()  # also when overruns left no time to sleep (heartbeats, commands)
             self._check_parent()
             self._apply()
+            if self.signals and self.running:
+                # torque off on this cycle (its frame records it), devices shut down after the loop
+                self.engine.pipeline.trip("estop", {"reason": f"{self.signals[0]} received by the engine worker"})
+                self.running = False
             # heartbeat age in executed cycles: a stall of the whole machine stops this loop too
             # and is not a lost heartbeat; a silent parent while the engine runs is
             hb_age = self.cycles_since_hb * T if (cfg.check_heartbeat and realtime) else 0.0
@@ -334,6 +343,16 @@ def _worker_main(
     hb_conn: Connection | None = None,
     warm_up: Callable[[], Engine] | None = None,
 ) -> None:
+    # SIGTERM and SIGINT (a Ctrl-C in the service's terminal reaches this process group too) end
+    # the worker the safe way: the next cycle trips (torque off, recorded in its frame), the loop
+    # ends and the devices are shut down; one that arrives during set-up acts on the first cycle
+    received: list[str] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        received.append(signal.Signals(signum).name)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
     pinned = apply_scheduling(fifo_priority=None, cpu=cfg.cpu)  # first: the warm-up's pages on this core
     if cfg.nice:
         raise_priority(cfg.nice)
@@ -358,7 +377,7 @@ def _worker_main(
         sched = replace(sched, warnings=pinned.warnings + notes + sched.warnings)
         for text in sched.warnings:
             engine.pipeline.warning("scheduling", text)
-        w = _Worker(engine, conn, ring, cfg, hb_conn, sched)
+        w = _Worker(engine, conn, ring, cfg, hb_conn, sched, received)
         asyncio.run(w.run())
         w._send("stats", 0, w.stats.summary())
         w._flush_events()
@@ -386,6 +405,7 @@ def _heartbeat_relay(
     stops the heartbeat, and the worker goes safe 100 ms later. A "silence" message stops it at
     once (fault injection). SCHED_FIFO at ``rt_priority`` (above the service, below the worker)
     when permitted, else niceness −10."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C for the service: the service's end ends this
     if rt_priority is None or not apply_scheduling(fifo_priority=rt_priority).realtime:
         raise_priority(-10)
     parent = os.getppid()  # the service's process server (tawe_engine.runtime.processes), which ends with it

@@ -203,6 +203,11 @@ def test_sim_with_a_controller_reports_the_exo_off_baseline(tmp_path: Path) -> N
 def test_bench_options_are_checked() -> None:
     r = tawe("bench", "sim", "--seconds", "3")
     assert r.returncode == 2 and "--seconds applies to `tawe bench rt` only" in r.stderr
+    r = tawe("bench", "loop", "--load", "2")
+    assert r.returncode == 2 and "--load applies to `tawe bench rt` only" in r.stderr
+    for bad in ("-1", "65"):
+        r = tawe("bench", "rt", "--load", bad)
+        assert r.returncode == 2 and "--load must be 0..64 processes" in r.stderr and r.stdout == ""
 
 
 def test_bench_loop_quick_keys(tmp_path: Path) -> None:

@@ -108,6 +108,35 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
     assert not w.alive
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_terminating_signal_switches_torque_off_and_ends_the_worker_cleanly(sig: signal.Signals) -> None:
+    """SIGTERM (a service manager stopping it) or SIGINT (Ctrl-C in the service's terminal reaches
+    the worker's process group too) while running: the next cycle trips with the signal's name and
+    records torque off, then the worker reports its end and shuts its devices down."""
+    w = worker()
+    try:
+        assert w.ring is not None and w.process is not None and w.process.pid is not None
+        rd = w.ring.reader(from_start=True)
+        w.wait_until_healthy()
+        w.command("arm")
+        w.command("start")
+        rows_until(rd, lambda r: r[-1, SL["torque_enabled"]][0] == 1.0, 3.0)
+        os.kill(w.process.pid, sig)
+        assert w.stopped.wait(10.0), "the worker did not end"
+        w.process.join(5.0)
+        assert w.finished_cleanly and w.fatal is None and w.process.exitcode == 0
+        trips = [e for e in w.events() if e["kind"] == "trip"]
+        assert [(t["cause"], t["values"]["reason"]) for t in trips] == [("estop", f"{sig.name} received by the engine worker")]
+        assert trips[0]["values"]["from"] == "running"
+        rows, _ = rd.read()
+        last, before = rows[-1], rows[-2]  # its last cycle switched torque off; the one before drove
+        assert before[SL["engine_state"]][0] == EngineState.RUNNING.value and before[SL["torque_enabled"]][0] == 1.0
+        assert last[SL["engine_state"]][0] == EngineState.ESTOP.value and last[SL["torque_enabled"]][0] == 0.0
+        assert np.all(last[SL["u_out_nm"]] == 0.0) and last[SL["cycle"]][0] == before[SL["cycle"]][0] + 1
+    finally:
+        w.stop(close_ring=True)
+
+
 def test_heartbeat_loss_reaches_the_safe_state_within_100_ms() -> None:
     w = worker()
     try:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from tawe_lab.browser import chromium_path, launch, sign_in
-from tawe_lab.machine import machine_info
+from tawe_lab.machine import cpu_burners, machine_info
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 
 __all__ = ["bench_estop"]
@@ -48,8 +48,9 @@ def _summary(values: list[float]) -> dict[str, float | None]:
     return {"p50": float(np.median(a)), "p90": float(np.percentile(a, 90)), "max": float(a.max()), "mean": float(a.mean())}
 
 
-def bench_estop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
-    """12 trials per condition; 3 with ``quick``, and the console alone."""
+def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0) -> dict[str, Any]:
+    """12 trials per condition; 3 with ``quick``, and the console alone; with ``load``
+    CPU-burning processes beside the service, the browser and the engine all along."""
     from playwright.sync_api import expect, sync_playwright
 
     from server.client import LabClient
@@ -67,6 +68,7 @@ def bench_estop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     out: dict[str, Any] = {}
     done, total = 0, trials * len(conditions)
     with (
+        cpu_burners(load),
         service_process(token, with_viewer=not quick) as url,
         LabClient(url, token) as lab,
         sync_playwright() as pw,
@@ -117,6 +119,7 @@ def bench_estop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
             browser.close()
     return {
         "benchmark": "estop",
+        "load_processes": load,
         "goal_ms": GOAL_MS,
         "trials_per_condition": trials,
         "settle_s": settle_s,

@@ -7,8 +7,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -17,7 +15,7 @@ import numpy as np
 
 from tawe_engine.runtime.processes import process_context
 from tawe_engine.runtime.scheduling import DEFAULT_RT_PRIORITY, apply_scheduling
-from tawe_lab.machine import machine_info, pin_one_core
+from tawe_lab.machine import cpu_burners, machine_info, pin_one_core
 
 __all__ = ["bench_loop", "bench_persist", "bench_rt", "bench_service"]
 
@@ -266,11 +264,6 @@ def _noise_main(seconds: float, cpu: int, q: Any, spin_s: float | None = None, f
     )
 
 
-def _burners(n: int) -> list[subprocess.Popen[bytes]]:
-    """``n`` processes that burn a core each (pure Python, not pinned, the default scheduler)."""
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
-
-
 def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None = None, load: int = 0) -> dict[str, Any]:
     """Wall-clock 250 Hz loop in the worker (asyncio, absolute deadlines, spin before each
     deadline, BLAS limited to one thread, SCHED_FIFO where permitted), full pipeline armed and
@@ -280,8 +273,6 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
     scheduler and with SCHED_FIFO. Percentiles are over the measured window (the first second
     after start is left out)."""
     s = float(seconds if seconds is not None else (3.0 if quick else 20.0))
-    if load < 0:
-        raise ValueError("load must be >= 0")
     prog = progress or (lambda d, t: None)
     full = 1.0 / 250.0
     plan = [
@@ -293,8 +284,7 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
     runs: dict[str, dict[str, Any]] = {}
     cpus = sorted(os.sched_getaffinity(0))
     total = (len(plan) + 2) * s
-    burners = _burners(load)
-    try:
+    with cpu_burners(load):
         for i, (mode, loaded, spin) in enumerate(plan):
             runs[f"{mode}_{'loaded' if loaded else 'unloaded'}"] = _one_rt(s, loaded, spin, prog, i * s, total)
         floor = {
@@ -302,10 +292,6 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
             "fifo": _noise_probe(s, cpus[-1], 0.003, DEFAULT_RT_PRIORITY),
         }
         prog(total, total)
-    finally:
-        for b in burners:
-            b.kill()
-            b.wait()
     default = [runs["default_unloaded"], runs["default_loaded"]]
     sched = runs["default_unloaded"].get("scheduling") or {}
     return {

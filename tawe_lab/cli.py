@@ -138,8 +138,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             return EXIT_INPUT
         kw["seconds"] = args.seconds
     if args.load is not None:
-        if args.name != "rt":
-            print("tawe bench: --load applies to `tawe bench rt` only", file=sys.stderr)
+        if args.name not in ("rt", "estop"):
+            print("tawe bench: --load applies to `tawe bench rt` and `tawe bench estop` only", file=sys.stderr)
             return EXIT_INPUT
         if not 0 <= args.load <= 64:
             print("tawe bench: --load must be 0..64 processes", file=sys.stderr)
@@ -207,8 +207,13 @@ def _cmd_devices(args: argparse.Namespace) -> int:
             return EXIT_INPUT
         _emit(devices_cli.scan(args.port, args.baud), args.json)
         return EXIT_OK
+    if not 0 <= args.load <= 64:
+        print("tawe devices selftest: --load must be 0..64 processes", file=sys.stderr)
+        return EXIT_INPUT
     with progress_bar("devices selftest", 1.0) as update:
-        doc = devices_cli.selftest(emulate=args.emulate, port=args.port, board_port=args.board, quick=args.quick, progress=update)
+        doc = devices_cli.selftest(
+            emulate=args.emulate, port=args.port, board_port=args.board, quick=args.quick, progress=update, load=args.load
+        )
     _emit(doc, args.json)
     if not doc["passed"]:
         print("tawe devices selftest: FAILED — " + "; ".join(doc["problems"]), file=sys.stderr)
@@ -241,7 +246,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true")
     b.add_argument("--json", metavar="OUT")
     b.add_argument("--seconds", type=float, default=None, metavar="S", help="duration of each wall-clock run (bench rt)")
-    b.add_argument("--load", type=int, default=None, metavar="N", help="N CPU-burning processes beside the loop (bench rt)")
+    b.add_argument(
+        "--load", type=int, default=None, metavar="N", help="N CPU-burning processes beside it all (bench rt, bench estop)"
+    )
     b.set_defaults(func=_cmd_bench)
     v = sub.add_parser("serve", help="the lab service (REST API, live telemetry)")
     mode = v.add_mutually_exclusive_group()
@@ -267,6 +274,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--baud", type=int, default=1_000_000)
     d.add_argument("--emulate", action="store_true", help="run against the emulators on ptys")
     d.add_argument("--quick", action="store_true", help="4 s of bus cycles and 5 s of sensor stream instead of 60 s each")
+    d.add_argument("--load", type=int, default=0, metavar="N", help="selftest: N CPU-burning processes beside it")
     d.add_argument("--json", metavar="OUT")
     d.set_defaults(func=_cmd_devices)
     for name, what in PLANNED.items():

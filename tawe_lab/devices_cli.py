@@ -22,7 +22,7 @@ from devices.sensor_board import SensorBoard
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import SensorFrame
 from tawe_engine.runtime.scheduling import DEFAULT_RT_PRIORITY, realtime_section
-from tawe_lab.machine import machine_info
+from tawe_lab.machine import cpu_burners, machine_info
 
 __all__ = ["scan", "selftest"]
 
@@ -244,7 +244,13 @@ def _sensor_faults(board: SensorBoard, emu: Any) -> list[dict[str, Any]]:
 
 
 def selftest(
-    *, emulate: bool, port: str | None = None, board_port: str | None = None, quick: bool = False, progress: Any = None
+    *,
+    emulate: bool,
+    port: str | None = None,
+    board_port: str | None = None,
+    quick: bool = False,
+    progress: Any = None,
+    load: int = 0,
 ) -> dict[str, Any]:
     from devices.emulate import emulated_board, emulated_servos
 
@@ -252,8 +258,9 @@ def selftest(
     n_bus = 1000 if quick else 15000  # 4 s / 60 s of 4 ms cycles
     n_stock = 500 if quick else 2500
     sensor_s = 5.0 if quick else 60.0
-    doc: dict[str, Any] = {"emulated": emulate, "quick": quick, "period_s": PERIOD_S}
+    doc: dict[str, Any] = {"emulated": emulate, "quick": quick, "period_s": PERIOD_S, "load_processes": load}
     with ExitStack() as stack:
+        stack.enter_context(cpu_burners(load))  # (the machine floor below is measured without them)
         # the bus and the sensor stream are measured as the engine's worker drives them: at its
         # real-time priority on the last core, where permitted (tawe_engine.runtime.scheduling)
         doc["scheduling"] = stack.enter_context(realtime_section(DEFAULT_RT_PRIORITY)).as_dict()

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib import metadata
 
 __all__ = ["machine_info", "pin_one_core"]
@@ -48,3 +51,18 @@ def pin_one_core(core: int | None = None) -> int | None:
     c = min(allowed) if core is None or core not in allowed else core
     os.sched_setaffinity(0, {c})
     return c
+
+
+@contextmanager
+def cpu_burners(n: int) -> Iterator[int]:
+    """``n`` (0..64) processes that each burn a core for the block (pure Python, not pinned, the
+    default scheduler): the load of `--load N` (tawe bench rt | estop, tawe devices selftest)."""
+    if not 0 <= n <= 64:
+        raise ValueError(f"load must be 0..64 processes, not {n}")
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield n
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()

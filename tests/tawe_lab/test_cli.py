@@ -204,7 +204,9 @@ def test_bench_options_are_checked() -> None:
     r = tawe("bench", "sim", "--seconds", "3")
     assert r.returncode == 2 and "--seconds applies to `tawe bench rt` only" in r.stderr
     r = tawe("bench", "loop", "--load", "2")
-    assert r.returncode == 2 and "--load applies to `tawe bench rt` only" in r.stderr
+    assert r.returncode == 2 and "--load applies to `tawe bench rt` and `tawe bench estop` only" in r.stderr
+    r = tawe("devices", "selftest", "--emulate", "--load", "65")
+    assert r.returncode == 2 and "--load must be 0..64 processes" in r.stderr
     for bad in ("-1", "65"):
         r = tawe("bench", "rt", "--load", bad)
         assert r.returncode == 2 and "--load must be 0..64 processes" in r.stderr and r.stdout == ""

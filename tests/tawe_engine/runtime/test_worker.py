@@ -116,7 +116,7 @@ def test_a_terminating_signal_switches_torque_off_and_ends_the_worker_cleanly(si
     w = worker()
     try:
         assert w.ring is not None and w.process is not None and w.process.pid is not None
-        rd = w.ring.reader(from_start=True)
+        rd = w.ring.reader()
         w.wait_until_healthy()
         w.command("arm")
         w.command("start")
@@ -128,7 +128,7 @@ def test_a_terminating_signal_switches_torque_off_and_ends_the_worker_cleanly(si
         trips = [e for e in w.events() if e["kind"] == "trip"]
         assert [(t["cause"], t["values"]["reason"]) for t in trips] == [("estop", f"{sig.name} received by the engine worker")]
         assert trips[0]["values"]["from"] == "running"
-        rows, _ = rd.read()
+        rows, _ = w.ring.reader(from_start=True).read()  # the whole run (the ring outlives the worker here)
         last, before = rows[-1], rows[-2]  # its last cycle switched torque off; the one before drove
         assert before[SL["engine_state"]][0] == EngineState.RUNNING.value and before[SL["torque_enabled"]][0] == 1.0
         assert last[SL["engine_state"]][0] == EngineState.ESTOP.value and last[SL["torque_enabled"]][0] == 0.0

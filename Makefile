@@ -36,7 +36,7 @@ browser:
 	  echo "make: installing chromium (Debian) for the browser tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
-# The suite (tools/run_tests.py, docs/architecture.md "Tests"): ruff and mypy; the numerical tests over both
+# The suite (tools/run_tests.py, docs/architecture.md "Tests"): the numerical tests over both
 # cores (pytest-xdist); the tests on the wall clock (marker `realtime`: engine workers, emulators,
 # the rig, the service, the browser) one after another; the numerical tests again with numba
 # compiling for a generic x86-64 CPU (no AVX), so a result that holds only on this machine's
@@ -57,8 +57,7 @@ postgres:
 test-postgres: $(STAMP) postgres
 	$(PY) tools/run_tests.py --only postgres-numerics postgres-realtime
 
-# (ruff and mypy are the first passes of tools/run_tests.py; `make lint typecheck` runs them alone)
-test: unit
+test: lint typecheck unit
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache .numba-generic

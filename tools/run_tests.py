@@ -3,7 +3,6 @@ allows while keeping every wall-clock test honest.
 
 Passes:
 
-- ``lint``, ``typecheck``: ruff (check and format) and mypy, first;
 - ``numerics``: everything not marked ``realtime``, over both cores (pytest-xdist);
 - ``generic-cpu``: the numerical tests again with numba compiling for a generic x86-64 CPU (no
   AVX), so a result that holds only on this machine's instruction set fails here;
@@ -57,10 +56,7 @@ class Pass:
 
 def passes() -> dict[str, Pass]:
     generic = {"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(ROOT / ".numba-generic")}
-    ruff = str(VENV / "ruff")
     all_ = [
-        Pass("lint", ["sh", "-c", f"{ruff} check . && {ruff} format --check ."]),
-        Pass("typecheck", [str(VENV / "mypy")]),
         # the kernels the workers load, compiled once before the first worker needs them (a
         # worker compiling cold on a loaded machine would take most of its start-up timeout)
         Pass("warm-kernels", [str(VENV / "tawe"), "sim", "examples/active_fixed.toml", "--duration", "8"]),
@@ -120,14 +116,14 @@ def main(argv: list[str] | None = None) -> int:
     wall = [table[n] for n in ("warm-kernels", "realtime", "postgres-realtime", "postgres-numerics") if n in chosen]
     # generic-cpu first: it compiles into its own cache, while warm-kernels compiles the native
     # kernels that numerics then loads (in the other order both would compile them at once)
-    cpu = [table[n] for n in ("lint", "typecheck", "generic-cpu", "numerics") if n in chosen]
+    cpu = [table[n] for n in ("generic-cpu", "numerics") if n in chosen]
     if parallel:
         bg = threading.Thread(target=run_chain, args=(cpu,), kwargs={"background": True, "lock": lock})
         bg.start()
         run_chain(wall, background=False, lock=lock)
         bg.join()
     else:  # the numerics first: they also compile the kernels the workers load
-        names = ("lint", "typecheck", "numerics", "realtime", "generic-cpu", "postgres-numerics", "postgres-realtime")
+        names = ("numerics", "realtime", "generic-cpu", "postgres-numerics", "postgres-realtime")
         order = [table[n] for n in names if n in chosen]
         run_chain(order, background=False, lock=lock)
     done = [table[n] for n in chosen if table[n].returncode is not None]

@@ -12,7 +12,7 @@ Passes:
   schemathesis pass, which fuzzes validation, not the database).
 
 Where the engine's worker gets SCHED_FIFO (root, or an rtprio grant: probed in a child process
-first), the CPU-bound passes (generic-cpu, then numerics) run *beside* the wall-clock ones, at niceness 19: the worker, its
+first), the CPU-bound passes (numerics, then generic-cpu) run *beside* the wall-clock ones, at niceness 19: the worker, its
 heartbeat relay and the emulators run real-time above them, the service and the browser at
 niceness 0 come first, and the numerics take what is left (the wall-clock passes leave most of
 the CPU idle). No two wall-clock passes ever overlap: they would share the worker's core. Where
@@ -114,9 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     # (postgres-numerics is short and CPU-light: it ends the wall-clock chain, which is the
     # shorter one, rather than the background's)
     wall = [table[n] for n in ("warm-kernels", "realtime", "postgres-realtime", "postgres-numerics") if n in chosen]
-    # generic-cpu first: it compiles into its own cache, while warm-kernels compiles the native
-    # kernels that numerics then loads (in the other order both would compile them at once)
-    cpu = [table[n] for n in ("generic-cpu", "numerics") if n in chosen]
+    # numerics first (tried the other order: a cold generic-CPU compile beside the wall-clock
+    # chain took 418 s instead of 110-143 s after the numerics, and the whole suite got slower)
+    cpu = [table[n] for n in ("numerics", "generic-cpu") if n in chosen]
     if parallel:
         bg = threading.Thread(target=run_chain, args=(cpu,), kwargs={"background": True, "lock": lock})
         bg.start()

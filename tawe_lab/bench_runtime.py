@@ -134,7 +134,7 @@ def _one_rt(seconds: float, loaded: bool, spin_s: float | None, prog: Any, offse
     from tawe_lab.sim import engine_for_scenario
 
     sc = _scenario(max(seconds + 10.0, 60.0))
-    cpus = sorted(__import__("os").sched_getaffinity(0))
+    cpus = sorted(os.sched_getaffinity(0))
     cfg = WorkerConfig(cpu=cpus[-1]) if spin_s is None else WorkerConfig(cpu=cpus[-1], spin_s=spin_s)
     w = EngineWorker(functools.partial(engine_for_scenario, sc.model_dump()), cfg)
     w.start()

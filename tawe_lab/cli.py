@@ -121,6 +121,16 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _load_ok(command: str, n: int) -> bool:
+    """``--load N`` within its bound, else a message on stderr."""
+    from tawe_lab.machine import MAX_LOAD_PROCESSES
+
+    if 0 <= n <= MAX_LOAD_PROCESSES:
+        return True
+    print(f"{command}: --load must be 0..{MAX_LOAD_PROCESSES} processes", file=sys.stderr)
+    return False
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from tawe_lab.bench import BENCHES
     from tawe_lab.progress import progress_bar
@@ -141,8 +151,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if args.name not in ("rt", "estop"):
             print("tawe bench: --load applies to `tawe bench rt` and `tawe bench estop` only", file=sys.stderr)
             return EXIT_INPUT
-        if not 0 <= args.load <= 64:
-            print("tawe bench: --load must be 0..64 processes", file=sys.stderr)
+        if not _load_ok("tawe bench", args.load):
             return EXIT_INPUT
         kw["load"] = args.load
     with progress_bar(f"bench {args.name}", 1.0) as update:
@@ -207,8 +216,7 @@ def _cmd_devices(args: argparse.Namespace) -> int:
             return EXIT_INPUT
         _emit(devices_cli.scan(args.port, args.baud), args.json)
         return EXIT_OK
-    if not 0 <= args.load <= 64:
-        print("tawe devices selftest: --load must be 0..64 processes", file=sys.stderr)
+    if not _load_ok("tawe devices selftest", args.load):
         return EXIT_INPUT
     with progress_bar("devices selftest", 1.0) as update:
         doc = devices_cli.selftest(

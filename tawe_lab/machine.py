@@ -53,12 +53,16 @@ def pin_one_core(core: int | None = None) -> int | None:
     return c
 
 
+MAX_LOAD_PROCESSES = 64
+
+
 @contextmanager
 def cpu_burners(n: int) -> Iterator[int]:
-    """``n`` (0..64) processes that each burn a core for the block (pure Python, not pinned, the
-    default scheduler): the load of `--load N` (tawe bench rt | estop, tawe devices selftest)."""
-    if not 0 <= n <= 64:
-        raise ValueError(f"load must be 0..64 processes, not {n}")
+    """``n`` (0..MAX_LOAD_PROCESSES) processes that each burn a core for the block (pure Python,
+    not pinned, the default scheduler): the load of `--load N` (tawe bench rt | estop, tawe
+    devices selftest)."""
+    if not 0 <= n <= MAX_LOAD_PROCESSES:
+        raise ValueError(f"load must be 0..{MAX_LOAD_PROCESSES} processes, not {n}")
     procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
     try:
         yield n

@@ -26,6 +26,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from multiprocessing.context import ForkServerContext, SpawnContext
 
+from tawe_engine.runtime.scheduling import kept_scheduling
+
 __all__ = ["THREAD_ENV", "one_thread_numerics", "process_context"]
 
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
@@ -67,25 +69,11 @@ def _ordinary_scheduling() -> Iterator[None]:
     """The default scheduler on every core for the block, then as before: the process server
     inherits the scheduling of the process that starts it, and every child inherits the
     server's, so a pinned real-time caller would otherwise pin all of them to its core."""
-    try:
-        policy, param, cpus = os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)
-    except (AttributeError, OSError):
-        yield
-        return
-    every = set(range(os.cpu_count() or 1))
-    if policy == os.SCHED_OTHER and cpus >= every:
-        yield
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.sched_setaffinity(0, every)
-    except OSError:
-        pass
-    try:
-        yield
-    finally:
+    with kept_scheduling():
         try:
-            os.sched_setscheduler(0, policy, param)
-            os.sched_setaffinity(0, cpus)
-        except OSError:
+            if os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+        except (AttributeError, OSError):
             pass
+        yield

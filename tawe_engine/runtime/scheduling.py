@@ -24,7 +24,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-__all__ = ["DEFAULT_RT_PRIORITY", "Scheduling", "apply_scheduling", "current_scheduling", "raise_priority", "realtime_section"]
+__all__ = [
+    "DEFAULT_RT_PRIORITY",
+    "Scheduling",
+    "apply_scheduling",
+    "current_scheduling",
+    "kept_scheduling",
+    "raise_priority",
+    "realtime_section",
+]
 
 DEFAULT_RT_PRIORITY = 80  # the engine's loop (and what stands for it in measurements); relay 70, emulators 60
 _MCL_CURRENT, _MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
@@ -147,21 +155,28 @@ def raise_priority(nice: int) -> bool:
 
 
 @contextmanager
-def realtime_section(fifo_priority: int, cpu: int | None = -1) -> Iterator[Scheduling]:
-    """:func:`apply_scheduling` (no memory locking) for the block, then this process's policy,
-    priority and cores as they were (a measurement that stands for the engine's real-time path,
-    run from a command-line process)."""
+def kept_scheduling() -> Iterator[None]:
+    """This process's policy, priority and cores as they are now, put back when the block ends
+    (best effort; nothing to keep where they cannot be read)."""
     try:
-        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-        cpus = os.sched_getaffinity(0)
+        policy, param, cpus = os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)
     except (AttributeError, OSError):
-        yield apply_scheduling(fifo_priority=fifo_priority, cpu=cpu)
+        yield
         return
     try:
-        yield apply_scheduling(fifo_priority=fifo_priority, cpu=cpu)
+        yield
     finally:
         try:
             os.sched_setscheduler(0, policy, param)
             os.sched_setaffinity(0, cpus)
         except OSError:
             pass
+
+
+@contextmanager
+def realtime_section(fifo_priority: int, cpu: int | None = -1) -> Iterator[Scheduling]:
+    """:func:`apply_scheduling` (no memory locking) for the block, then this process's policy,
+    priority and cores as they were (a measurement that stands for the engine's real-time path,
+    run from a command-line process)."""
+    with kept_scheduling():
+        yield apply_scheduling(fifo_priority=fifo_priority, cpu=cpu)

@@ -27,8 +27,9 @@ from db.engine import init_db, make_engine
 from db.models import AuditLog
 from server.auth import PrincipalCache, bootstrap_admin, lookup
 from server.errors import AUTH_ERRORS, validation_error_response
-from server.routers import me, runs, scenarios, sessions, sets, subjects, tokens, users
-from server.supervisor import RunSupervisor, default_worker_factory
+from server.estop_relay import EstopRelay
+from server.routers import estop_relay, me, runs, scenarios, sessions, sets, subjects, tokens, users
+from server.supervisor import RunSupervisor, SupervisorError, default_worker_factory
 from tawe_engine.telemetry import TELEMETRY
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
@@ -45,6 +46,10 @@ class Settings:
     admin_token: str | None = None
     worker_factory: Callable[[dict[str, Any]], Any] = field(default=default_worker_factory)
     on_admin_token: Callable[[str], None] | None = None  # called once with a generated admin token
+    # the E-STOP relay (server.estop_relay) beside the service at host:port, whose pages it serves
+    estop_relay: bool = False
+    host: str = "127.0.0.1"
+    port: int = 8000
 
     @classmethod
     def from_env(cls, **over: Any) -> Settings:
@@ -71,7 +76,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.db = db
         app.state.principals = PrincipalCache()  # cleared by /tokens and /users on every change
         app.state.settings = settings
-        app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory)
+        app.state.estop_relay = relay = _start_relay(settings, db, lambda: app.state.supervisor)
+        app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory, None if relay is None else relay.engine)
         app.state.viewer = None
         if settings.viewer_port is not None:
             from server.viewer import LiveViewer
@@ -84,11 +90,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if app.state.viewer is not None:
                 app.state.viewer.stop()
             await asyncio.to_thread(app.state.supervisor.shutdown)
+            if relay is not None:
+                relay.stop()
             db.dispose()
 
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan)
     app.add_exception_handler(RequestValidationError, validation_error_response)
-    routers = (subjects, sessions, sets, runs, users, tokens, me, scenarios)
+    routers = (subjects, sessions, sets, runs, estop_relay, users, tokens, me, scenarios)
     for r in routers:
         app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token
     # the dashboard (web/, no CDN: everything it loads is served from here)
@@ -125,6 +133,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "estop_latched": sup.latched,  # {"run_id", "reason"} until an admin clears it
             "telemetry_layout": TELEMETRY.signature,
             "viewer_port": settings.viewer_port,
+            "estop_relay": app.state.estop_relay is not None and app.state.estop_relay.url() is not None,
         }
 
     @app.get("/devices", tags=["service"])
@@ -202,3 +211,35 @@ def _store(db: Any, entry: AuditLog) -> None:
     with Session(db) as s:
         s.add(entry)
         s.commit()
+
+
+def service_origins(host: str, port: int) -> tuple[str, ...] | None:
+    """The origins of the service's own pages: a loopback host under each of its names, the
+    host itself, or None (not checked) for a service bound to every address."""
+    if host in ("0.0.0.0", "::", ""):
+        return None
+    loopback = ("127.0.0.1", "localhost", "[::1]")
+    hosts = loopback if host in (*loopback, "::1") else (f"[{host}]" if ":" in host else host,)
+    return tuple(f"http://{h}:{port}" for h in hosts)
+
+
+def _start_relay(settings: Settings, db: Any, supervisor: Callable[[], RunSupervisor]) -> EstopRelay | None:
+    """The E-STOP relay on the service's host, when the settings ask for it. Its e-stops end the
+    run here (aborted, latched, audited) on the relay's receiving thread; the engine is safe
+    already."""
+    if not settings.estop_relay:
+        return None
+
+    def relayed(msg: dict[str, Any]) -> None:
+        sup, rid, by = supervisor(), int(msg["run_id"]), str(msg["by"])
+        status = 200
+        try:
+            sup.estop(rid, by=by, reason=str(msg.get("reason", "")))  # the audit log says it came this way
+        except SupervisorError:
+            status = 409  # another run is live by now: its own e-stop or trip ends it
+        finally:
+            _store(db, AuditLog(user=by, method="WS", path=f"/estop-relay (run {rid})", status=status))
+
+    relay = EstopRelay(settings.host, service_origins(settings.host, settings.port), relayed)
+    relay.start()
+    return relay

@@ -91,6 +91,7 @@ class _Active:
         # set once the run's end is persisted and its worker stopped: the state machine turns
         # final first (so nothing re-enters), the drain, the worker's stop and the write follow
         self.settled = threading.Event()
+        self.safe_epoch: float | None = None  # the wall-clock instant an e-stop found the engine safe
         self.thread: threading.Thread | None = None
         self.lock = threading.RLock()  # lifecycle changes
         self.drain_lock = threading.Lock()  # one drain at a time (writer thread or the ending request)
@@ -110,9 +111,17 @@ class _Active:
 class RunSupervisor:
     """Owns at most one engine worker. Thread-safe; the routers call it from worker threads."""
 
-    def __init__(self, db: Engine, worker_factory: Callable[[dict[str, Any]], EngineWorker] = default_worker_factory) -> None:
+    def __init__(
+        self,
+        db: Engine,
+        worker_factory: Callable[[dict[str, Any]], EngineWorker] = default_worker_factory,
+        on_engine: Callable[[int | None, int | None], None] | None = None,
+    ) -> None:
+        """``on_engine(run_id, pid)``: told which engine worker is live (None, None once none
+        is): the E-STOP relay (server.estop_relay) stops that one."""
         self.db = db
         self.worker_factory = worker_factory
+        self.on_engine = on_engine
         self.active: _Active | None = None
         self.scheduling: dict[str, Any] | None = None  # the newest worker's (Scheduling.as_dict): /health, run records
         self._lock = threading.RLock()
@@ -193,6 +202,9 @@ class RunSupervisor:
             act.scenario = scenario
             act.simulated = self.worker_factory is default_worker_factory
             self.active = act
+            pid = getattr(getattr(worker, "process", None), "pid", None)
+            if self.on_engine is not None and pid is not None:
+                self.on_engine(run_id, pid)
             act.thread = threading.Thread(target=self._writer, args=(act,), name=f"tawe-run-{run_id}", daemon=True)
             act.thread.start()
 
@@ -208,22 +220,31 @@ class RunSupervisor:
         except WorkerError:
             return None
 
-    def estop(self, run_id: int, *, by: str = "operator", reason: str = "", sent: int | None = None) -> tuple[RunState, float]:
+    def estop(
+        self, run_id: int, *, by: str = "operator", reason: str = "", sent: int | None = None
+    ) -> tuple[RunState, float | None]:
         """Torque off, then the run ended aborted and the latch set. ``sent``: the id from
         :meth:`send_estop` when the message has gone already. Returns the run state and the
         wall-clock instant the engine was safe (its own timestamp: the cycle that switched
-        torque off; the time the worker was found dead when it was)."""
+        torque off; the time the worker was found dead when it was). On a run that has ended
+        already (the E-STOP relay's e-stop got there first) nothing changes: its state and the
+        instant an e-stop found it safe, if one did."""
         act = self._get(run_id)
         with act.lock:
             if act.sm.state.final:
-                raise SupervisorError(f"run {run_id} has already ended ({act.sm.state.value})")
+                return act.sm.state, act.safe_epoch
             try:
                 ack = act.worker.wait_reply(sent) if sent is not None else act.worker.estop(reason or f"operator ({by})")
-                safe_epoch = float(ack["safe_epoch"])
+                act.safe_epoch = float(ack["safe_epoch"])
             except WorkerError:
-                safe_epoch = time.time()  # a dead worker has no torque either; the run ends aborted regardless
+                act.safe_epoch = time.time()  # a dead worker has no torque either; the run ends aborted regardless
             self._end(act, "abort", f"e-stop by {by}" + (f": {reason}" if reason else ""))
-            return act.sm.state, safe_epoch
+            return act.sm.state, act.safe_epoch
+
+    def safe_epoch(self, run_id: int) -> float | None:
+        """When an e-stop found run ``run_id``'s engine safe (None: none did, or another run is active)."""
+        act = self.active
+        return act.safe_epoch if act is not None and act.run_id == run_id else None
 
     def command(self, run_id: int, name: str, *, by: str = "operator") -> RunState:
         """arm | start | stop (an e-stop is :meth:`estop`)."""
@@ -317,7 +338,14 @@ class RunSupervisor:
             if how == "abort":  # an e-stop or a safety trip: latched until an admin clears it
                 self.latched = {"run_id": act.run_id, "reason": reason}
         finally:  # over, stored or not: an error here reaches the caller, and the next run may start
-            act.settled.set()
+            self._settle(act)
+
+    def _settle(self, act: _Active) -> None:
+        """The run's end is stored (or failed to be): the next run may start, and no E-STOP
+        relay aims at its worker any longer."""
+        act.settled.set()
+        if self.on_engine is not None and self.active is act:
+            self.on_engine(None, None)
 
     def _writer(self, act: _Active) -> None:
         while not act.stop_flag.wait(0.2):
@@ -338,7 +366,7 @@ class RunSupervisor:
                                 timing={"samples_dropped": act.samples_dropped},
                             )
                         finally:
-                            act.settled.set()
+                            self._settle(act)
                 return
             self._watch(act)
 
@@ -373,7 +401,7 @@ class RunSupervisor:
                         timing = {"samples_dropped": act.samples_dropped}
                         self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
                     finally:
-                        act.settled.set()
+                        self._settle(act)
             finally:
                 act.lock.release()
             return

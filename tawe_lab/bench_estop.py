@@ -12,6 +12,10 @@ live charts draw for ``settle_s``, presses Escape and reads what the console mea
   ``service_to_safe_ms`` (request arrival to the engine safe), itself split into
   ``service_to_sent_ms`` (arrival to the e-stop leaving for the engine: routing, auth) and
   ``sent_to_safe_ms`` (the engine: the pipe, the wait for its next cycle, that cycle);
+- with the E-STOP relay (server.estop_relay, the default; ``relayed`` 1.0 per trial that went
+  through it): ``to_relay_ms`` (key to the relay's receipt of the page's WebSocket frame) and
+  ``relay_to_safe_ms`` (its receipt to the engine safe: the signal, the wait for the next cycle,
+  that cycle); the REST request goes out right after it and finds the engine safe;
 - ``request_total_ms``: the whole request as the page saw it (the run ended and stored too).
 
 Then an admin clears the E-STOP over REST and the next trial starts. Two conditions: the run
@@ -36,21 +40,22 @@ __all__ = ["bench_estop"]
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_MS = 100.0
 KEYS: tuple[str, ...] = ("key_to_engine_safe_ms", "input_delay_ms", "to_service_ms", "service_to_safe_ms")
-KEYS += ("service_to_sent_ms", "sent_to_safe_ms", "request_total_ms")
+KEYS += ("service_to_sent_ms", "sent_to_safe_ms", "to_relay_ms", "relay_to_safe_ms", "request_total_ms")
 ATTRS = {k: "data-" + k.replace("_", "-") for k in KEYS[1:]}  # the console's dataset names
 ATTRS["request_total_ms"] = "data-total-ms"
 
 
-def _summary(values: list[float]) -> dict[str, float | None]:
-    a = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
+def _summary(values: list[float | None]) -> dict[str, float | None]:
+    a = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
     if a.size == 0:
         return {"p50": None, "p90": None, "max": None, "mean": None}
     return {"p50": float(np.median(a)), "p90": float(np.percentile(a, 90)), "max": float(a.max()), "mean": float(a.mean())}
 
 
-def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0) -> dict[str, Any]:
+def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0, relay: bool = True) -> dict[str, Any]:
     """12 trials per condition; 3 with ``quick``, and the console alone; with ``load``
-    CPU-burning processes beside the service, the browser and the engine all along."""
+    CPU-burning processes beside the service, the browser and the engine all along; with
+    ``relay=False`` the service runs without its E-STOP relay (the REST request alone)."""
     from playwright.sync_api import expect, sync_playwright
 
     from server.client import LabClient
@@ -69,7 +74,7 @@ def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0) -> 
     done, total = 0, trials * len(conditions)
     with (
         cpu_burners(load),
-        service_process(token, with_viewer=not quick) as url,
+        service_process(token, with_viewer=not quick, with_relay=relay) as url,
         LabClient(url, token) as lab,
         sync_playwright() as pw,
     ):
@@ -80,7 +85,7 @@ def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0) -> 
             page = browser.new_page(viewport={"width": 1280, "height": 1000})
             sign_in(page, url, token)
             for cond in conditions:
-                rows: list[dict[str, float]] = []
+                rows: list[dict[str, float | None]] = []
                 for _ in range(trials):
                     rid = lab.create_run(ses["id"], sc)["id"]
                     page.goto(f"{url}/ui/#/run/{rid}")
@@ -101,10 +106,13 @@ def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0) -> 
                     page.keyboard.press("Escape")
                     expect(page.get_by_test_id("run-state")).to_have_text("aborted", timeout=10_000)
                     el = page.get_by_test_id("estop-latency")
-                    row = {"key_to_engine_safe_ms": float(el.inner_text())}
+                    row: dict[str, float | None] = {
+                        "key_to_engine_safe_ms": float(el.inner_text()),
+                        "relayed": float(el.get_attribute("data-relay") == "1"),
+                    }
                     for k, attr in ATTRS.items():
                         v = el.get_attribute(attr)
-                        row[k] = float(v) if v is not None else float("nan")
+                        row[k] = float(v) if v is not None else None  # not on this trial's path
                     rows.append(row)
                     lab.clear_estop(rid)
                     done += 1
@@ -113,13 +121,15 @@ def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0) -> 
                 out[cond] = {
                     "trials": rows,
                     **{k: _summary([r[k] for r in rows]) for k in KEYS},
-                    "within_goal_fraction": float(np.mean([v <= GOAL_MS for v in safe])),
+                    "relayed_fraction": float(np.mean([r["relayed"] for r in rows])),
+                    "within_goal_fraction": float(np.mean([v is not None and v <= GOAL_MS for v in safe])),
                 }
         finally:
             browser.close()
     return {
         "benchmark": "estop",
         "load_processes": load,
+        "estop_relay": relay,
         "goal_ms": GOAL_MS,
         "trials_per_condition": trials,
         "settle_s": settle_s,

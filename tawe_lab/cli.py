@@ -154,6 +154,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if not _load_ok("tawe bench", args.load):
             return EXIT_INPUT
         kw["load"] = args.load
+    if args.no_relay:
+        if args.name != "estop":
+            print("tawe bench: --no-relay applies to `tawe bench estop` only", file=sys.stderr)
+            return EXIT_INPUT
+        kw["relay"] = False
     with progress_bar(f"bench {args.name}", 1.0) as update:
         doc = BENCHES[args.name](quick=args.quick, progress=update, **kw)
     _emit(doc, args.json)
@@ -180,7 +185,14 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    settings = Settings.from_env(db_url=args.db, on_admin_token=show_token, viewer_port=args.viewer_port or None)
+    settings = Settings.from_env(
+        db_url=args.db,
+        on_admin_token=show_token,
+        viewer_port=args.viewer_port or None,
+        estop_relay=args.estop_relay,
+        host=args.host,
+        port=args.port,
+    )
     if hardware is not None:
         from dataclasses import replace
 
@@ -254,6 +266,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true")
     b.add_argument("--json", metavar="OUT")
     b.add_argument("--seconds", type=float, default=None, metavar="S", help="duration of each wall-clock run (bench rt)")
+    b.add_argument("--no-relay", action="store_true", help="bench estop: the service without its E-STOP relay (REST only)")
     b.add_argument(
         "--load", type=int, default=None, metavar="N", help="N CPU-burning processes beside it all (bench rt, bench estop)"
     )
@@ -266,6 +279,12 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default=None, metavar="URL", help="SQLAlchemy URL (default: TAWE_DB_URL or sqlite:///tawe.db)")
     v.add_argument("--viewer-port", type=int, default=8081, metavar="P", help="the viser 3D view's port (0: none)")
+    v.add_argument(
+        "--estop-relay",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the dashboard's E-STOP through a real-time relay process on a free port of --host (default: on)",
+    )
     v.add_argument(
         "--nice",
         type=int,

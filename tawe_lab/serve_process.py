@@ -37,11 +37,17 @@ class ServiceProcess:
 
 @contextmanager
 def started_service(
-    token: str, *, start_timeout_s: float = 60.0, db_url: str | None = None, with_viewer: bool = False
+    token: str,
+    *,
+    start_timeout_s: float = 60.0,
+    db_url: str | None = None,
+    with_viewer: bool = False,
+    with_relay: bool = True,
 ) -> Iterator[ServiceProcess]:
     """The service's process, its base URL (once /health answers) and its database: ``token``
     is its admin token; the database is ``db_url`` or a fresh SQLite file in a temporary
-    directory; ``with_viewer`` starts the viser 3D view on a free port (/health tells which).
+    directory; ``with_viewer`` starts the viser 3D view on a free port (/health tells which);
+    ``with_relay=False`` runs it without the E-STOP relay (server.estop_relay).
     It is terminated (SIGTERM, then SIGKILL after 20 s) when the block ends, if still running."""
     with tempfile.TemporaryDirectory() as tmp:
         port = _free_port()
@@ -49,6 +55,7 @@ def started_service(
         db = db_url or f"sqlite:///{tmp}/service.db"
         viewer = str(_free_port()) if with_viewer else "0"
         cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", db, "--viewer-port", viewer]
+        cmd += [] if with_relay else ["--no-estop-relay"]
         # its own process group: a Ctrl-C meant for the caller does not reach it (the block's end
         # stops it with SIGTERM), and a signal can be sent to the service with its workers
         proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
@@ -77,8 +84,15 @@ def started_service(
 
 @contextmanager
 def service_process(
-    token: str, *, start_timeout_s: float = 60.0, db_url: str | None = None, with_viewer: bool = False
+    token: str,
+    *,
+    start_timeout_s: float = 60.0,
+    db_url: str | None = None,
+    with_viewer: bool = False,
+    with_relay: bool = True,
 ) -> Iterator[str]:
     """:func:`started_service`'s base URL."""
-    with started_service(token, start_timeout_s=start_timeout_s, db_url=db_url, with_viewer=with_viewer) as svc:
+    with started_service(
+        token, start_timeout_s=start_timeout_s, db_url=db_url, with_viewer=with_viewer, with_relay=with_relay
+    ) as svc:
         yield svc.url

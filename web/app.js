@@ -56,6 +56,7 @@ function detail(data) {  // FastAPI errors: {"detail": str | [{loc, msg}]}
 const canWrite = () => S.role === "operator" || S.role === "admin";
 
 function logout(msg) {
+  if (relay.ws) { const ws = relay.ws; relay.ws = null; ws.close(); }
   sessionStorage.clear();
   S.token = S.role = S.name = null;
   location.hash = "#/login";
@@ -63,14 +64,51 @@ function logout(msg) {
 }
 
 // ------------------------------------------------------------------ E-STOP and keyboard
+// The E-STOP goes first to the service's E-STOP relay (a process at real-time priority with a
+// WebSocket of its own, server/estop_relay.py), which stops the engine whatever load the service
+// is under, then to POST /runs/{id}/estop: the record (the run ended, the latch) and the fallback
+// where there is no relay. The socket is opened with a short-lived ticket once signed in.
+const relay = { ws: null, waiting: [], retry: null };
+
+async function connectRelay() {
+  if (!S.token || !canWrite() || relay.ws || relay.retry) return;
+  let info;
+  try { info = await api("GET", "/estop-relay"); } catch (e) { return; }
+  if (!info.url || relay.ws || !S.token) return;
+  const ws = new WebSocket(`${info.url}?ticket=${encodeURIComponent(info.ticket)}`);
+  relay.ws = ws;
+  ws.onmessage = ev => { const w = relay.waiting.shift(); if (w) w(JSON.parse(ev.data)); };
+  ws.onclose = () => {
+    if (relay.ws !== ws) return;  // signed out: closed on purpose
+    relay.ws = null;
+    relay.waiting.splice(0).forEach(w => w(null));
+    relay.retry = setTimeout(() => { relay.retry = null; connectRelay(); }, 1000);
+  };
+}
+
+function relayEstop(id) {  // -> a promise of the relay's answer; null without a relay
+  const ws = relay.ws;
+  if (!ws || ws.readyState !== WebSocket.OPEN) return Promise.resolve(null);
+  const answer = new Promise(res => relay.waiting.push(res));
+  ws.send(JSON.stringify({ estop: id, reason: "operator (dashboard E-STOP)" }));
+  return Promise.race([answer, new Promise(res => setTimeout(() => res(null), 2000))]);
+}
+
 async function estop(t0) {
   // key press (or click; t0 is the event's timestamp) -> engine safe: the wall-clock instant the
   // engine acknowledged (X-TAWE-Safe-At-Epoch-Ms; the service runs on this machine in the lab
   // set-up) less the key press on the same clock. Without that header: the request's round trip
   // less the time the service spent after the acknowledgement (X-TAWE-After-Safe-Ms).
+  if (!canWrite()) return;
   const id = S.activeRun;
-  if (!id || !canWrite()) return;
+  const relayed = relayEstop(id);  // first, and whatever run this page knows of: the live engine stops
   const handled = performance.now();  // the key waited this long for the page's thread
+  if (!id) {
+    const m = await relayed;
+    if (m && m.ok) status(`E-STOP: the engine of run ${m.run_id} was stopped by the relay`);
+    return;
+  }
+  const epoch = ms => ms - (performance.timeOrigin + t0);  // a wall-clock instant, from the key press
   try {
     const r = await fetch(`/runs/${id}/estop`, {
       method: "POST", headers: { "Authorization": `Bearer ${S.token}`, "Content-Type": "application/json" },
@@ -78,25 +116,32 @@ async function estop(t0) {
     });
     const total = performance.now() - t0;
     const run = await r.json();
-    if (!r.ok) throw new Error(detail(run));
+    const m = await relayed;
+    if (!r.ok && !(m && m.ok)) throw new Error(detail(run));
     const after = Number(r.headers.get("X-TAWE-After-Safe-Ms") || 0);
     const safeAt = Number(r.headers.get("X-TAWE-Safe-At-Epoch-Ms") || 0);
     const local = ["localhost", "127.0.0.1", "::1", "[::1]"].includes(location.hostname);
-    const safe = safeAt && local ? Math.max(0, safeAt - (performance.timeOrigin + t0)) : Math.max(0, total - after);
+    const safe = safeAt && local ? Math.max(0, epoch(safeAt)) : Math.max(0, total - after);
     const el = $("#estop-latency") || h("span", { id: "estop-latency", testid: "estop-latency" });
     el.textContent = safe.toFixed(1);
     el.dataset.totalMs = total.toFixed(1);
     el.dataset.inputDelayMs = (handled - t0).toFixed(1);
+    el.dataset.relay = m && m.ok ? "1" : "0";
+    for (const k of ["toServiceMs", "serviceToSafeMs", "serviceToSentMs", "sentToSafeMs", "toRelayMs", "relayToSafeMs"]) delete el.dataset[k];
     const recv = Number(r.headers.get("X-TAWE-Received-At-Epoch-Ms") || 0);
-    if (recv && safeAt && local) {  // where the time went: browser -> service, service -> engine safe
-      el.dataset.toServiceMs = (recv - (performance.timeOrigin + t0)).toFixed(1);
+    if (recv && local) el.dataset.toServiceMs = epoch(recv).toFixed(1);
+    if (m && m.ok && safeAt && local) {  // where the time went: browser -> relay, relay -> engine safe
+      el.dataset.toRelayMs = epoch(m.received_epoch_ms).toFixed(1);
+      el.dataset.relayToSafeMs = (safeAt - m.received_epoch_ms).toFixed(1);
+    } else if (recv && safeAt && local) {  // no relay: browser -> service, service -> engine safe
       el.dataset.serviceToSafeMs = (safeAt - recv).toFixed(1);
       const sent = Number(r.headers.get("X-TAWE-Sent-At-Epoch-Ms") || 0);
       if (sent) { el.dataset.serviceToSentMs = (sent - recv).toFixed(1); el.dataset.sentToSafeMs = (safeAt - sent).toFixed(1); }
     }
-    status(`E-STOP: run ${id} ${run.state}. Key press to the engine's safe state: `);
+    const state = r.ok ? run.state : "aborted";
+    status(`E-STOP: run ${id} ${state}${m && m.ok ? " (through the relay)" : ""}. Key press to the engine's safe state: `);
     $("#status").append(el, ` ms (the whole request ${total.toFixed(1)} ms)`);
-    showState(run.state);
+    showState(state);
   } catch (e) { status(`E-STOP failed: ${e.message}`, true); }
 }
 
@@ -702,6 +747,7 @@ async function route() {
   const params = new URLSearchParams(query || "");
   if (!S.token && parts[0] !== "login") { location.hash = "#/login"; return; }
   $("#nav").hidden = !S.token;
+  connectRelay();
   $("#who").textContent = S.token ? `${S.name} (${S.role})${canWrite() ? "" : " — read only"}` : "";
   const name = parts[0] || "subjects";
   const view = views[name] || views.subjects;

@@ -221,7 +221,8 @@ def _estop_and_end(
 ) -> tuple[Run, float | None]:
     with Session(request.app.state.db) as db:
         run, out = _command(run_id, db, who, lambda: sup.estop(run_id, by=who.name, reason=reason, sent=sent), ends_run=True)
-        return run, (None if out is None else out[1])
+        # ended already (by the E-STOP relay's e-stop, say): when that one found the engine safe
+        return run, (sup.safe_epoch(run_id) if out is None or out[1] is None else out[1])
 
 
 @router.post("/{run_id}/clear-estop", response_model=RunPublic, responses=errors(404, 409))

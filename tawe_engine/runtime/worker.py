@@ -35,7 +35,8 @@ which stops this loop as well, does not count as a silent parent) and on repeate
 parent still exists (a SIGKILLed parent is noticed within one cycle through ``os.getppid``),
 then trips, writes a last frame with torque off, shuts the devices down and exits; SIGTERM and
 SIGINT do the same (trip with the signal's name, a last frame with torque off, devices shut down,
-"stopped" sent). BLAS/OpenMP
+"stopped" sent). :data:`ESTOP_SIGNAL` (SIGUSR1, from the service's E-STOP relay) trips the next
+cycle as an e-stop message would, and the loop goes on. BLAS/OpenMP
 threads are limited to one in the worker (set in its environment before numpy loads).
 """
 
@@ -73,10 +74,19 @@ from tawe_engine.runtime.scheduling import (
 )
 from tawe_engine.telemetry import TELEMETRY
 
-__all__ = ["RELAY_PRIORITY_BELOW_WORKER", "EngineWorker", "TimingStats", "WorkerConfig", "WorkerError", "timing_summary"]
+__all__ = [
+    "ESTOP_SIGNAL",
+    "RELAY_PRIORITY_BELOW_WORKER",
+    "EngineWorker",
+    "TimingStats",
+    "WorkerConfig",
+    "WorkerError",
+    "timing_summary",
+]
 
 
 RELAY_PRIORITY_BELOW_WORKER = 10  # the heartbeat relay runs SCHED_FIFO this far below the worker
+ESTOP_SIGNAL = signal.SIGUSR1  # trips the engine like an e-stop message (sent by server.estop_relay)
 
 
 class WorkerError(TaweError, RuntimeError):
@@ -166,6 +176,7 @@ class _Worker:
         hb_conn: Connection | None = None,
         scheduling: Scheduling | None = None,
         signals: list[str] | None = None,
+        relayed: list[float] | None = None,
     ) -> None:
         self.engine = engine
         self.scheduling = scheduling or current_scheduling()
@@ -177,6 +188,8 @@ class _Worker:
         self.stats = TimingStats()
         self.running = True
         self.signals = signals if signals is not None else []  # SIGTERM / SIGINT received: go safe, then end
+        self.relayed = relayed if relayed is not None else []  # ESTOP_SIGNAL received (the E-STOP relay): go safe
+        self.safe_since: float | None = None  # wall-clock end of the cycle that switched torque off (None: on)
         self.ppid = os.getppid()
         self.parent_gone = False
         self.miss_streak = 0
@@ -211,8 +224,9 @@ class _Worker:
     def _ack_estops(self) -> None:
         """Answer the e-stops of this cycle: its step has tripped the pipeline and switched the
         servos' torque off (or found it off). ``safe_epoch`` is that instant on the wall clock, so
-        a client on this machine can measure key press -> safe without the way back."""
-        state, safe_epoch = self.engine.pipeline.state.name.lower(), time.time()
+        a client on this machine can measure key press -> safe without the way back; when torque
+        was off already (another e-stop, the relay's, a trip), the instant it went off."""
+        state, safe_epoch = self.engine.pipeline.state.name.lower(), self.safe_since or time.time()
         for mid, cycle in self.estop_acks:
             self._send("reply", mid, True, {"state": state, "cycle": cycle, "safe_epoch": safe_epoch})
         self.estop_acks.clear()
@@ -297,6 +311,9 @@ class _Worker:
             self._on_readable()  # also when overruns left no time to sleep (heartbeats, commands)
             self._check_parent()
             self._apply()
+            if self.relayed:  # the E-STOP relay (server.estop_relay): torque off on this cycle
+                self.relayed.clear()
+                self.engine.pipeline.trip("estop", {"reason": "E-STOP relay (signal from the service's relay)"})
             if self.signals and self.running:
                 # torque off on this cycle (its frame records it), devices shut down after the loop
                 self.engine.pipeline.trip("estop", {"reason": f"{self.signals[0]} received by the engine worker"})
@@ -307,6 +324,10 @@ class _Worker:
             self.cycles_since_hb += 1
             row = self.engine.step(period if realtime else T, hb_age, self.miss_streak, jitter)
             self.ring.push(row)
+            if self.engine.pipeline.state.torque_enabled:
+                self.safe_since = None
+            elif self.safe_since is None:
+                self.safe_since = time.time()
             if self.estop_acks:
                 self._ack_estops()
             end = pc()
@@ -346,13 +367,16 @@ def _worker_main(
     # SIGTERM and SIGINT (a Ctrl-C in the service's terminal reaches this process group too) end
     # the worker the safe way: the next cycle trips (torque off, recorded in its frame), the loop
     # ends and the devices are shut down; one that arrives during set-up acts on the first cycle
+    # ESTOP_SIGNAL (SIGUSR1) from the E-STOP relay trips the same way, and the loop goes on
     received: list[str] = []
+    relayed: list[float] = []
 
     def on_signal(signum: int, _frame: object) -> None:
         received.append(signal.Signals(signum).name)
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_signal)
+    signal.signal(ESTOP_SIGNAL, lambda _s, _f: relayed.append(time.time()))
     pinned = apply_scheduling(fifo_priority=None, cpu=cfg.cpu)  # first: the warm-up's pages on this core
     if cfg.nice:
         raise_priority(cfg.nice)
@@ -377,7 +401,7 @@ def _worker_main(
         sched = replace(sched, warnings=pinned.warnings + notes + sched.warnings)
         for text in sched.warnings:
             engine.pipeline.warning("scheduling", text)
-        w = _Worker(engine, conn, ring, cfg, hb_conn, sched, received)
+        w = _Worker(engine, conn, ring, cfg, hb_conn, sched, received, relayed)
         asyncio.run(w.run())
         w._send("stats", 0, w.stats.summary())
         w._flush_events()

@@ -11,6 +11,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
@@ -116,8 +117,14 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     safe_ms, total_ms = float(el.inner_text()), float(el.get_attribute("data-total-ms") or "nan")
     assert 0 < safe_ms <= total_ms  # reported, not judged here (no wall-clock asserts in tests)
     split = {k: float(el.get_attribute(attr) or "nan") for k, attr in ESTOP_ATTRS.items()}  # as tawe bench estop
-    assert split["input_delay_ms"] <= split["to_service_ms"] and split["service_to_sent_ms"] <= split["service_to_safe_ms"]
-    (SHOTS / "estop_latency.json").write_text(json.dumps({"key_to_engine_safe_ms": safe_ms, **split}) + "\n")
+    # it went through the E-STOP relay first (server.estop_relay): key -> relay -> engine safe;
+    # the REST request follows it (the split of its own path is for a service without a relay)
+    assert el.get_attribute("data-relay") == "1" and split["input_delay_ms"] <= split["to_service_ms"]
+    assert split["to_relay_ms"] + split["relay_to_safe_ms"] == pytest.approx(safe_ms, abs=0.15)
+    assert all(np.isnan(split[k]) for k in ("service_to_safe_ms", "service_to_sent_ms", "sent_to_safe_ms"))
+    (SHOTS / "estop_latency.json").write_text(
+        json.dumps({"key_to_engine_safe_ms": safe_ms, **{k: v if np.isfinite(v) else None for k, v in split.items()}}) + "\n"
+    )
     page.get_by_test_id("events").wait_for()
     expect(page.get_by_test_id("events")).to_contain_text("trip", timeout=5_000)
     # the E-STOP is latched (DESIGN.md §6): shown in the header, an admin may clear it here
@@ -293,27 +300,33 @@ def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser
 
 
 def test_bench_estop_measures_each_trial_consistently() -> None:
-    """`tawe bench estop --quick` (its own process: this module's browser holds Playwright's
-    loop in this one), three trials: every part of the split is there and they add up (the
-    values themselves are this machine's, reported, not judged here)."""
+    """`tawe bench estop --quick --no-relay` (its own process: this module's browser holds
+    Playwright's loop in this one), three trials through the REST request alone (the relay's
+    path is the dashboard test's): every part of the split is there and they add up (the values
+    themselves are this machine's, reported, not judged here)."""
     import subprocess
     import sys
 
     from tawe_lab.bench_estop import KEYS
 
-    r = subprocess.run(
-        [sys.executable, "-m", "tawe_lab.cli", "bench", "estop", "--quick"], cwd=ROOT, capture_output=True, text=True, timeout=600
-    )
+    cmd = [sys.executable, "-m", "tawe_lab.cli", "bench", "estop", "--quick", "--no-relay"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads(r.stdout)
     assert doc["benchmark"] == "estop" and doc["goal_ms"] == 100.0 and set(doc["conditions"]) == {"console"}
+    assert doc["estop_relay"] is False
     cond = doc["conditions"]["console"]
-    assert len(cond["trials"]) == 3 and 0.0 <= cond["within_goal_fraction"] <= 1.0
+    assert len(cond["trials"]) == 3 and 0.0 <= cond["within_goal_fraction"] <= 1.0 and cond["relayed_fraction"] == 0.0
+    relay_keys = {"to_relay_ms", "relay_to_safe_ms"}
     for t in cond["trials"]:
-        assert set(t) == set(KEYS) and all(v >= 0.0 for v in t.values())
+        assert set(t) == {*KEYS, "relayed"} and t["relayed"] == 0.0 and all(t[k] is None for k in relay_keys)
+        assert all(v >= 0.0 for k, v in t.items() if k not in relay_keys)
         assert t["input_delay_ms"] <= t["to_service_ms"]
         assert t["service_to_sent_ms"] + t["sent_to_safe_ms"] == pytest.approx(t["service_to_safe_ms"], abs=0.2)
         assert t["to_service_ms"] + t["service_to_safe_ms"] == pytest.approx(t["key_to_engine_safe_ms"], abs=0.2)
     for k in KEYS:
         s = cond[k]
+        if k in relay_keys:
+            assert s == {"p50": None, "p90": None, "max": None, "mean": None}
+            continue
         assert s["p50"] <= s["p90"] <= s["max"]

@@ -14,6 +14,8 @@ from sqlalchemy import event
 from sqlalchemy.engine import Engine
 from sqlmodel import Session, create_engine
 
+from db.migrate import upgrade
+
 __all__ = ["init_db", "make_engine", "session_scope"]
 
 
@@ -37,7 +39,6 @@ def make_engine(url: str) -> Engine:
 
 def init_db(engine: Engine) -> None:
     """Bring the database to the current schema with the Alembic migrations (db/migrations)."""
-    from db.migrate import upgrade
 
     upgrade(engine.url.render_as_string(hide_password=False))
 

@@ -1,1 +1,2 @@
-"""Reproductions of the dissertation's studies (``tawe experiment NAME``) and benchmarks."""
+"""Reproductions of the dissertation's studies (``tawe experiment NAME``; the names in
+``experiments.registry``)."""

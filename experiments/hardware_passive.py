@@ -30,7 +30,6 @@ from __future__ import annotations
 import copy
 import functools
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -43,11 +42,16 @@ from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, timing_summar
 from tawe_engine.signals import band_power
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.example_scenarios import load_example
+from tawe_lab.hardware import hardware_engine, warm_up_engine
 from tawe_lab.protocols import SHARED_HOST_SAFETY
+from tawe_lab.rig import emulated_rig
+from tawe_lab.scenario import parse_scenario
+from tawe_lab.sim import run_simulation
 
 __all__ = ["run"]
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "passive_position.toml"
+EXAMPLE = "passive_position.toml"
 FS = 250.0
 T_ON = 3.0
 VM_WATCHDOG_S = 0.5  # the servos' Bus Watchdog (default 0.1 s): this VM's worker stalls for > 100 ms at times
@@ -63,7 +67,7 @@ RIG_OVERRUN_LIMIT = 50
 
 
 def _scenario(duration: float) -> dict[str, Any]:
-    sc = copy.deepcopy(tomllib.loads(EXAMPLE.read_text(encoding="utf-8")))
+    sc = load_example(EXAMPLE)
     sc["run"]["duration_s"] = duration
     sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY, "overrun_limit": RIG_OVERRUN_LIMIT}
     return sc
@@ -80,8 +84,6 @@ def _rig_run(
     """A run of the scenario on the emulated rig in hardware mode; at ``fault_at`` s the
     ``fault`` (default: the servo cable pulled) is injected, and ``fault_to_estop_s`` says how
     long after it the telemetry first showed ESTOP."""
-    from tawe_lab.hardware import hardware_engine, warm_up_engine
-    from tawe_lab.rig import emulated_rig
 
     with emulated_rig(sc) as rig:
         w = EngineWorker(
@@ -143,8 +145,6 @@ def _window(r: dict[str, Any], t_from: float) -> np.ndarray:
 
 
 def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
-    from tawe_lab.scenario import parse_scenario
-    from tawe_lab.sim import run_simulation
 
     prog = progress or (lambda d, t: None)
     T = 15.0 if quick else 30.0

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from server.client import LabClient
+from server.process import service_process
 from tawe_engine.signals import band_power
 from tawe_lab.protocols import BLOCKS, SETTLE_S, SHARED_HOST_SAFETY, block_kinds, block_scenario
 
@@ -143,7 +144,6 @@ def _table(rows: list[dict[str, Any]], stopped_by: dict[str, Any] | None = None)
 def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """`tawe experiment protocol-blocks`: the protocol against a `tawe serve --sim` started for it
     (its own process, a temporary database), as a lab script would talk to the service."""
-    from tawe_lab.serve_process import service_process
 
     safety = dict(SHARED_HOST_SAFETY)
     with service_process("protocol-blocks-admin") as url, LabClient(url, "protocol-blocks-admin") as lab:

@@ -28,10 +28,8 @@ first holds the transient).
 
 from __future__ import annotations
 
-import copy
 import math
 import multiprocessing as mp
-import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -42,11 +40,13 @@ from numpy.typing import NDArray
 from experiments.plotting import plt, save
 from tawe_engine.params import TaweParams
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power
+from tawe_lab.example_scenarios import load_example
+from tawe_lab.scenario import parse_scenario
+from tawe_lab.sim import run_scenario
 
 __all__ = ["CASES", "run"]
 
 Array = NDArray[np.float64]
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 DOFS = ("wfe", "rud")
 FS = 250.0
 STRAP_SHIFT_M = ((0.00628, 0.01, 0.006), (0.005, -0.007, 0.004))  # true − published d_a,1 and d_a,2
@@ -77,7 +77,7 @@ def _tracking_task(*, known: bool, duration: float) -> dict[str, Any]:
 
 def _tremor_task(example: str, *, active: bool | None, duration: float) -> dict[str, Any]:
     """An example scenario at ``duration``; active None = the exoskeleton off (baseline)."""
-    sc = copy.deepcopy(tomllib.loads((EXAMPLES / example).read_text(encoding="utf-8")))
+    sc = load_example(example)
     sc["run"]["duration_s"] = duration
     if active is None:
         sc["controller"] = {**sc["controller"], "kind": "off", "active": False}
@@ -88,8 +88,6 @@ def _tremor_task(example: str, *, active: bool | None, duration: float) -> dict[
 
 def _simulate(data: dict[str, Any]) -> dict[str, Any]:
     """Worker: one scenario through the headless engine; the channels the study needs."""
-    from tawe_lab.scenario import parse_scenario
-    from tawe_lab.sim import run_scenario
 
     res = run_scenario(parse_scenario(data))
     ch = res.channels()
@@ -164,7 +162,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     cases["wki"]["d_a2_err_mm_initial"] = float(np.linalg.norm(np.subtract(p.l12, da2_true)) * 1e3)
     reduction: dict[str, dict[str, dict[str, float]]] = {"passive": {}, "active": {}}
     for kind, example in (("fixed", "active_fixed.toml"), ("sweep", "active_sweep.toml")):
-        t0 = float(tomllib.loads((EXAMPLES / example).read_text(encoding="utf-8"))["controller"]["exo_on_s"]) + 2.0
+        t0 = float(load_example(example)["controller"]["exo_on_s"]) + 2.0
         off = outs[f"{kind}_off"]["channels"]
         seg = off["t_s"] >= t0 - 1e-9
         p_off = {d: band_power(off["sim_rho_true_rad"][seg, j], FS) for j, d in enumerate(DOFS)}

@@ -13,10 +13,13 @@ from scipy.signal import butter, lfilter, lfilter_zi
 from experiments.plotting import plt, save
 from experiments.wki_data import D_A1, D_A2, RADII, XI_A1, ReferenceModel, make_motion, synthesize
 from tawe_engine import geometry as geo
+from tawe_engine.dynamics.plant import Excitation, TawePlant
 from tawe_engine.dynamics.workspace import ENVELOPE_RUD_RAD, ENVELOPE_WFE_RAD, in_circumduction_envelope
 from tawe_engine.estimation.wki import WKIConfig, WristKinematicsIdentifier
+from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics
 from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement_two_imus
-from tawe_engine.kinematics.wrist import ellipsoid_d
+from tawe_engine.kinematics.wrist import WristModel, ellipsoid_d
+from tawe_engine.params import TaweParams
 from tawe_engine.signals import quasi_periodic
 
 __all__ = ["run_classify", "run_exo", "run_full", "run_wkmt"]
@@ -669,10 +672,6 @@ def run_exo(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict
     six exoskeleton joint angles (12-bit encoders) give ξ_a,end and d_a,end by forward kinematics,
     and the simplified WKI identifies the subject and estimates the wrist angles ρ (the control
     output y) — for the FRTW and ellipsoidal plants."""
-    from tawe_engine.dynamics.plant import Excitation, TawePlant
-    from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics
-    from tawe_engine.kinematics.wrist import WristModel
-    from tawe_engine.params import TaweParams
 
     prog = progress or (lambda d, t: None)
     n = 7500 if quick else 30000

@@ -35,6 +35,7 @@ from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
 from tawe_engine.signals import band_power
 from tawe_engine.states import EngineState, StateMachine
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.sim import engine_for_scenario
 
 __all__ = ["RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]
 
@@ -73,7 +74,6 @@ class SupervisorError(RuntimeError):
 
 
 def default_worker_factory(scenario: dict[str, Any]) -> EngineWorker:
-    from tawe_lab.sim import engine_for_scenario
 
     return EngineWorker(functools.partial(engine_for_scenario, scenario), WorkerConfig())
 

@@ -26,6 +26,8 @@ from tawe_engine.kinematics.tree import TreeData, TreeModel, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.scenario import parse_scenario
+from tawe_lab.sim import build_simulation, device_params
 
 __all__ = ["LiveViewer"]
 
@@ -100,9 +102,6 @@ class LiveViewer:
 
     def start(self) -> None:
         import viser
-
-        from tawe_lab.scenario import parse_scenario
-        from tawe_lab.sim import device_params
 
         self.server = srv = viser.ViserServer(host=self.host, port=self.port, verbose=False)
         srv.scene.set_up_direction("+z")
@@ -205,9 +204,6 @@ class LiveViewer:
             return None
         key = repr(sorted(scenario.get("subject", {}).items())) + repr(scenario.get("exoskeleton"))
         if key != self._scenario_key:
-            from tawe_lab.scenario import parse_scenario
-            from tawe_lab.sim import build_simulation
-
             sim = build_simulation(parse_scenario(scenario))
             self._true = _Pose(build_tawe_tree(sim.plant.params, WristModel(sim.scenario.subject.wrist_model)))
             self._scenario_key = key

@@ -7,13 +7,12 @@ alternating, each block one run of ``examples/active_fixed.toml`` with that bloc
 
 from __future__ import annotations
 
-import tomllib
-from pathlib import Path
 from typing import Any
+
+from tawe_lab.example_scenarios import load_example
 
 __all__ = ["BLOCKS", "SETTLE_S", "SHARED_HOST_SAFETY", "block_design", "block_kinds", "block_scenario"]
 
-ROOT = Path(__file__).resolve().parents[1]
 MAX_PAIRS = 5
 
 
@@ -42,7 +41,7 @@ def block_scenario(kind: str, seconds: float, safety: dict[str, Any] | None = No
     """The scenario of one block: ``kind`` off | passive | active, ``seconds`` long."""
     if kind not in ("off", "passive", "active"):
         raise ValueError(f"block kind must be off, passive or active, not {kind!r}")
-    sc = tomllib.loads((ROOT / "examples" / "active_fixed.toml").read_text(encoding="utf-8"))
+    sc = load_example("active_fixed")
     sc["run"]["duration_s"] = max(seconds, sc["controller"]["exo_on_s"] + 2.5)
     ctl = sc["controller"]
     ctl["kind"] = "off" if kind == "off" else "iorac"

@@ -32,9 +32,12 @@ from devices.emulate import hardware_like_scheduling
 from devices.pty import open_pty
 from devices.sensor_board import EncoderCalibration, encode_frame
 from devices.sensor_emulator import frame_from_si
+from devices.sim_plant import SimulatedTawe
 from tawe_engine.io import SensorFrame
 from tawe_engine.runtime.processes import process_context
 from tawe_engine.runtime.scheduling import raise_priority
+from tawe_lab.scenario import parse_scenario
+from tawe_lab.sim import build_simulation
 
 __all__ = ["Rig", "RigCoupling", "emulated_rig"]
 
@@ -45,7 +48,6 @@ class RigCoupling:
     """Steps the plant to the bus's time and puts the servos on exoskeleton joints 1-2."""
 
     def __init__(self, sim: Any, t0: float) -> None:
-        from devices.sim_plant import SimulatedTawe
 
         self.sim = sim
         sc = sim.scenario
@@ -76,8 +78,6 @@ class RigCoupling:
 
 
 def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
-    from tawe_lab.scenario import parse_scenario
-    from tawe_lab.sim import build_simulation
 
     # The rig stands in for hardware that never waits for a scheduler: the first core (the engine's
     # worker takes the last), SCHED_FIFO below the worker and its relay where permitted, else

@@ -20,6 +20,7 @@ from tawe_engine.errors import ConfigError
 from tawe_engine.pipeline import PipelineConfig
 from tawe_engine.safety import XM430_CURRENT_CEILING_A, SafetyLimits
 from tawe_lab.config_schema import StrictSection, section_model
+from tawe_lab.example_scenarios import example_text
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "scenario_json_schema"]
 
@@ -319,15 +320,24 @@ def load_scenario(path: str | Path, *, duration_s: float | None = None) -> Scena
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"cannot read scenario file: {err.strerror}", field=str(p)) from None
+    return _scenario_from_toml(text, str(p), duration_s)
+
+
+def example_scenario(name: str, *, duration_s: float | None = None) -> Scenario:
+    """A shipped example (:mod:`tawe_lab.example_scenarios`), validated, as :func:`load_scenario`."""
+    return _scenario_from_toml(example_text(name), f"examples/{name.removesuffix('.toml')}.toml", duration_s)
+
+
+def _scenario_from_toml(text: str, source: str, duration_s: float | None) -> Scenario:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML: {err}") from None
+        raise ConfigError(f"{source}: not valid TOML: {err}") from None
     if duration_s is not None:
         run = dict(data.get("run", {}))  # type: ignore[call-overload]
         run["duration_s"] = duration_s
         data["run"] = run
-    return parse_scenario(data, str(p))
+    return parse_scenario(data, source)
 
 
 def scenario_json_schema() -> dict[str, object]:

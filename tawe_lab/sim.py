@@ -20,6 +20,7 @@ from devices.sim_plant import SimulatedTawe
 from tawe_engine.control.controllers import ControllerConfig
 from tawe_engine.control.reference import ReferenceConfig, TrajectoryConfig
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent, UserPIDGains
+from tawe_engine.dynamics.reduced import ControlTargetingModel
 from tawe_engine.errors import ConfigError
 from tawe_engine.estimation.wki import WKIConfig
 from tawe_engine.geometry import euler_zyx_to_quat
@@ -29,8 +30,9 @@ from tawe_engine.pipeline import DEFAULT_IORAC, Pipeline, PipelineConfig
 from tawe_engine.runtime.engine import Engine, HeadlessResult, run_headless
 from tawe_engine.safety import TAWE_SERVO_TORQUE_CONSTANTS_NM_A, SafetyLimits, effective_current_limit_a
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power, quasi_periodic
+from tawe_engine.states import EngineState
 from tawe_lab.config_schema import engine_values
-from tawe_lab.scenario import Scenario
+from tawe_lab.scenario import Scenario, parse_scenario
 
 __all__ = [
     "ENCODER_LSB_RAD",
@@ -230,7 +232,6 @@ def _nested(a: Array) -> tuple[tuple[float, ...], ...]:
 
 def _nominal_wrist_inertia(p: TaweParams, wrist: str) -> tuple[float, ...]:
     """Diagonal of M_ct at the neutral pose with the nominal hand (for the BMFLC phase)."""
-    from tawe_engine.dynamics.reduced import ControlTargetingModel
 
     T = ControlTargetingModel(p, WristModel(wrist)).evaluate(np.zeros(2))
     return (float(T.M_ct[0, 0]), float(T.M_ct[1, 1]))
@@ -273,7 +274,6 @@ def build_engine(sim: Simulation, config: PipelineConfig | None = None) -> Engin
 
 def engine_for_scenario(data: dict[str, Any]) -> Engine:
     """Picklable set-up for the engine worker: scenario mapping -> engine on the simulated plant."""
-    from tawe_lab.scenario import parse_scenario
 
     return build_engine(build_simulation(parse_scenario(data)))
 
@@ -399,6 +399,5 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
 
 
 def _state_name(v: float) -> str:
-    from tawe_engine.states import EngineState
 
     return EngineState(int(v)).name.lower()

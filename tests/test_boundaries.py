@@ -1,4 +1,5 @@
-"""Package boundaries (DESIGN.md §3): tawe_engine is pure."""
+"""Package boundaries (DESIGN.md §3, docs/architecture.md): the layers import only the layers
+below them, function-local imports included; tawe_engine is pure."""
 
 from __future__ import annotations
 
@@ -67,6 +68,82 @@ def test_engine_does_no_io() -> None:
         assert not bad, f"{py.relative_to(ROOT)} calls {bad}"
 
 
-def test_nothing_imports_upwards_into_the_engine_from_devices_db_server() -> None:
-    for py in (ROOT / "tawe_engine").rglob("*.py"):
-        assert not (_modules(py) & {"devices", "db", "server", "tawe_lab", "experiments"}), py
+# bottom to top; each package may import the ones listed for it and nothing above itself
+LAYERS = ("tawe_engine", "devices", "db", "tawe_lab", "server", "experiments", "benchmarks", "tawe_cli")
+ALLOWED: dict[str, set[str]] = {
+    "tawe_engine": set(),
+    "devices": {"tawe_engine"},
+    "db": {"tawe_engine"},
+    "tawe_lab": {"tawe_engine", "devices", "db"},  # scenarios, engines and plants from them, the rig, protocols
+    "server": {"tawe_engine", "devices", "db", "tawe_lab"},
+    "experiments": {"tawe_engine", "devices", "db", "tawe_lab", "server"},
+    "benchmarks": {"tawe_engine", "devices", "db", "tawe_lab", "server", "experiments"},
+    "tawe_cli": {"tawe_engine", "devices", "db", "tawe_lab", "server", "experiments", "benchmarks"},  # nothing imports it
+}
+# a project import inside a function only where it defers a heavy optional dependency
+DEFERRED: dict[tuple[str, str], str] = {
+    ("server/app.py", "server.viewer"): "viser, only when the service runs a 3D view",
+    ("tawe_cli/sim.py", "experiments.sim_plot"): "matplotlib, only for `tawe sim --plot`",
+}
+
+
+def _project_imports(path: Path) -> list[tuple[str, bool]]:
+    """(module, inside a function) for every import of a project package in ``path``."""
+    out: list[tuple[str, bool]] = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        for ch in ast.iter_child_nodes(node):
+            inner = in_function or isinstance(ch, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda)
+            names: list[str] = []
+            if isinstance(ch, ast.Import):
+                names = [a.name for a in ch.names]
+            elif isinstance(ch, ast.ImportFrom) and ch.module and ch.level == 0:
+                names = [ch.module]
+            out.extend((n, in_function) for n in names if n.split(".")[0] in LAYERS)
+            visit(ch, inner)
+
+    visit(ast.parse(path.read_text(encoding="utf-8")), False)
+    return out
+
+
+def _sources(pkg: str) -> list[Path]:
+    return [p for p in (ROOT / pkg).rglob("*.py") if "versions" not in p.parts]
+
+
+def test_the_layer_table_only_points_down() -> None:
+    for i, pkg in enumerate(LAYERS):
+        assert ALLOWED[pkg] <= set(LAYERS[:i]), pkg
+
+
+def test_every_package_imports_only_the_layers_below_it() -> None:
+    for pkg in LAYERS:
+        for py in _sources(pkg):
+            for mod, _ in _project_imports(py):
+                top = mod.split(".")[0]
+                assert top == pkg or top in ALLOWED[pkg], (
+                    f"{py.relative_to(ROOT)} imports {mod} ({pkg} may import {sorted(ALLOWED[pkg])})"
+                )
+
+
+def test_project_imports_are_at_module_level_unless_deferring_a_heavy_dependency() -> None:
+    found: set[tuple[str, str]] = set()
+    for pkg in LAYERS:
+        for py in _sources(pkg):
+            rel = str(py.relative_to(ROOT))
+            for mod, local in _project_imports(py):
+                if local:
+                    assert (rel, mod) in DEFERRED, f"{rel}: `import {mod}` inside a function"
+                    found.add((rel, mod))
+    assert found == set(DEFERRED), f"declared but gone: {set(DEFERRED) - found}"
+
+
+def test_nothing_imports_the_cli_and_the_examples_are_package_data() -> None:
+    for pkg in LAYERS[:-1]:
+        for py in _sources(pkg):
+            assert not [m for m, _ in _project_imports(py) if m.split(".")[0] == "tawe_cli"], py
+    from tawe_lab.example_scenarios import example_names, load_example
+
+    names = example_names()
+    assert "active_fixed.toml" in names and len(names) >= 5
+    assert (ROOT / "examples").resolve() == (ROOT / "tawe_lab" / "examples").resolve()  # the checkout's link
+    assert load_example("passive")["controller"]["kind"] == "iorac"

@@ -15,11 +15,11 @@ from typing import Any
 import httpx
 import numpy as np
 
+from server.process import service_process
 from tawe_engine.errors import ConfigError
 from tawe_engine.pipeline import Pipeline, PipelineConfig
 from tawe_engine.safety import TAWE_SERVO_TORQUE_CONSTANTS_NM_A, SafetyLimits, SafetySupervisor
 from tawe_lab.scenario import parse_scenario
-from tawe_lab.serve_process import service_process
 from tawe_lab.sim import servo_current_limits
 
 TOKEN = "probe-safety-admin"

@@ -27,6 +27,7 @@ from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.errors import ConfigError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.scenario import ScenarioError, parse_scenario
 
 router = APIRouter(prefix="/runs", tags=["runs"])
 Sup = Annotated[RunSupervisor, Depends(get_supervisor)]
@@ -51,7 +52,6 @@ def _code_version() -> str:
 
 @router.post("", response_model=RunPublic, status_code=201, responses=errors(409))
 def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request: Request) -> Run:
-    from tawe_lab.scenario import ScenarioError, parse_scenario
 
     lab_session = db.get(LabSession, body.session_id)
     if lab_session is None:

@@ -4,27 +4,26 @@ new-run form is derived from it; validation is the same as for ``POST /runs``)."
 from __future__ import annotations
 
 import tomllib
-from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
 
 from server.deps import Viewer
+from tawe_lab.example_scenarios import example_names, example_text
 from tawe_lab.protocols import MAX_PAIRS, block_design
 from tawe_lab.scenario import scenario_json_schema
 
 router = APIRouter(prefix="/scenarios", tags=["scenarios"])
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 @router.get("/examples")
 def examples(_: Viewer) -> list[dict[str, Any]]:
     """``[{"name", "description", "scenario"}]``, one per ``examples/*.toml``."""
     out = []
-    for p in sorted(EXAMPLES.glob("*.toml")):
-        text = p.read_text(encoding="utf-8")
+    for name in example_names():
+        text = example_text(name)
         first = next((ln.lstrip("# ").strip() for ln in text.splitlines() if ln.startswith("#")), "")
-        out.append({"name": p.stem, "description": first, "scenario": tomllib.loads(text)})
+        out.append({"name": name.removesuffix(".toml"), "description": first, "scenario": tomllib.loads(text)})
     return out
 
 

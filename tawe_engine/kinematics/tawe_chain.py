@@ -21,7 +21,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from tawe_engine.kinematics.tree import FrameSpec, TreeModel
+from tawe_engine.kinematics.tree import FrameSpec, TreeData, TreeModel, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 
@@ -98,7 +98,6 @@ class ExoForwardKinematics:
     """
 
     def __init__(self, tree: TreeModel) -> None:
-        from tawe_engine.kinematics.tree import TreeData
 
         self.tree = tree
         self.data = TreeData(tree)
@@ -108,7 +107,6 @@ class ExoForwardKinematics:
         self.i_end = tree.index["exo_imu2"]
 
     def measure(self, q_exo: Array) -> tuple[Array, Array]:
-        from tawe_engine.kinematics.tree import tree_kinematics
 
         self._q[2:] = q_exo
         d = self.data

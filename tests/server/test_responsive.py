@@ -15,8 +15,8 @@ import pytest
 from websockets.sync.client import connect
 
 from server.client import LabClient
+from server.process import started_service
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tawe_lab.serve_process import started_service
 
 pytestmark = pytest.mark.realtime
 

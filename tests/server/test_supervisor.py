@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import functools
 import time
-import tomllib
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,17 +14,18 @@ from sqlmodel import Session, select
 
 from db.engine import init_db, make_engine
 from db.models import Event, Run
+from db.records import new_run_row, stored_summary
 from db.samples import iter_chunks
 from server.supervisor import RunSupervisor
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
 from tawe_engine.signals import band_power
 from tawe_engine.telemetry import TELEMETRY
-from tawe_lab.bench_runtime import _new_run, _stored
+from tawe_lab.example_scenarios import load_example
 from tawe_lab.sim import engine_for_scenario
 
 pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
-SCENARIO: dict[str, Any] = tomllib.loads((Path(__file__).resolve().parents[2] / "examples" / "passive.toml").read_text())
+SCENARIO: dict[str, Any] = load_example("passive")
 SCENARIO["safety"] = {"heartbeat_timeout_s": 0.5}
 
 
@@ -45,13 +44,13 @@ def run_headless(
 ) -> tuple[Any, int, dict[str, Any], RunSupervisor]:
     db = make_engine(db_url)
     init_db(db)
-    run_id = _new_run(db, scenario)
+    run_id = new_run_row(db, scenario)
     factory = lambda sc: EngineWorker(functools.partial(engine_for_scenario, sc), config)  # noqa: E731
     sup = RunSupervisor(db, factory)
     _run_until_not_live(sup, run_id, scenario, timeout_s=120.0, poll_s=0.1)
     assert sup.wait_settled(run_id, 30.0)
     sup.shutdown()
-    return db, run_id, _stored(db, run_id, TELEMETRY.slices["cycle"].start), sup
+    return db, run_id, stored_summary(db, run_id, TELEMETRY.slices["cycle"].start), sup
 
 
 def test_a_run_of_n_simulated_cycles_stores_exactly_n_samples(db_url: str) -> None:
@@ -110,7 +109,7 @@ def _ending_slowly(db_url: str) -> tuple[Any, RunSupervisor, int, list[str]]:
     live: final in memory, its end not yet stored. The log records worker starts and that write."""
     db = make_engine(db_url)
     init_db(db)
-    run_id = _new_run(db, SCENARIO)
+    run_id = new_run_row(db, SCENARIO)
     log: list[str] = []
 
     def factory(sc: dict[str, Any]) -> EngineWorker:
@@ -136,12 +135,12 @@ def _ending_slowly(db_url: str) -> tuple[Any, RunSupervisor, int, list[str]]:
     return db, sup, run_id, log
 
 
-def test_shutdown_returns_once_the_ending_run_is_stored(db_url: str) -> None:
+def test_shutdown_returns_once_the_ending_run_isstored_summary(db_url: str) -> None:
     """The run turns final before its last rows, the worker's stop and its state are written
     (CI once read 'running' here): shutdown() waits for that write."""
     db, sup, run_id, _ = _ending_slowly(db_url)
     sup.shutdown()
-    back = _stored(db, run_id, TELEMETRY.slices["cycle"].start)
+    back = stored_summary(db, run_id, TELEMETRY.slices["cycle"].start)
     assert back["run"]["state"] == "completed" and back["stored"] == 500
     assert sup.wait_settled(run_id, 0.0)
     db.dispose()
@@ -159,7 +158,7 @@ def test_a_new_run_waits_for_the_ending_one(db_url: str) -> None:
         second = row.id or 0
     sup.create(second, SCENARIO, {}, None)
     assert log == ["worker", f"stored {run_id}", "worker"]  # the second worker only after the first run is stored
-    assert _stored(db, run_id, TELEMETRY.slices["cycle"].start)["run"]["state"] == "completed"
+    assert stored_summary(db, run_id, TELEMETRY.slices["cycle"].start)["run"]["state"] == "completed"
     assert sup.is_live(second)
     sup.shutdown()
     db.dispose()

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from playwright.sync_api import Page, expect, sync_playwright
 
-from tawe_lab.bench_estop import ATTRS as ESTOP_ATTRS
-from tawe_lab.browser import launch, sign_in
+from benchmarks.browser import launch, sign_in
+from benchmarks.estop import ATTRS as ESTOP_ATTRS
+from server.process import service_process
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tawe_lab.serve_process import service_process
 
 pytestmark = [pytest.mark.browser, pytest.mark.realtime]  # Chromium against the service and its workers
 
@@ -307,9 +307,9 @@ def test_bench_estop_measures_each_trial_consistently() -> None:
     import subprocess
     import sys
 
-    from tawe_lab.bench_estop import KEYS
+    from benchmarks.estop import KEYS
 
-    cmd = [sys.executable, "-m", "tawe_lab.cli", "bench", "estop", "--quick", "--no-relay"]
+    cmd = [sys.executable, "-m", "tawe_cli", "bench", "estop", "--quick", "--no-relay"]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads(r.stdout)

@@ -18,6 +18,7 @@ import numpy as np
 from devices.dxl.bus import BusConfig, ServoBus, ServoConfig, latency_timer_ms
 from devices.dxl.control_table import MODELS, Item, OperatingMode
 from devices.dxl.emulator import FaultCommand
+from devices.emulate import emulated_board, emulated_servos
 from devices.sensor_board import SensorBoard
 from tawe_engine.errors import DeviceFault
 from tawe_engine.io import SensorFrame
@@ -252,7 +253,6 @@ def selftest(
     progress: Any = None,
     load: int = 0,
 ) -> dict[str, Any]:
-    from devices.emulate import emulated_board, emulated_servos
 
     prog = progress or (lambda d, t: None)
     n_bus = 1000 if quick else 15000  # 4 s / 60 s of 4 ms cycles

@@ -1,19 +1,28 @@
-"""Benchmarks (``tawe bench NAME``): each returns a JSON-ready dict with the machine facts."""
+"""The component benchmarks (``tawe bench sim | wki | vme | control``): each returns a JSON-ready
+dict with the machine facts."""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from experiments.wki_data import D_A1, D_A2, XI_A1, make_motion
+from tawe_engine import geometry as geo
+from tawe_engine.control.controllers import ControllerConfig, TrackingController
+from tawe_engine.control.tawe_model import TaweControlModel
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent
 from tawe_engine.dynamics.reduced import ControlTargetingModel
-from tawe_engine.signals import quasi_periodic
+from tawe_engine.estimation.lowpass import LowPassConfig
+from tawe_engine.estimation.svr_vme import SVRVME
+from tawe_engine.estimation.vme import DEFAULT_SVR, IIRVME, KFBMFLC, BMFLCConfig
+from tawe_engine.estimation.wki import WKIConfig, WKIReference, WristKinematicsIdentifier
+from tawe_engine.estimation.wki_model import wki_observe, wki_predict_kappa
+from tawe_engine.signals import quasi_periodic, synth_tremor_signal
 from tawe_lab.machine import machine_info, pin_one_core
 
-__all__ = ["BENCHES", "bench_sim"]
+__all__ = ["bench_control", "bench_sim", "bench_vme", "bench_wki"]
 
 
 def _baseline_reduced_numpy(exc: Excitation, seconds: float) -> float:
@@ -100,13 +109,8 @@ def bench_sim(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     }
 
 
-BENCHES: dict[str, Callable[..., dict[str, Any]]] = {"sim": bench_sim}
-
-
 def _wki_data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Noisy FRTW motion for timing (vectorized synthesis, reference model of eq. 3.34-3.36)."""
-    from experiments.wki_data import D_A1, D_A2, XI_A1, make_motion
-    from tawe_engine import geometry as geo
 
     rng = np.random.default_rng(seed)
     rho = make_motion(rng, min(n, 30000))
@@ -131,9 +135,6 @@ def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Steps/s of the WKI (full model, SP-EKF) against a straightforward filterpy EKF with
     finite-difference Jacobians, in the same run; and the covariance after many steps."""
     from filterpy.kalman import ExtendedKalmanFilter
-
-    from tawe_engine.estimation.wki import WKIConfig, WKIReference, WristKinematicsIdentifier
-    from tawe_engine.estimation.wki_model import wki_observe, wki_predict_kappa
 
     core = pin_one_core()
     prog = progress or (lambda d, t: None)
@@ -231,17 +232,10 @@ def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     }
 
 
-BENCHES["wki"] = bench_wki
-
-
 def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Per-sample cost of the voluntary-movement estimators at 100 Hz on one channel, after
     warm-up: SVR-VME (m_vol = 200, recursive), the same with a direct solve per training update,
     KF-BMFLC (3-13 Hz at 0.1 Hz: 204 states) and the IIR."""
-    from tawe_engine.estimation.lowpass import LowPassConfig
-    from tawe_engine.estimation.svr_vme import SVRVME
-    from tawe_engine.estimation.vme import DEFAULT_SVR, IIRVME, KFBMFLC, BMFLCConfig
-    from tawe_engine.signals import synth_tremor_signal
 
     core = pin_one_core()
     prog = progress or (lambda d, t: None)
@@ -309,15 +303,10 @@ def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     }
 
 
-BENCHES["vme"] = bench_vme
-
-
 def bench_control(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Per-cycle cost of the TAWE controller: the control model update (closure, Λ, M_ct, C_ct,
     g_ct and the hand regressor; numba, and its numpy reference as the baseline) and the IO-RAC step with 121 BMFLC components per DOF
     (3-6 Hz, sec. 6.2.3), timed separately on one core."""
-    from tawe_engine.control.controllers import ControllerConfig, TrackingController
-    from tawe_engine.control.tawe_model import TaweControlModel
 
     core = pin_one_core()
     prog = progress or (lambda d, t: None)
@@ -366,20 +355,3 @@ def bench_control(*, quick: bool = False, progress: Any = None) -> dict[str, Any
         "pinned_core": core,
         "machine": machine_info(),
     }
-
-
-BENCHES["control"] = bench_control
-
-
-def _register_runtime_benches() -> None:
-    from tawe_lab.bench_estop import bench_estop
-    from tawe_lab.bench_runtime import bench_loop, bench_persist, bench_rt, bench_service
-
-    BENCHES["loop"] = bench_loop
-    BENCHES["rt"] = bench_rt
-    BENCHES["persist"] = bench_persist
-    BENCHES["service"] = bench_service
-    BENCHES["estop"] = bench_estop
-
-
-_register_runtime_benches()

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.plotting import plt, save
 from tawe_lab.sim import DOFS, SimResult
 
 __all__ = ["plot_simulation"]
@@ -15,8 +16,6 @@ def plot_simulation(res: SimResult, path: str | Path, *, title: str = "") -> str
     """Four rows: per DOF the true wrist angle (exo on and, if run, off) with the intended
     motion and the reference; the servo torques; the tremor-band spectra on vs off."""
     from scipy.signal import welch
-
-    from experiments.plotting import plt, save
 
     ch = res.run.channels()
     t = ch["t_s"]

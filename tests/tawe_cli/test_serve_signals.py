@@ -16,10 +16,10 @@ from sqlmodel import Session
 from db.engine import make_engine
 from db.models import Run
 from db.samples import iter_chunks
+from server.process import started_service
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import SHARED_HOST_SAFETY, block_scenario
-from tawe_lab.serve_process import started_service
 
 pytestmark = pytest.mark.realtime  # the service and its worker on the wall clock
 

@@ -25,13 +25,15 @@ key press to safe ≤ 100 ms on localhost.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tawe_lab.browser import chromium_path, launch, sign_in
+from benchmarks.browser import chromium_path, launch, sign_in
+from server.client import LabClient
+from server.process import service_process
+from tawe_lab.example_scenarios import load_example
 from tawe_lab.machine import cpu_burners, machine_info
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 
@@ -58,16 +60,13 @@ def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0, rel
     ``relay=False`` the service runs without its E-STOP relay (the REST request alone)."""
     from playwright.sync_api import expect, sync_playwright
 
-    from server.client import LabClient
-    from tawe_lab.serve_process import service_process
-
     chromium_path()  # a clear error before the service starts when it is missing
     prog = progress or (lambda d, t: None)
     trials = 3 if quick else 12
     settle_s = 2.0
     conditions = ("console",) if quick else ("console", "console_and_3d_view")
     token = "bench-estop-admin"
-    sc = tomllib.loads((ROOT / "examples" / "active_fixed.toml").read_text(encoding="utf-8"))
+    sc = load_example("active_fixed")
     sc["run"]["duration_s"] = 120.0
     sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY}
     out: dict[str, Any] = {}

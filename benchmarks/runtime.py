@@ -13,20 +13,31 @@ from typing import Any
 
 import numpy as np
 
+from db.engine import init_db, make_engine
+from db.records import new_run_row, stored_summary
+from db.samples import ChunkWriter
+from server.client import LabClient
+from server.process import service_process
+from server.supervisor import RunSupervisor
+from tawe_engine.runtime.engine import run_headless
 from tawe_engine.runtime.processes import process_context
+from tawe_engine.runtime.ring import TelemetryRing
 from tawe_engine.runtime.scheduling import DEFAULT_RT_PRIORITY, apply_scheduling
+from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, timing_summary
+from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.example_scenarios import load_example
 from tawe_lab.machine import cpu_burners, machine_info, pin_one_core
+from tawe_lab.scenario import example_scenario
+from tawe_lab.sim import build_engine, build_simulation, engine_for_scenario, schedule_for
 
 __all__ = ["bench_loop", "bench_persist", "bench_rt", "bench_service"]
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENARIO = ROOT / "examples" / "active_fixed.toml"
+SCENARIO = "examples/active_fixed.toml"  # what the JSON says the runs ran
 
 
 def _scenario(duration_s: float, **estimation: Any) -> Any:
-    from tawe_lab.scenario import load_scenario
 
-    sc = load_scenario(SCENARIO, duration_s=duration_s)
+    sc = example_scenario("active_fixed", duration_s=duration_s)
     if estimation:
         sc = sc.model_copy(update={"estimation": sc.estimation.model_copy(update=estimation)})
     return sc
@@ -36,8 +47,6 @@ def bench_loop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Headless full pipeline — tilt fusion, WKI (full model, SP-EKF), SVR-VME on both DOFs,
     IO-RAC with the BMFLC term, safety — against the constrained plant at 1 kHz, lock-step on
     one core; for the WKI parameter update every cycle and every 4th cycle (DESIGN.md §8)."""
-    from tawe_engine.runtime.engine import run_headless
-    from tawe_lab.sim import build_engine, build_simulation, schedule_for
 
     core = pin_one_core()
     seconds = 10.0 if quick else 30.0
@@ -85,7 +94,7 @@ def bench_loop(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     return {
         "bench": "loop",
         "what": "headless full pipeline (WKI, 2x SVR-VME, IO-RAC + BMFLC, safety) + constrained plant 1 kHz",
-        "scenario": str(SCENARIO.relative_to(ROOT)),
+        "scenario": SCENARIO,
         "sim_seconds_per_run": seconds,
         "repeats": repeats,
         "realtime_factor": main["realtime_factor"],
@@ -105,8 +114,6 @@ def _load_process(ring_name: str, width: int, stop: Any, out: Any) -> None:
     """Stands in for the server: drains the telemetry ring continuously, decimates to 60 Hz for
     five 'clients' and JSON-encodes the frames, as a busy service would."""
     import json
-
-    from tawe_engine.runtime.ring import TelemetryRing
 
     ring = TelemetryRing(width, name=ring_name)
     rd = ring.reader()
@@ -129,16 +136,13 @@ def _load_process(ring_name: str, width: int, stop: Any, out: Any) -> None:
 
 
 def _one_rt(seconds: float, loaded: bool, spin_s: float | None, prog: Any, offset: float, total: float) -> dict[str, Any]:
-    from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, timing_summary
-    from tawe_engine.telemetry import TELEMETRY
-    from tawe_lab.sim import engine_for_scenario
 
     sc = _scenario(max(seconds + 10.0, 60.0))
     cpus = sorted(os.sched_getaffinity(0))
     cfg = WorkerConfig(cpu=cpus[-1]) if spin_s is None else WorkerConfig(cpu=cpus[-1], spin_s=spin_s)
     w = EngineWorker(functools.partial(engine_for_scenario, sc.model_dump()), cfg)
     w.start()
-    ctx = process_context("tawe_lab.bench_runtime")
+    ctx = process_context("benchmarks.runtime")
     stop = ctx.Event()
     q: Any = ctx.Queue()
     load = None
@@ -206,7 +210,7 @@ def _noise_probe(seconds: float, cpu: int, spin_s: float | None = None, fifo_pri
     deadline; under the default scheduler or at SCHED_FIFO ``fifo_priority``. A job that ends
     after the next deadline is a miss a perfect engine would have had; a job's *lateness* is its
     start minus its deadline."""
-    ctx = process_context("tawe_lab.bench_runtime")
+    ctx = process_context("benchmarks.runtime")
     q: Any = ctx.Queue()
     p = ctx.Process(target=_noise_main, args=(seconds, cpu, q, spin_s, fifo_priority), daemon=True)
     p.start()
@@ -298,7 +302,7 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
         "bench": "rt",
         "what": "wall-clock worker loop, full pipeline running on the sim plant, without and with IPC/telemetry load,"
         f" {load} CPU-burning processes beside it",
-        "scenario": str(SCENARIO.relative_to(ROOT)),
+        "scenario": SCENARIO,
         "scheduler": sched.get("scheduler"),
         "priority": sched.get("priority"),
         "memory_locked": sched.get("memory_locked"),
@@ -318,54 +322,8 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
     }
 
 
-def _new_run(db: Any, scenario: dict[str, Any]) -> int:
-    """A subject, a session and a run row in a fresh database; the run's id."""
-    from sqlmodel import Session
-
-    from db.models import Run, Subject
-    from db.models import Session as LabSession
-
-    with Session(db) as s:
-        subj = Subject(code="bench")
-        s.add(subj)
-        s.commit()
-        s.refresh(subj)
-        ses = LabSession(subject_id=subj.id or 0)
-        s.add(ses)
-        s.commit()
-        s.refresh(ses)
-        run = Run(session_id=ses.id or 0, scenario=scenario)
-        s.add(run)
-        s.commit()
-        s.refresh(run)
-        return run.id or 0
-
-
-def _stored(db: Any, run_id: int, cyc: int) -> dict[str, Any]:
-    """Read a run's chunks back: rows stored, cycle gaps or duplicates, checksum, sample_count."""
-    from sqlmodel import Session
-
-    from db.models import Run
-    from db.samples import iter_chunks
-
-    stored, expected_next, gaps, total = 0, 0, 0, 0.0
-    with Session(db) as s:
-        for rows in iter_chunks(s, run_id):
-            c = rows[:, cyc].astype(np.int64)
-            gaps += int(c[0] != expected_next) + int(np.any(np.diff(c) != 1))
-            expected_next = int(c[-1]) + 1
-            stored += rows.shape[0]
-            total += float(np.nansum(rows))
-        run = s.get(Run, run_id)
-        assert run is not None
-        return {"stored": stored, "gaps": gaps, "sum": total, "run": run.model_dump()}
-
-
 def _persist_writer(url: str, seconds: float, prog: Any) -> dict[str, Any]:
     """db.samples.ChunkWriter alone, fed synthetic full-width rows in 50-row batches."""
-    from db.engine import init_db, make_engine
-    from db.samples import ChunkWriter
-    from tawe_engine.telemetry import TELEMETRY
 
     n = int(seconds * 250)
     width = TELEMETRY.width
@@ -373,7 +331,7 @@ def _persist_writer(url: str, seconds: float, prog: Any) -> dict[str, Any]:
     template = np.random.default_rng(0).normal(size=(250, width))
     db = make_engine(url)
     init_db(db)
-    run_id = _new_run(db, {})
+    run_id = new_run_row(db, {})
     w = ChunkWriter(db, run_id, cycle_col=cyc)
     t_write = 0.0
     checksum = 0.0
@@ -392,7 +350,7 @@ def _persist_writer(url: str, seconds: float, prog: Any) -> dict[str, Any]:
     w.flush()
     t_write += time.perf_counter() - t0
     t0 = time.perf_counter()
-    back = _stored(db, run_id, cyc)
+    back = stored_summary(db, run_id, cyc)
     t_read = time.perf_counter() - t0
     db.dispose()
     return {
@@ -416,17 +374,10 @@ def _persist_service_run(url: str, seconds: float, prog: Any) -> dict[str, Any]:
     headless engine worker (full pipeline, plant at 1 kHz, no sleeping) that runs exactly
     ``seconds`` × 250 cycles, its writer thread draining the shared-memory ring into the
     database as in ``tawe serve``; then every row read back."""
-    import tomllib
-
-    from db.engine import init_db, make_engine
-    from server.supervisor import RunSupervisor
-    from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
-    from tawe_engine.telemetry import TELEMETRY
-    from tawe_lab.sim import engine_for_scenario
 
     n = round(seconds * 250)
     cyc = TELEMETRY.slices["cycle"].start
-    scenario = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "active_fixed.toml").read_text())
+    scenario = load_example("active_fixed")
     scenario["run"]["duration_s"] = seconds
     scenario.setdefault("safety", {})["heartbeat_timeout_s"] = 0.5  # the writer is under test, not this VM's stalls
 
@@ -435,7 +386,7 @@ def _persist_service_run(url: str, seconds: float, prog: Any) -> dict[str, Any]:
 
     db = make_engine(url)
     init_db(db)
-    run_id = _new_run(db, scenario)
+    run_id = new_run_row(db, scenario)
     sup = RunSupervisor(db, factory)
     t0 = time.perf_counter()
     sup.create(run_id, scenario, {}, None)
@@ -448,7 +399,7 @@ def _persist_service_run(url: str, seconds: float, prog: Any) -> dict[str, Any]:
             prog(float(latest[cyc]) / n)
     wall = time.perf_counter() - t0
     sup.shutdown()  # returns once the run's end is stored
-    back = _stored(db, run_id, cyc)
+    back = stored_summary(db, run_id, cyc)
     db.dispose()
     run = back["run"]
     return {
@@ -473,8 +424,6 @@ def bench_persist(*, quick: bool = False, progress: Any = None) -> dict[str, Any
     ``quick``) each: (1) the writer alone, for its throughput; (2) a whole run through the
     service's supervisor with a headless engine worker, for every sample stored."""
     import tempfile
-
-    from tawe_engine.telemetry import TELEMETRY
 
     prog = progress or (lambda d, t: None)
     seconds = 600.0 if quick else 3600.0
@@ -508,17 +457,13 @@ def bench_service(*, quick: bool = False, progress: Any = None) -> dict[str, Any
     deadline-miss fraction in both."""
     import json
     import threading
-    import tomllib
 
     from websockets.sync.client import connect
-
-    from server.client import LabClient
-    from tawe_lab.serve_process import service_process
 
     prog = progress or (lambda d, t: None)
     seconds = 8.0 if quick else 30.0
     token = "bench-service-admin"
-    sc = tomllib.loads(SCENARIO.read_text(encoding="utf-8"))
+    sc = load_example("active_fixed")
     sc["run"]["duration_s"] = seconds
     out: dict[str, Any] = {}
     with service_process(token) as url:

@@ -54,7 +54,7 @@ def started_service(
         env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
         db = db_url or f"sqlite:///{tmp}/service.db"
         viewer = str(_free_port()) if with_viewer else "0"
-        cmd = [sys.executable, "-m", "tawe_lab.cli", "serve", "--sim", "--port", str(port), "--db", db, "--viewer-port", viewer]
+        cmd = [sys.executable, "-m", "tawe_cli", "serve", "--sim", "--port", str(port), "--db", db, "--viewer-port", viewer]
         cmd += [] if with_relay else ["--no-estop-relay"]
         # its own process group: a Ctrl-C meant for the caller does not reach it (the block's end
         # stops it with SIGTERM), and a signal can be sent to the service with its workers

@@ -1,0 +1,41 @@
+"""The registry of ``tawe experiment NAME``: ``EXPERIMENTS`` maps
+each name to its ``run(out_dir, *, quick, progress) -> dict``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from experiments import (
+    arm4d,
+    crosscheck,
+    hardware_passive,
+    plant_checks,
+    protocol_blocks,
+    tawe_control,
+    vme_studies,
+    wki_studies,
+    workspace,
+)
+
+__all__ = ["EXPERIMENTS"]
+
+EXPERIMENTS: dict[str, Callable[..., dict[str, Any]]] = {
+    "workspace": workspace.run,
+    "crosscheck": crosscheck.run,
+    "plant-checks": plant_checks.run,
+    "wki-classify": wki_studies.run_classify,
+    "wki-full": wki_studies.run_full,
+    "wki-wkmt": wki_studies.run_wkmt,
+    "wki-exo": wki_studies.run_exo,
+    "vme-synth": vme_studies.run_synth,
+    "vme-horizon": vme_studies.run_horizon,
+    "vme-noise": vme_studies.run_noise,
+    "vme-transient": vme_studies.run_transient,
+    "vme-offband": vme_studies.run_offband,
+    "vme-tune": vme_studies.run_tune,
+    "arm4d": arm4d.run,
+    "tawe-control": tawe_control.run,
+    "hardware-passive": hardware_passive.run,
+    "protocol-blocks": protocol_blocks.run,
+}

@@ -1,0 +1,28 @@
+"""``tawe experiment NAME``: a reproduction of one of the dissertation's studies (docs/cli.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from experiments.registry import EXPERIMENTS
+from tawe_cli.output import EXIT_INPUT, EXIT_OK, EXIT_SIM, emit
+from tawe_lab.progress import progress_bar
+
+__all__ = ["run"]
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.name not in EXPERIMENTS:
+        known = ", ".join(sorted(EXPERIMENTS))
+        print(f"tawe experiment: unknown experiment {args.name!r}; available: {known}", file=sys.stderr)
+        return EXIT_INPUT
+    out_dir = Path(args.out_dir or f"results/{args.name}")
+    with progress_bar(f"experiment {args.name}", 1.0) as update:
+        doc = EXPERIMENTS[args.name](out_dir, quick=args.quick, progress=update)
+    emit(doc, args.json)
+    if doc.get("complete") is False:  # a study that could not finish (a protocol stopped by a trip)
+        print(f"tawe experiment {args.name}: did not complete: {doc.get('stopped_by')}", file=sys.stderr)
+        return EXIT_SIM
+    return EXIT_OK

@@ -1,0 +1,46 @@
+"""What every verb shares: exit codes, the one JSON document on stdout, argument bounds."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from tawe_lab.machine import MAX_LOAD_PROCESSES
+
+__all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIM", "clean", "emit", "load_ok"]
+
+EXIT_OK, EXIT_INPUT, EXIT_SIM = 0, 2, 3
+
+
+def clean(obj: Any) -> Any:
+    """JSON-safe copy: NaN/inf become null, numpy scalars become floats."""
+    if isinstance(obj, dict):
+        return {str(k): clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [clean(v) for v in obj]
+    if hasattr(obj, "item") and not isinstance(obj, str):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def emit(doc: dict[str, Any], json_out: str | None) -> None:
+    """Print ``doc`` as JSON on stdout (and write it to ``json_out`` when given)."""
+    text = json.dumps(clean(doc), indent=2, sort_keys=False, allow_nan=False)
+    if json_out:
+        p = Path(json_out)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text + "\n", encoding="utf-8")
+    sys.stdout.write(text + "\n")
+
+
+def load_ok(command: str, n: int) -> bool:
+    """``--load N`` within its bound, else a message on stderr."""
+    if 0 <= n <= MAX_LOAD_PROCESSES:
+        return True
+    print(f"{command}: --load must be 0..{MAX_LOAD_PROCESSES} processes", file=sys.stderr)
+    return False

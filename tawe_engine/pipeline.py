@@ -7,7 +7,7 @@
     y_vol               --reference planner (eq. 5.3)--> r, ṙ, r̈ (2,)   (or a prescribed trajectory)
     y, ẏ, r, ṙ, r̈      --controller (ch. 4)--> u_cmd (2,)  --safety supervisor--> u_out (2,)
 
-Servo position mode (``controller = "servo_position"``, the passive protocol of sec. 6.3.2): the
+Servo position mode (``controller_kind = "servo_position"``, the passive protocol of sec. 6.3.2): the
 VME runs on the servo joint angles q_exo[0:2] themselves, the planner keeps its reference inside
 ``servo_reference``'s range, and the output is the servos' goal position (``goal``, rad) —
 the servos' own current-limited position loop does the rest. Armed (or paused) the goal is the
@@ -106,7 +106,7 @@ class PipelineConfig:
     """Everything one cycle needs; validated once (each part validates its own fields)."""
 
     rate_hz: float = 250.0
-    controller: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
+    controller_kind: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
     control: ControllerConfig = DEFAULT_IORAC
     params: TaweParams = field(default_factory=TaweParams)
     wrist_model: str = param(
@@ -143,7 +143,7 @@ class PipelineConfig:
     servo_torque_constant_nm_a: tuple[float, float] = TAWE_SERVO_TORQUE_CONSTANTS_NM_A
 
     def __post_init__(self) -> None:
-        if self.controller not in ("off", "pd", "smc", "iorac", "servo_position"):
+        if self.controller_kind not in ("off", "pd", "smc", "iorac", "servo_position"):
             raise ConfigError("must be off, pd, smc, iorac or servo_position", field="controller.kind")
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ConfigError("must be positive", field="pipeline.rate_hz")
@@ -216,15 +216,15 @@ class Pipeline:
 
     @property
     def position_mode(self) -> bool:
-        return self.config.controller == "servo_position"
+        return self.config.controller_kind == "servo_position"
 
     def _build_controller(self) -> None:
         c = self.config
-        if c.controller in ("off", "servo_position"):
+        if c.controller_kind in ("off", "servo_position"):
             self.model, self.controller = None, None
             return
         self.model = TaweControlModel(c.params, WristModel(c.wrist_model))
-        self.controller = TrackingController(replace(c.control, kind=_kind(c.controller)), n_p=N_HAND_PARAMS)
+        self.controller = TrackingController(replace(c.control, kind=_kind(c.controller_kind)), n_p=N_HAND_PARAMS)
         self._J_u = self.model.J_u.copy()
 
     def _set_derivative_filter(self) -> None:
@@ -280,14 +280,14 @@ class Pipeline:
         # validated: apply
         old = self.config
         self.config = new_cfg
-        if new_cfg.controller != old.controller and "servo_position" in (new_cfg.controller, old.controller):
+        if new_cfg.controller_kind != old.controller_kind and "servo_position" in (new_cfg.controller_kind, old.controller_kind):
             self._build_estimators()  # the planner works in another space
-        if new_cfg.controller != old.controller or (
+        if new_cfg.controller_kind != old.controller_kind or (
             self.controller is not None and new_cfg.control.bmflc_freqs_hz != old.control.bmflc_freqs_hz
         ):
             self._build_controller()
         elif self.controller is not None and new_cfg.control != old.control:
-            self.controller.set_config(replace(new_cfg.control, kind=_kind(new_cfg.controller)))
+            self.controller.set_config(replace(new_cfg.control, kind=_kind(new_cfg.controller_kind)))
         if new_cfg.safety != old.safety:
             self.supervisor.set_limits(new_cfg.safety)
         if new_cfg.reference != old.reference:
@@ -541,7 +541,7 @@ def config_with_changes(c: PipelineConfig, changes: dict[str, Any], *, armed: bo
             new_cfg = replace(new_cfg, vme=kv["kind"])
         elif sec == "controller":
             if "kind" in kv:
-                new_cfg = replace(new_cfg, controller=_string(kv.pop("kind"), "controller.kind"))  # type: ignore[arg-type]
+                new_cfg = replace(new_cfg, controller_kind=_string(kv.pop("kind"), "controller.kind"))  # type: ignore[arg-type]
             new_cfg = replace(new_cfg, control=_replace_checked(new_cfg.control, kv, "controller"))
         elif sec == "safety":
             lim = _replace_checked(new_cfg.safety, kv, "safety")
@@ -573,7 +573,9 @@ def parameter_catalogue(c: PipelineConfig) -> list[dict[str, Any]]:
     """Every parameter :func:`config_with_changes` accepts, with its value in ``c`` and its
     declaration (unit, doc, bounds, kind, shape, live, tighter, eq; :func:`tawe_engine.schema.catalogue`).
     ``live``: may change while torque is enabled (safety limits: always, only tighter)."""
-    out: list[dict[str, Any]] = [_kind_entry("controller.kind", c.controller, ("off", "pd", "smc", "iorac", "servo_position"))]
+    out: list[dict[str, Any]] = [
+        _kind_entry("controller.kind", c.controller_kind, ("off", "pd", "smc", "iorac", "servo_position"))
+    ]
     for sec, obj in _sections(c).items():
         out += catalogue(obj, sec, live_override=True if sec == "safety" else None)
     out.append(_kind_entry("vme.kind", c.vme, ("default", "svr", "bmflc", "iir")))

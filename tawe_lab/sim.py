@@ -209,7 +209,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         )
     return PipelineConfig(
         rate_hz=fs,
-        controller=c.kind,
+        controller_kind=c.kind,
         control=control,
         params=p,
         wrist_model=c.wrist_model or sc.subject.wrist_model,

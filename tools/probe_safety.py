@@ -94,7 +94,7 @@ def engine_checks() -> None:
             check("a servo Current Limit beyond the XM430's 3.21 A is refused", False)
         except ConfigError:
             check("a servo Current Limit beyond the XM430's 3.21 A is refused", True)
-    p = Pipeline(PipelineConfig(controller="pd", safety=SafetyLimits(ramp_s=1.0)))
+    p = Pipeline(PipelineConfig(controller_kind="pd", safety=SafetyLimits(ramp_s=1.0)))
     p.command("arm")
     for change, what in (({"safety.ramp_s": 0.1}, "a shorter ramp_s"), ({"safety.stale_frame_cycles": math.nan}, "NaN stale_frame_cycles"),
                          ({"safety.overrun_limit": math.nan}, "NaN overrun_limit")):  # fmt: skip

@@ -33,7 +33,7 @@ def test_every_declared_field_refuses_bad_values_with_its_name(section: str) -> 
 @given(case=cases(SafetyLimits))
 def test_a_bad_limit_is_refused_live_and_changes_nothing(case: tuple[str, Any]) -> None:
     name, bad = case
-    p = Pipeline(PipelineConfig(controller="pd"))
+    p = Pipeline(PipelineConfig(controller_kind="pd"))
     p.command("arm")
     before = p.config
     with pytest.raises(ConfigError) as err:
@@ -86,7 +86,7 @@ def _tighter_field_by_field(new: SafetyLimits, old: SafetyLimits) -> bool:
 @settings(max_examples=120)
 @given(old=limits(), new=limits())
 def test_a_live_change_is_accepted_exactly_when_every_field_tightens(old: SafetyLimits, new: SafetyLimits) -> None:
-    p = Pipeline(PipelineConfig(controller="pd", safety=old))
+    p = Pipeline(PipelineConfig(controller_kind="pd", safety=old))
     p.command("arm")
     change = {f"safety.{k}": v for k, v in new.as_dict().items()}
     if _tighter_field_by_field(new, old):
@@ -99,7 +99,7 @@ def test_a_live_change_is_accepted_exactly_when_every_field_tightens(old: Safety
 
 
 def test_disarmed_any_valid_change_applies_and_frozen_fields_wait() -> None:
-    p = Pipeline(PipelineConfig(controller="pd", safety=SafetyLimits(torque_max_nm=1.0)))
+    p = Pipeline(PipelineConfig(controller_kind="pd", safety=SafetyLimits(torque_max_nm=1.0)))
     p.update_parameters({"safety.torque_max_nm": 1.5, "safety.ramp_s": 0.2})
     assert p.supervisor.limits.torque_max_nm == 1.5
     p.command("arm")

@@ -514,7 +514,7 @@ def bench_service(*, quick: bool = False, progress: Any = None) -> dict[str, Any
                 t0 = time.monotonic()
                 while True:
                     r = lab.run(rid)
-                    if r["state"] in ("completed", "aborted", "failed", "stopped"):
+                    if r["final"]:
                         break
                     prog(j * seconds + min(seconds, time.monotonic() - t0), 2 * seconds)
                     time.sleep(0.2)

@@ -12,11 +12,14 @@ from __future__ import annotations
 import math
 import re
 from datetime import UTC, datetime
+from enum import StrEnum
 from typing import Any, Literal
 
-from pydantic import field_validator
+from pydantic import computed_field, field_validator
 from sqlalchemy import JSON, Column, LargeBinary, UniqueConstraint
-from sqlmodel import Field, SQLModel
+from sqlalchemy.engine import Dialect
+from sqlalchemy.types import TypeDecorator
+from sqlmodel import AutoString, Field, SQLModel
 
 __all__ = [
     "MAX_ID",
@@ -32,6 +35,7 @@ __all__ = [
     "Run",
     "RunCreate",
     "RunPublic",
+    "RunState",
     "SafetyLimitsPublic",
     "SafetyLimitsSet",
     "SampleChunk",
@@ -212,10 +216,60 @@ class SafetyLimitsPublic(SQLModel):
 # ----------------------------------------------------------------------------- runs and data
 
 
+class RunState(StrEnum):
+    """A run's lifecycle (the supervisor's state machine, server.supervisor.RUN_TRANSITIONS)::
+
+        created --arm--> armed --start--> running
+        live --stop--> stopping, running --complete--> completing, live --abort--> aborting,
+        live | ending --fail--> failing          (ending: stopping, completing, aborting)
+        stopping | completing | aborting | failing --settle--> stopped | completed | aborted | failed
+
+    The ending states last while the run's last rows are stored and its worker stops; the
+    database is written at ``settle``, so it holds live and final states only."""
+
+    CREATED = "created"
+    ARMED = "armed"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    COMPLETING = "completing"
+    ABORTING = "aborting"
+    FAILING = "failing"
+    STOPPED = "stopped"
+    COMPLETED = "completed"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+    @property
+    def live(self) -> bool:
+        return self in (RunState.CREATED, RunState.ARMED, RunState.RUNNING)
+
+    @property
+    def final(self) -> bool:
+        return self in (RunState.STOPPED, RunState.COMPLETED, RunState.ABORTED, RunState.FAILED)
+
+    @property
+    def ended(self) -> bool:
+        """Ending or final: nothing re-enters (no command, no e-stop that changes anything)."""
+        return not self.live
+
+
+class _RunStateColumn(TypeDecorator[RunState]):
+    """A run state stored as its value (the column is the string it always was)."""
+
+    impl = AutoString
+    cache_ok = True
+
+    def process_bind_param(self, value: Any, dialect: Dialect) -> str | None:
+        return None if value is None else RunState(value).value
+
+    def process_result_value(self, value: Any, dialect: Dialect) -> RunState | None:
+        return None if value is None else RunState(value)
+
+
 class Run(SQLModel, table=True):
     id: int | None = Field(default=None, primary_key=True)
     session_id: int = Field(foreign_key="session.id", index=True)
-    state: str = Field(default="created", index=True)
+    state: RunState = Field(default=RunState.CREATED, sa_type=_RunStateColumn, index=True)
     mode: str = "sim"
     scenario: dict[str, Any] = Field(sa_column=Column(JSON, nullable=False))
     parameter_set_id: int | None = Field(default=None, foreign_key="parameterset.id")
@@ -242,7 +296,7 @@ class RunCreate(SQLModel):
 class RunPublic(SQLModel):
     id: int
     session_id: int
-    state: str
+    state: RunState
     mode: str
     scenario: dict[str, Any]
     parameter_set_id: int | None
@@ -260,6 +314,12 @@ class RunPublic(SQLModel):
     created_at: datetime
     started_at: datetime | None
     ended_at: datetime | None
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def final(self) -> bool:
+        """The run has ended and everything it recorded is stored (clients need no list of states)."""
+        return RunState(self.state).final
 
 
 class Event(SQLModel, table=True):

@@ -69,7 +69,7 @@ def run_protocol(
         else:
             lab.arm(rid)
             lab.start(rid)
-            final = lab.wait_for_state(rid, {"completed", "aborted", "failed", "stopped"}, timeout_s=block_s + 60)
+            final = lab.wait_until_final(rid, timeout_s=block_s + 60)
         data = lab.samples(rid)
         cols = data["columns"]
         a = np.array([[np.nan if v is None else v for v in r] for r in data["rows"]], dtype=float)

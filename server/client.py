@@ -5,7 +5,7 @@
     ses = lab.create_session(subj["id"])
     run = lab.create_run(ses["id"], scenario)          # the scenario TOML as a dict
     lab.arm(run["id"]); lab.start(run["id"])
-    lab.wait_for_state(run["id"], {"completed", "aborted", "failed"})
+    lab.wait_until_final(run["id"])
     data = lab.samples(run["id"], every=1)             # {"columns": [...], "rows": [[...], ...]}
     tok = lab.issue_token(lab.create_user("script.b", "operator")["id"], "block design")
 
@@ -143,6 +143,17 @@ class LabClient:
 
     def export_csv(self, run_id: int) -> str:
         return str(self._call("GET", f"/runs/{run_id}/export", params={"format": "csv"}))
+
+    def wait_until_final(self, run_id: int, timeout_s: float = 600.0, poll_s: float = 0.2) -> dict[str, Any]:
+        """The run once it has ended and everything it recorded is stored (``final``)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.run(run_id)
+            if r["final"]:
+                return r
+            if time.monotonic() > deadline:
+                raise LabError(408, f"run {run_id} still {r['state']} after {timeout_s} s")
+            time.sleep(poll_s)
 
     def wait_for_state(self, run_id: int, states: set[str], timeout_s: float = 600.0, poll_s: float = 0.2) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s

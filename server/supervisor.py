@@ -1,12 +1,15 @@
 """The run supervisor: one active run per engine, its worker process, and the persistence of
 everything the engine records (DESIGN.md §7).
 
-Run lifecycle (an explicit state machine)::
+Run lifecycle (an explicit state machine, :data:`RUN_TRANSITIONS`; states in db.models.RunState)::
 
-    created --arm--> armed --start--> running --stop--> stopped
-    running --(duration reached)--> completed
-    created | armed | running --estop / an engine safety trip--> aborted
-    any non-final --(worker crash)--> failed
+    created --arm--> armed --start--> running --stop--> stopping --settle--> stopped
+    running --(duration reached)--> completing --settle--> completed
+    created | armed | running --estop / an engine safety trip--> aborting --settle--> aborted
+    any live or ending state --(worker crash, writer error)--> failing --settle--> failed
+
+``settle`` fires once the run's rows and events are stored and its worker has stopped; only then
+is the state final (``wait_settled``).
 
 A writer thread per active run drains the worker's telemetry ring every 0.2 s and stores the rows
 as SampleChunks (at most one second of cycles each, committed at once, so a crash loses at most
@@ -22,14 +25,13 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from enum import Enum
 from typing import Any
 
 import numpy as np
 from sqlalchemy.engine import Engine
 from sqlmodel import Session
 
-from db.models import Event, Run, json_safe, utcnow
+from db.models import Event, Run, RunState, json_safe, utcnow
 from db.samples import CHUNK_ROWS, ChunkWriter
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
 from tawe_engine.signals import band_power
@@ -37,35 +39,29 @@ from tawe_engine.states import EngineState, StateMachine
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.sim import engine_for_scenario
 
-__all__ = ["RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]
+__all__ = ["RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]  # RunState: db.models
 
 
 LIVE_BAND_S = 2.0  # window of the live tremor-band power
 SETTLE_TIMEOUT_S = 15.0  # how long a new run or a shutdown waits for an ending run to be stored
 
 
-class RunState(Enum):
-    CREATED = "created"
-    ARMED = "armed"
-    RUNNING = "running"
-    STOPPED = "stopped"
-    COMPLETED = "completed"
-    ABORTED = "aborted"
-    FAILED = "failed"
-
-    @property
-    def final(self) -> bool:
-        return self in (RunState.STOPPED, RunState.COMPLETED, RunState.ABORTED, RunState.FAILED)
-
-
 _LIVE = (RunState.CREATED, RunState.ARMED, RunState.RUNNING)
+_ENDING = (RunState.STOPPING, RunState.COMPLETING, RunState.ABORTING, RunState.FAILING)
 RUN_TRANSITIONS: dict[str, dict[RunState, RunState]] = {
     "arm": {RunState.CREATED: RunState.ARMED},
     "start": {RunState.ARMED: RunState.RUNNING},
-    "stop": {RunState.RUNNING: RunState.STOPPED, RunState.ARMED: RunState.STOPPED, RunState.CREATED: RunState.STOPPED},
-    "complete": {RunState.RUNNING: RunState.COMPLETED},
-    "abort": {s: RunState.ABORTED for s in _LIVE},
-    "fail": {s: RunState.FAILED for s in _LIVE},
+    "stop": {s: RunState.STOPPING for s in _LIVE},
+    "complete": {RunState.RUNNING: RunState.COMPLETING},
+    "abort": {s: RunState.ABORTING for s in _LIVE},
+    "fail": {s: RunState.FAILING for s in (*_LIVE, *_ENDING)},
+    # everything the run recorded is stored (or failed to be) and its worker has stopped
+    "settle": {
+        RunState.STOPPING: RunState.STOPPED,
+        RunState.COMPLETING: RunState.COMPLETED,
+        RunState.ABORTING: RunState.ABORTED,
+        RunState.FAILING: RunState.FAILED,
+    },
 }
 
 
@@ -163,7 +159,7 @@ class RunSupervisor:
         """For the 3D view: the newest telemetry row of the live run (from the ring, not the
         writer) and its scenario in simulation; (None, None) when no run is live."""
         act = self.active
-        if act is None or act.sm.state.final:
+        if act is None or act.sm.state.ended:
             return None, None
         if act.view_reader is None:
             ring = act.worker.ring
@@ -184,7 +180,7 @@ class RunSupervisor:
                     f" (POST /runs/{self.latched['run_id']}/clear-estop) before another run"
                 )
             prev = self.active
-            if prev is not None and not prev.sm.state.final:
+            if prev is not None and not prev.sm.state.ended:
                 raise SupervisorError(f"run {prev.run_id} is still active: stop it first (one active run per engine)")
             if prev is not None and not prev.settled.wait(SETTLE_TIMEOUT_S):  # its end is being persisted
                 raise SupervisorError(f"run {prev.run_id} is still ending (its worker has not stopped): try again")
@@ -213,7 +209,7 @@ class RunSupervisor:
         no database, no wait — and return the message id for :meth:`estop`; None when ``run_id``
         is not the live run (then :meth:`estop` alone says why)."""
         act = self.active
-        if act is None or act.run_id != run_id or act.sm.state.final:
+        if act is None or act.run_id != run_id or act.sm.state.ended:
             return None
         try:
             return act.worker.send_estop(reason or f"operator ({by})")
@@ -231,7 +227,7 @@ class RunSupervisor:
         instant an e-stop found it safe, if one did."""
         act = self._get(run_id)
         with act.lock:
-            if act.sm.state.final:
+            if act.sm.state.ended:
                 return act.sm.state, act.safe_epoch
             try:
                 ack = act.worker.wait_reply(sent) if sent is not None else act.worker.estop(reason or f"operator ({by})")
@@ -280,7 +276,7 @@ class RunSupervisor:
 
     def is_live(self, run_id: int) -> bool:
         act = self.active
-        return act is not None and act.run_id == run_id and not act.sm.state.final
+        return act is not None and act.run_id == run_id and not act.sm.state.ended
 
     def wait_settled(self, run_id: int, timeout: float) -> bool:
         """Wait until ``run_id`` has ended and everything it recorded is stored (True), or the
@@ -293,7 +289,7 @@ class RunSupervisor:
     def telemetry_reader(self, run_id: int) -> Any:
         """A new reader on the active run's telemetry ring (None when the run is not live)."""
         act = self.active
-        if act is None or act.run_id != run_id or act.sm.state.final or act.worker.ring is None:
+        if act is None or act.run_id != run_id or act.sm.state.ended or act.worker.ring is None:
             return None
         return act.worker.ring.reader()
 
@@ -305,7 +301,7 @@ class RunSupervisor:
             if act is None:
                 return
             with act.lock:
-                if not act.sm.state.final:
+                if not act.sm.state.ended:
                     try:
                         act.worker.command("stop", by="service shutdown")
                     except WorkerError:
@@ -322,7 +318,7 @@ class RunSupervisor:
 
     def _end(self, act: _Active, how: str, reason: str) -> None:
         """Move to a final state, drain and persist everything, stop the worker (caller holds act.lock)."""
-        if act.sm.state.final:
+        if act.sm.state.ended:
             return
         act.sm.fire(how)
         act.stop_flag.set()
@@ -334,15 +330,18 @@ class RunSupervisor:
             self._drain(act, final=True)
             act.worker.close_ring()
             timing = {**stats, "samples_dropped": act.samples_dropped}
-            self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
+            self._update_run(act.run_id, state=_settled_state(act), reason=reason, ended_at=utcnow(), timing=timing)
             if how == "abort":  # an e-stop or a safety trip: latched until an admin clears it
                 self.latched = {"run_id": act.run_id, "reason": reason}
         finally:  # over, stored or not: an error here reaches the caller, and the next run may start
             self._settle(act)
 
     def _settle(self, act: _Active) -> None:
-        """The run's end is stored (or failed to be): the next run may start, and no E-STOP
-        relay aims at its worker any longer."""
+        """The run's end is stored (or failed to be): its final state (the only place the
+        lifecycle reaches one), the next run may start, and no E-STOP relay aims at its worker
+        any longer."""
+        if act.sm.allowed("settle"):
+            act.sm.fire("settle")
         act.settled.set()
         if self.on_engine is not None and self.active is act:
             self.on_engine(None, None)
@@ -354,13 +353,13 @@ class RunSupervisor:
             except Exception as err:  # the writer must not die silently; the run fails visibly
                 with act.lock:
                     act.stop_flag.set()
-                    if not act.sm.state.final:
+                    if not act.sm.state.ended:
                         act.sm.fire("fail")
                         try:
                             act.worker.stop()  # torque off and devices closed: a failed run drives nothing
                             self._update_run(
                                 act.run_id,
-                                state=act.sm.state.value,
+                                state=_settled_state(act),
                                 reason=f"writer error: {type(err).__name__}: {err}",
                                 ended_at=utcnow(),
                                 timing={"samples_dropped": act.samples_dropped},
@@ -372,7 +371,7 @@ class RunSupervisor:
 
     def _watch(self, act: _Active) -> None:
         w = act.worker
-        if act.sm.state.final:
+        if act.sm.state.ended:
             return
         ended_tripped = False
         if not w.alive:
@@ -391,7 +390,7 @@ class RunSupervisor:
                 if w.finished_cleanly and act.sm.state is RunState.RUNNING:
                     # it ran its WorkerConfig.max_cycles (simulated-clock runs) and ended cleanly
                     self._end(act, "complete", f"the engine ran its {w.config.max_cycles} cycles")
-                elif not act.sm.state.final:
+                elif not act.sm.state.ended:
                     reason = "the engine worker died" + (f": {w.fatal.strip().splitlines()[-1]}" if w.fatal else "")
                     act.sm.fire("fail")
                     act.stop_flag.set()
@@ -399,20 +398,17 @@ class RunSupervisor:
                         self._drain(act, final=True)
                         w.kill()
                         timing = {"samples_dropped": act.samples_dropped}
-                        self._update_run(act.run_id, state=act.sm.state.value, reason=reason, ended_at=utcnow(), timing=timing)
+                        self._update_run(act.run_id, state=_settled_state(act), reason=reason, ended_at=utcnow(), timing=timing)
                     finally:
                         self._settle(act)
             finally:
                 act.lock.release()
             return
         if act.latest[TELEMETRY.slices["engine_state"]][0] == EngineState.ESTOP.value:
-            trips = [e for e in self._stored_events(act) if e.kind == "trip"]
-            deadline = time.monotonic() + 1.0
-            while not trips and time.monotonic() < deadline and not act.stop_flag.is_set():  # the event may trail the row
-                time.sleep(0.05)
-                self._drain(act, final=False)
-                trips = [e for e in self._stored_events(act) if e.kind == "trip"]
-            cause = trips[-1].cause if trips else "unknown"
+            # the worker reports the trip with its cause on the cycle it happened (right after
+            # that cycle's row, which may be read first)
+            trip = w.wait_for_trip(1.0)
+            cause = trip.cause if trip is not None else "unknown"
             if act.lock.acquire(timeout=0.05):
                 try:
                     self._end(act, "abort", f"safety trip: {cause}")
@@ -430,12 +426,6 @@ class RunSupervisor:
                         self._end(act, "complete", f"duration {act.duration_s} s reached")
                 finally:
                     act.lock.release()
-
-    def _stored_events(self, act: _Active) -> list[Event]:
-        from sqlmodel import select
-
-        with Session(self.db) as s:
-            return list(s.exec(select(Event).where(Event.run_id == act.run_id)).all())
 
     def _drain(self, act: _Active, *, final: bool) -> None:
         with act.drain_lock:
@@ -516,6 +506,11 @@ class RunSupervisor:
                     setattr(run, k, v)
             s.add(run)
             s.commit()
+
+
+def _settled_state(act: _Active) -> str:
+    """The final state the ending run settles in (what the database records of it)."""
+    return RUN_TRANSITIONS["settle"][act.sm.state].value
 
 
 def _refusal(sm: StateMachine[RunState], name: str) -> str:

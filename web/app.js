@@ -10,7 +10,6 @@ const S = {
   activeRun: null,     // the engine's active run (from /health), the E-STOP's target
   view: null,          // teardown of the current view
 };
-const FINAL = ["stopped", "completed", "aborted", "failed"];
 const $ = (sel, el = document) => el.querySelector(sel);
 
 function h(tag, attrs = {}, ...kids) {
@@ -422,7 +421,7 @@ const views = {
     const run = await api("GET", `/runs/${id}`);
     // the torque limit in force: the run's safety limits / parameter set, else its scenario's
     const tmax = ((run.snapshot || {}).parameters || {})["safety.torque_max_nm"] ?? ((run.scenario.safety || {}).torque_max_nm) ?? 2.0;
-    const live = !FINAL.includes(run.state);
+    const live = !run.final;  // the service says when a run has ended (RunPublic.final)
     const btn = (name, label) => h("button", {
       testid: name, disabled: !canWrite(), title: `${label} (${{ arm: "a", start: "s", stop: "x" }[name]})`,
       onclick: async () => { try { showState((await api("POST", `/runs/${id}/${name}`)).state); } catch (e) { status(`${label}: ${e.message}`, true); } },
@@ -507,7 +506,7 @@ const views = {
         clearBox.hidden = !(S.latched && S.latched.run_id === Number(id));
         const ev = await api("GET", `/runs/${id}/events`);
         events.replaceChildren(...ev.slice(-200).reverse().map(e => h("div", { class: `ev ${e.kind}` }, `${(e.t_s ?? 0).toFixed(3)} s  ${e.kind}  ${e.cause}  ${JSON.stringify(e.values || {})}`)));
-        if (FINAL.includes(r.state) && ws) { ws.close(); ws = null; }
+        if (r.final && ws) { ws.close(); ws = null; }
       } catch (e) { /* shown by api() */ }
     };
     await poll();
@@ -684,7 +683,7 @@ async function runProtocol(proto, sessionId, sets) {
       const r = await api("GET", `/runs/${row.run}`);
       row.state = r.state;
       update();
-      if (FINAL.includes(r.state)) return r;
+      if (r.final) return r;
       await sleep(500);
     }
   };
@@ -701,7 +700,7 @@ async function runProtocol(proto, sessionId, sets) {
         const end = performance.now() + proto.block_s * 1000;
         while (performance.now() < end) {
           const r = await api("GET", `/runs/${run.id}`);
-          if (FINAL.includes(r.state)) break;
+          if (r.final) break;
           await sleep(500);
         }
         await api("POST", `/runs/${run.id}/stop`);

@@ -16,7 +16,7 @@ from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, Field
 from sqlmodel import Session, col, select
 
-from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, SafetyLimitsSet, json_safe
+from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, RunState, SafetyLimitsSet, json_safe
 from db.models import Session as LabSession
 from db.samples import iter_chunks
 from server.auth import Principal
@@ -106,7 +106,7 @@ def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request:
     try:
         sup.create(run.id, sc.model_dump(mode="json"), params, duration_s=sc.run.duration_s)
     except (SupervisorError, Exception) as err:  # the engine could not start: the run failed, say why
-        run.state, run.reason = "failed", f"the engine did not start: {err}"
+        run.state, run.reason = RunState.FAILED, f"the engine did not start: {err}"
         db.add(run)
         db.commit()
         if isinstance(err, SupervisorError):
@@ -154,7 +154,6 @@ def get_run(run_id: PathId, db: DbSession, _: Viewer) -> Run:
     return run
 
 
-FINAL = ("stopped", "completed", "aborted", "failed")
 T = TypeVar("T")
 
 
@@ -163,7 +162,7 @@ def _command(run_id: int, db: Session, who: Principal, call: Callable[[], T], *,
     with what ``call`` returned. A refusal is a 409. A request that ends the run (stop, e-stop)
     on a run that has already ended returns it unchanged: nothing moves, nothing changes."""
     run = get_run(run_id, db, who)
-    if ends_run and run.state in FINAL:
+    if ends_run and RunState(run.state).final:
         return run, None
     try:
         out = call()

@@ -54,10 +54,10 @@ class FakeLab:
         self.calls.append(("stop", run_id))
         return {"state": "stopped", "sample_count": 2500}
 
-    def wait_for_state(self, run_id: int, states: set[str], timeout_s: float = 600.0) -> dict[str, Any]:
+    def wait_until_final(self, run_id: int, timeout_s: float = 600.0) -> dict[str, Any]:
         if run_id == self.abort_run:
-            return {"state": "aborted", "reason": "safety trip: deadline_overrun", "sample_count": 1200}
-        return {"state": "completed", "sample_count": 2500}
+            return {"state": "aborted", "final": True, "reason": "safety trip: deadline_overrun", "sample_count": 1200}
+        return {"state": "completed", "final": True, "sample_count": 2500}
 
     def samples(self, run_id: int) -> dict[str, Any]:
         rng = np.random.default_rng(run_id)

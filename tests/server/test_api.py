@@ -70,14 +70,14 @@ def test_minimal_contract_and_every_sample_exported(client: TestClient) -> None:
     assert subj.status_code == 201 and "id" in subj.json()
     ses = c.post("/sessions", json={"subject_id": subj.json()["id"]}, headers=h()).json()
     run = c.post("/runs", json={"session_id": ses["id"], "scenario": SCENARIO}, headers=h()).json()
-    assert run["state"] == "created" and run["created_by"] == "admin"
+    assert run["state"] == "created" and run["created_by"] == "admin" and run["final"] is False
     rid = run["id"]
     assert c.post(f"/runs/{rid}/arm", headers=h()).json()["state"] == "armed"
     assert c.post(f"/runs/{rid}/start", headers=h()).json()["state"] == "running"
     assert c.post(f"/runs/{rid}/markers", json={"label": "block 1"}, headers=h()).status_code == 201
     wait_for(lambda: c.get(f"/runs/{rid}", headers=h()).json()["sample_count"] > 250)
     stopped = c.post(f"/runs/{rid}/stop", headers=h()).json()
-    assert stopped["state"] == "stopped" and stopped["ended_at"] is not None
+    assert stopped["state"] == "stopped" and stopped["ended_at"] is not None and stopped["final"] is True
     assert c.post(f"/runs/{rid}/stop", headers=h()).json() == stopped  # idempotent
     n = stopped["sample_count"]
     assert n > 250

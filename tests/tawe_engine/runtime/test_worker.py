@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from tawe_engine.runtime.ring import TelemetryRing
-from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError, timing_summary
+from tawe_engine.runtime.worker import EngineWorker, HandleState, WorkerConfig, WorkerError, timing_summary
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.sim import engine_for_scenario
@@ -96,6 +96,8 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
             w.command("start")
         ev = wait_for_trip(w)
         assert any(e["cause"] == "estop" and e["values"]["reason"] == "test" for e in ev)
+        assert w.tripped is not None and (w.tripped.cycle, w.tripped.cause, w.tripped.reason) == (rep["cycle"], "estop", "test")
+        assert w.tripped.safe_epoch == rep["safe_epoch"]  # the instant the answer gave
         assert w.update_parameters({"controller.k_chi": [0.3, 0.3]})["state"] == "estop"
         with pytest.raises(WorkerError, match="unknown parameter"):
             w.update_parameters({"controller.nope": 1})
@@ -103,9 +105,10 @@ def test_commands_and_estop_act_on_the_next_cycle() -> None:
         assert st["cycles"] > 100 and st["state"] == "estop" and st["deadline_misses"] <= st["cycles"]
         tim = timing_summary(rows)
         assert 0.0 < tim["compute_us_p50"] < 4000.0 and 3000.0 < tim["period_us_p50"] < 5000.0
+        assert w.state is HandleState.READY
     finally:
         w.stop()
-    assert not w.alive
+    assert not w.alive and w.state is HandleState.STOPPED
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -124,7 +127,12 @@ def test_a_terminating_signal_switches_torque_off_and_ends_the_worker_cleanly(si
         os.kill(w.process.pid, sig)
         assert w.stopped.wait(10.0), "the worker did not end"
         w.process.join(5.0)
-        assert w.finished_cleanly and w.fatal is None and w.process.exitcode == 0
+        assert w.finished_cleanly and w.fatal is None and w.process.exitcode == 0 and w.state is HandleState.STOPPED
+        # the trip came as a typed message on its own cycle, with the cause and the safe instant
+        assert w.tripped is not None and (w.tripped.cause, w.tripped.reason) == (
+            "estop",
+            f"{sig.name} received by the engine worker",
+        )
         trips = [e for e in w.events() if e["kind"] == "trip"]
         assert [(t["cause"], t["values"]["reason"]) for t in trips] == [("estop", f"{sig.name} received by the engine worker")]
         assert trips[0]["values"]["from"] == "running"
@@ -133,6 +141,7 @@ def test_a_terminating_signal_switches_torque_off_and_ends_the_worker_cleanly(si
         assert before[SL["engine_state"]][0] == EngineState.RUNNING.value and before[SL["torque_enabled"]][0] == 1.0
         assert last[SL["engine_state"]][0] == EngineState.ESTOP.value and last[SL["torque_enabled"]][0] == 0.0
         assert np.all(last[SL["u_out_nm"]] == 0.0) and last[SL["cycle"]][0] == before[SL["cycle"]][0] + 1
+        assert w.tripped.cycle == last[SL["cycle"]][0]
     finally:
         w.stop(close_ring=True)
 
@@ -170,7 +179,7 @@ def test_a_hung_service_is_caught_within_the_hang_timeout() -> None:
         w.command("start")
         rd = w.ring.reader()
         time.sleep(0.3)
-        w._closing = True  # the handle's thread stops: no pings, no direct heartbeats
+        w._heartbeats_suspended = True  # the handle's thread stops: no pings, no direct heartbeats
         t0 = time.monotonic()
         rows = rows_until(rd, lambda r: np.any(r[:, SL["engine_state"]][:, 0] == EngineState.ESTOP.value), 5.0)
         dt = time.monotonic() - t0
@@ -179,6 +188,7 @@ def test_a_hung_service_is_caught_within_the_hang_timeout() -> None:
         # the events reach this process with the worker's next flush (every stats interval)
         trips = wait_for_trip(w)
         assert trips and trips[0]["cause"] == "heartbeat"
+        assert w.tripped is not None and w.tripped.cause == "heartbeat"
     finally:
         w.stop()
 
@@ -227,7 +237,9 @@ def test_a_failing_setup_is_reported_not_hung() -> None:
     w = EngineWorker(functools.partial(engine_for_scenario, bad), WorkerConfig())
     with pytest.raises(WorkerError, match="cannot close the chain"):
         w.start(timeout_s=60)
+    assert w.state is HandleState.FAILED and w.fatal is not None and "cannot close the chain" in w.fatal
     w.kill()
+    assert w.state is HandleState.FAILED  # a final state stays
 
 
 def test_raise_priority_sets_an_absolute_niceness_and_never_lowers_priority() -> None:

@@ -11,17 +11,17 @@ Run lifecycle (an explicit state machine, :data:`RUN_TRANSITIONS`; states in db.
 ``settle`` fires once the run's rows and events are stored and its worker has stopped; only then
 is the state final (``wait_settled``).
 
-A writer thread per active run drains the worker's telemetry ring every 0.2 s and stores the rows
-as SampleChunks (at most one second of cycles each, committed at once, so a crash loses at most
-the chunk in flight), stores the engine's events, and watches for trips, completion and a dead
-worker. A worker that dies marks the run failed with the reason; the samples up to the last
-flushed chunk stay.
+This module is the lifecycle. A thread per active run drains the worker's stream every 0.2 s
+through the run's recorder (server.recorder: rows into SampleChunks, events) and hands the rows
+to its live view (server.live_view: the console's band power, the 3D view's row), and watches
+for trips (the worker's ``Tripped`` message names the cause), completion and a dead worker. A
+worker that dies marks the run failed with the reason; the samples up to the last flushed chunk
+stay.
 """
 
 from __future__ import annotations
 
 import functools
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -31,18 +31,17 @@ import numpy as np
 from sqlalchemy.engine import Engine
 from sqlmodel import Session
 
-from db.models import Event, Run, RunState, json_safe, utcnow
-from db.samples import CHUNK_ROWS, ChunkWriter
+from db.models import Event, Run, RunState, utcnow
+from server.live_view import LIVE_BAND_S, LiveView
+from server.recorder import RunRecorder
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig, WorkerError
-from tawe_engine.signals import band_power
 from tawe_engine.states import EngineState, StateMachine
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.sim import engine_for_scenario
 
-__all__ = ["RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]  # RunState: db.models
+__all__ = ["LIVE_BAND_S", "RUN_TRANSITIONS", "RunState", "RunSupervisor", "SupervisorError"]  # RunState: db.models
 
 
-LIVE_BAND_S = 2.0  # window of the live tremor-band power
 SETTLE_TIMEOUT_S = 15.0  # how long a new run or a shutdown waits for an ending run to be stored
 
 
@@ -75,14 +74,17 @@ def default_worker_factory(scenario: dict[str, Any]) -> EngineWorker:
 
 
 class _Active:
-    def __init__(self, run_id: int, worker: EngineWorker, duration_s: float | None, rate_hz: float = 250.0) -> None:
+    """The active run: its lifecycle, its worker, its recorder and its live view."""
+
+    def __init__(
+        self, run_id: int, worker: EngineWorker, recorder: RunRecorder, duration_s: float | None, rate_hz: float = 250.0
+    ) -> None:
         self.run_id = run_id
         self.rate_hz = rate_hz  # the engine's cycle rate ([run] control_rate_hz)
         self.worker = worker
         self.sm: StateMachine[RunState] = StateMachine(RunState.CREATED, RUN_TRANSITIONS, "run")
         self.duration_s = duration_s
         self.started_mono: float | None = None
-        self.latest = np.full(TELEMETRY.width, np.nan)
         self.stop_flag = threading.Event()
         # set once the run's end is persisted and its worker stopped: the state machine turns
         # final first (so nothing re-enters), the drain, the worker's stop and the write follow
@@ -90,18 +92,19 @@ class _Active:
         self.safe_epoch: float | None = None  # the wall-clock instant an e-stop found the engine safe
         self.thread: threading.Thread | None = None
         self.lock = threading.RLock()  # lifecycle changes
-        self.drain_lock = threading.Lock()  # one drain at a time (writer thread or the ending request)
-        self.writer: ChunkWriter | None = None
-        self.last_flush = time.monotonic()
         self.scenario: dict[str, Any] = {}
         self.simulated = True
-        self.samples_dropped = 0  # rows the ring overwrote before the writer read them
-        # the last LIVE_BAND_S of the wrist angles [y wfe, y rud, true wfe, true rud] and their
-        # tremor-band power (the live console's chart), refreshed with every drain
-        self.recent = np.full((round(LIVE_BAND_S * rate_hz), 4), np.nan)
-        self.band_power = np.full(4, np.nan)
-        self.view_reader: Any = None  # the 3D view's own ring reader
-        self.view_row: Any = None
+        self.recorder = recorder  # the worker's rows and events into the database
+        self.live = LiveView(rate_hz)  # the console's band power and the 3D view's row
+
+    @property
+    def latest(self) -> np.ndarray:
+        """The newest row the recorder has read (NaN before the first)."""
+        return self.recorder.latest
+
+    @property
+    def samples_dropped(self) -> int:
+        return self.recorder.samples_dropped
 
 
 class RunSupervisor:
@@ -161,15 +164,10 @@ class RunSupervisor:
         act = self.active
         if act is None or act.sm.state.ended:
             return None, None
-        if act.view_reader is None:
-            ring = act.worker.ring
-            if ring is None:
-                return None, None
-            act.view_reader = ring.reader()
-        rows, _ = act.view_reader.read()
-        if rows.shape[0]:
-            act.view_row = rows[-1].copy()
-        return act.view_row, act.scenario if act.simulated else None
+        row = act.live.view_row(act.worker.ring)
+        if row is None:
+            return None, None
+        return row, act.scenario if act.simulated else None
 
     # ------------------------------------------------------------------ lifecycle
     def create(self, run_id: int, scenario: dict[str, Any], parameters: dict[str, Any], duration_s: float | None) -> None:
@@ -194,7 +192,8 @@ class RunSupervisor:
                 worker.kill()
                 raise
             self.scheduling = getattr(worker, "scheduling", None)
-            act = _Active(run_id, worker, duration_s, float(scenario.get("run", {}).get("control_rate_hz", 250.0)))
+            rate_hz = float(scenario.get("run", {}).get("control_rate_hz", 250.0))
+            act = _Active(run_id, worker, RunRecorder(self.db, run_id, worker), duration_s, rate_hz)
             act.scenario = scenario
             act.simulated = self.worker_factory is default_worker_factory
             self.active = act
@@ -427,66 +426,10 @@ class RunSupervisor:
                 finally:
                     act.lock.release()
 
-    def _drain(self, act: _Active, *, final: bool) -> None:
-        with act.drain_lock:
-            self._drain_locked(act, final=final)
-
-    def _drain_locked(self, act: _Active, *, final: bool) -> None:
-        if act.writer is None:
-            act.writer = ChunkWriter(self.db, act.run_id, cycle_col=TELEMETRY.slices["cycle"].start)
-        ring = act.worker.ring
-        lost = 0
-        rows = np.empty((0, TELEMETRY.width))
-        if ring is not None:
-            if not hasattr(act, "reader"):
-                act.reader = ring.reader(from_start=True)  # type: ignore[attr-defined]
-            before = act.reader.dropped  # type: ignore[attr-defined]
-            rows, _ = act.reader.read()  # type: ignore[attr-defined]
-            if rows.shape[0]:
-                act.latest = rows[-1].copy()
-                act.writer.add(rows)
-                self._live_band_power(act, rows)
-            lost = act.reader.dropped - before  # type: ignore[attr-defined]
-        events = act.worker.events(clear=True)
-        if lost:  # the ring overran this reader: never silent
-            act.samples_dropped += lost
-            # at the first row after the gap (a read can lose every row it copied, even the
-            # first one of the run: then there is no time yet, and the event is at 0)
-            t_col = TELEMETRY.slices["t_s"].start
-            t_gap = float(rows[0, t_col]) if rows.shape[0] else float(act.latest[t_col])
-            events.append(
-                {
-                    "t_s": t_gap if math.isfinite(t_gap) else 0.0,
-                    "kind": "data",
-                    "cause": "samples dropped",
-                    "values": {"rows": int(lost)},
-                }
-            )
-        now = time.monotonic()
-        w = act.writer
-        if w.buffered >= CHUNK_ROWS or events or (final and w.buffered) or (w.buffered and now - act.last_flush >= 1.0):
-            w.flush(
-                [
-                    Event(
-                        run_id=act.run_id,
-                        t_s=float(e["t_s"]),
-                        kind=str(e["kind"]),
-                        cause=str(e["cause"]),
-                        values=json_safe(e["values"]),
-                    )
-                    for e in events
-                ]
-            )
-            act.last_flush = now
-
     @staticmethod
-    def _live_band_power(act: _Active, rows: np.ndarray) -> None:
-        sl = TELEMETRY.slices
-        new = np.hstack([rows[:, sl["rho_rad"]], rows[:, sl["sim_rho_true_rad"]]])[-act.recent.shape[0] :]
-        act.recent = np.vstack([act.recent[new.shape[0] :], new])
-        for j in range(4):
-            col = act.recent[:, j]
-            act.band_power[j] = band_power(col, act.rate_hz) if np.all(np.isfinite(col)) else np.nan
+    def _drain(act: _Active, *, final: bool) -> None:
+        """The recorder stores what is new; the live view gets the rows."""
+        act.live.add(act.recorder.drain(final=final))
 
     def live_band_power(self, run_id: int) -> np.ndarray | None:
         """[y wfe, y rud, true wfe, true rud] tremor-band power (rad²) over the last LIVE_BAND_S
@@ -494,7 +437,7 @@ class RunSupervisor:
         act = self.active
         if act is None or act.run_id != run_id:
             return None
-        return act.band_power.copy()
+        return act.live.band_power.copy()
 
     def _update_run(self, run_id: int, **fields: Any) -> None:
         with Session(self.db) as s:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import sys
 import time
@@ -15,12 +16,13 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import FastAPI, Request, Response, WebSocket, WebSocketDisconnect
+from fastapi import FastAPI, Query, Request, Response, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session
 
 from db.engine import init_db, make_engine
@@ -28,11 +30,14 @@ from db.models import AuditLog
 from server.auth import PrincipalCache, bootstrap_admin, lookup
 from server.errors import AUTH_ERRORS, validation_error_response
 from server.estop_relay import EstopRelay
+from server.guard import THROTTLE_FAILURES, FailedAuth, Guard, default_allowed_hosts
 from server.routers import estop_relay, me, runs, scenarios, sessions, sets, subjects, tokens, users
 from server.supervisor import RunSupervisor, SupervisorError, default_worker_factory
 from tawe_engine.telemetry import TELEMETRY
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
+log = logging.getLogger(__name__)
+TOKEN_RECHECK_S = 0.25  # an open telemetry socket notices a revoked token this fast
 
 __all__ = ["Settings", "create_app"]
 
@@ -50,6 +55,9 @@ class Settings:
     estop_relay: bool = False
     host: str = "127.0.0.1"
     port: int = 8000
+    # the Host names the service answers to (server.guard; default: the loopback names and --host)
+    allowed_hosts: tuple[str, ...] | None = None
+    auth_failures_allowed: int = THROTTLE_FAILURES  # refused tokens per address and minute before 429 (server.guard)
 
     @classmethod
     def from_env(cls, **over: Any) -> Settings:
@@ -94,7 +102,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 relay.stop()
             db.dispose()
 
-    app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan)
+    # API docs from the vendored Swagger UI (web/docs.html), not FastAPI's CDN page
+    app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.add_exception_handler(RequestValidationError, validation_error_response)
     routers = (subjects, sessions, sets, runs, estop_relay, users, tokens, me, scenarios)
     for r in routers:
@@ -106,6 +115,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def root() -> RedirectResponse:
         return RedirectResponse("/ui/")
 
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> RedirectResponse:
+        return RedirectResponse("/ui/docs.html")
+
     @app.middleware("http")
     async def audit(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
         request.state.received_epoch = time.time()  # the e-stop route reports it (latency breakdown)
@@ -115,7 +128,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             entry = AuditLog(
                 user=who.name if who else "-", method=request.method, path=request.url.path, status=response.status_code
             )
-            await asyncio.to_thread(_store, request.app.state.db, entry)
+            try:
+                await asyncio.to_thread(_store, request.app.state.db, entry)
+            except SQLAlchemyError:  # the request's own outcome stands (an e-stop stays a 200)
+                log.exception("the audit log could not be written: %s %s", request.method, request.url.path)
         return response
 
     @app.get("/health", tags=["service"])
@@ -153,20 +169,27 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         }
 
     @app.websocket("/ws/runs/{run_id}/telemetry")
-    async def telemetry(ws: WebSocket, run_id: int, hz: float = 30.0) -> None:
-        """Decimated live telemetry: the newest frame at ``hz`` (≤ 250). Authenticate with the
-        first message {"token": ...}. A slow client only misses frames."""
+    async def telemetry(
+        ws: WebSocket,
+        run_id: int,
+        hz: Annotated[float, Query(ge=0.5, le=250.0, allow_inf_nan=False, description="frames per second")] = 30.0,
+    ) -> None:
+        """Decimated live telemetry: the newest frame at ``hz`` (0.5-250). Authenticate with the
+        first message {"token": ...}. A slow client only misses frames. A token revoked (or its
+        user changed) while the socket is open closes it (4401) within TOKEN_RECHECK_S."""
         await ws.accept()
         try:
             hello = await asyncio.wait_for(ws.receive_json(), timeout=5.0)
         except (TimeoutError, WebSocketDisconnect, ValueError):
             await ws.close(code=4401)
             return
-        who = lookup(ws.app.state.db, str(hello.get("token", ""))) if isinstance(hello, dict) else None
-        if who is None:
+        token = str(hello.get("token", "")) if isinstance(hello, dict) else ""
+        db, cache = ws.app.state.db, ws.app.state.principals
+        generation = cache.generation
+        if not token or await asyncio.to_thread(lookup, db, token) is None:
             await ws.close(code=4401)
             return
-        period = 1.0 / min(max(hz, 0.5), 250.0)
+        period = 1.0 / hz
         sup: RunSupervisor = ws.app.state.supervisor
         names = [c.name for c in TELEMETRY.channels]
         reader = sup.telemetry_reader(run_id)
@@ -174,19 +197,48 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await ws.send_json({"run_id": run_id, "active": False})
             await ws.close()
             return
+        next_frame = time.monotonic()
         try:
             while True:
+                if cache.generation != generation:  # a token was revoked or a user changed: is it this one?
+                    generation = cache.generation
+                    if await asyncio.to_thread(lookup, db, token) is None:
+                        await ws.close(code=4401, reason="token revoked")
+                        return
                 if not sup.is_live(run_id):  # the run ended
                     await ws.send_json({"run_id": run_id, "active": False})
                     await ws.close()
                     return
-                rows, _ = reader.read()
-                if rows.shape[0]:  # the newest frame only: a slow client skips frames
-                    await ws.send_text(_frame_json(run_id, rows[-1], names, sup.live_band_power(run_id)))
-                await asyncio.sleep(period)
+                now = time.monotonic()
+                if now >= next_frame:
+                    next_frame = max(next_frame + period, now)
+                    rows, _ = reader.read()
+                    if rows.shape[0]:  # the newest frame only: a slow client skips frames
+                        await ws.send_text(_frame_json(run_id, rows[-1], names, sup.live_band_power(run_id)))
+                await asyncio.sleep(min(period, TOKEN_RECHECK_S, max(0.0, next_frame - time.monotonic())))
         except WebSocketDisconnect:
             return
 
+    def csp_sources(hostname: str) -> dict[str, str]:
+        """What the dashboard at ``hostname`` loads from elsewhere: the relay's socket, the 3D view."""
+        out: dict[str, str] = {}
+        relay = getattr(app.state, "estop_relay", None)
+        url = relay.url(hostname) if relay is not None else None
+        if url:
+            out["connect-src"] = url.rstrip("/")
+        if settings.viewer_port:
+            host = f"[{hostname}]" if ":" in hostname else hostname
+            out["frame-src"] = f"http://{host}:{settings.viewer_port}"
+        return out
+
+    app.add_middleware(
+        Guard,  # outermost: before the audit log, any route and any body
+        allowed_hosts=settings.allowed_hosts or default_allowed_hosts(settings.host),
+        db=lambda: app.state.db,
+        principals=lambda: app.state.principals,
+        failed=FailedAuth(limit=settings.auth_failures_allowed),
+        csp_sources=csp_sources,
+    )
     return app
 
 

@@ -80,6 +80,7 @@ class PrincipalCache:
         self.ttl_s = ttl_s
         self._d: dict[str, tuple[Principal, float]] = {}
         self._lock = threading.Lock()
+        self.generation = 0  # counts clears: a holder of an open socket re-checks its token when it moves
 
     def get(self, token_sha256: str) -> Principal | None:
         with self._lock:
@@ -95,6 +96,7 @@ class PrincipalCache:
     def clear(self) -> None:
         with self._lock:
             self._d.clear()
+            self.generation += 1
 
 
 def lookup(db: Engine, token: str) -> Principal | None:

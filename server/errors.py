@@ -28,6 +28,8 @@ _WHAT = {
     403: "the token's role is not enough",
     404: "no such resource",
     409: "conflicts with the resource's state",
+    413: "the request body is larger than 1 MiB (server.guard)",
+    429: "too many refused tokens from this address; wait Retry-After seconds (a valid token is never throttled)",
 }
 
 
@@ -36,7 +38,7 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {c: {"model": ErrorBody, "description": _WHAT[c]} for c in codes}
 
 
-AUTH_ERRORS = errors(401, 403)
+AUTH_ERRORS = errors(401, 403, 413, 429)  # what server.guard and the token check can answer anywhere
 
 
 def invalid(field: str | None, message: str, where: str = "body") -> HTTPException:

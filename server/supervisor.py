@@ -22,6 +22,7 @@ stay.
 from __future__ import annotations
 
 import functools
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy.engine import Engine
+from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session
 
 from db.models import Event, Run, RunState, utcnow
@@ -62,6 +64,9 @@ RUN_TRANSITIONS: dict[str, dict[RunState, RunState]] = {
         RunState.FAILING: RunState.FAILED,
     },
 }
+
+
+log = logging.getLogger(__name__)
 
 
 class SupervisorError(RuntimeError):
@@ -316,24 +321,56 @@ class RunSupervisor:
         return act
 
     def _end(self, act: _Active, how: str, reason: str) -> None:
-        """Move to a final state, drain and persist everything, stop the worker (caller holds act.lock)."""
+        """Move to an ending state, drain and persist everything, stop the worker, settle
+        (caller holds act.lock). Fail-safe: an abort latches in memory at once, the worker is
+        stopped whatever the database does, and a database that does not answer gets the run's
+        end later (:meth:`_persist_when_possible`); nothing here raises for the database."""
         if act.sm.state.ended:
             return
         act.sm.fire(how)
         act.stop_flag.set()
+        if how == "abort":  # an e-stop or a safety trip: latched until an admin clears it
+            self.latched = {"run_id": act.run_id, "reason": reason}
+        stats: dict[str, Any] = {}
+        fields: dict[str, Any] = {}
         try:
             if act.thread is not None and act.thread is not threading.current_thread():
                 act.thread.join(10.0)
-            self._drain(act, final=True)
+            stored = self._try(lambda: self._drain(act, final=True))
             stats = act.worker.stop(close_ring=False)
-            self._drain(act, final=True)
+            stored = self._try(lambda: self._drain(act, final=True)) and stored
             act.worker.close_ring()
             timing = {**stats, "samples_dropped": act.samples_dropped}
-            self._update_run(act.run_id, state=_settled_state(act), reason=reason, ended_at=utcnow(), timing=timing)
-            if how == "abort":  # an e-stop or a safety trip: latched until an admin clears it
-                self.latched = {"run_id": act.run_id, "reason": reason}
-        finally:  # over, stored or not: an error here reaches the caller, and the next run may start
+            fields = {"state": _settled_state(act), "reason": reason, "ended_at": utcnow(), "timing": timing}
+            if not stored:
+                fields["reason"] = f"{reason} (the database failed while the run's last rows were stored)"
+            if not self._try(lambda: self._update_run(act.run_id, **fields)):
+                self._persist_when_possible(act.run_id, fields)
+        finally:  # over, stored or not: the next run may start
             self._settle(act)
+
+    @staticmethod
+    def _try(write: Callable[[], None]) -> bool:
+        """Run a database write; False (logged) when the database refused it."""
+        try:
+            write()
+            return True
+        except SQLAlchemyError:
+            log.exception("the database failed while a run ended")
+            return False
+
+    def _persist_when_possible(self, run_id: int, fields: dict[str, Any], every_s: float = 1.0, for_s: float = 3600.0) -> None:
+        """Write a run's end once the database answers again (a thread, retrying every ``every_s``)."""
+
+        def retry() -> None:
+            deadline = time.monotonic() + for_s
+            while time.monotonic() < deadline:
+                time.sleep(every_s)
+                if self._try(lambda: self._update_run(run_id, **fields)):
+                    return
+            log.error("run %s: its end was never stored (%s)", run_id, fields.get("state"))
+
+        threading.Thread(target=retry, name=f"tawe-persist-{run_id}", daemon=True).start()
 
     def _settle(self, act: _Active) -> None:
         """The run's end is stored (or failed to be): its final state (the only place the
@@ -350,21 +387,31 @@ class RunSupervisor:
             try:
                 self._drain(act, final=False)
             except Exception as err:  # the writer must not die silently; the run fails visibly
-                with act.lock:
+                if not act.lock.acquire(timeout=0.05):
+                    return  # a request is ending the run (it stores what it can, fail-safe)
+                try:
                     act.stop_flag.set()
-                    if not act.sm.state.ended:
+                    why = f"writer error: {type(err).__name__}: {err}"
+                    if act.sm.state.ended:
+                        pass
+                    elif act.latest[TELEMETRY.slices["engine_state"]][0] == EngineState.ESTOP.value:
+                        self._end(act, "abort", f"safety trip while the {why}")  # it latches, fail-safe
+                    else:
                         act.sm.fire("fail")
                         try:
                             act.worker.stop()  # torque off and devices closed: a failed run drives nothing
-                            self._update_run(
-                                act.run_id,
-                                state=_settled_state(act),
-                                reason=f"writer error: {type(err).__name__}: {err}",
-                                ended_at=utcnow(),
-                                timing={"samples_dropped": act.samples_dropped},
-                            )
+                            fields = {
+                                "state": _settled_state(act),
+                                "reason": why,
+                                "ended_at": utcnow(),
+                                "timing": {"samples_dropped": act.samples_dropped},
+                            }
+                            if not self._try(functools.partial(self._update_run, act.run_id, **fields)):
+                                self._persist_when_possible(act.run_id, fields)
                         finally:
                             self._settle(act)
+                finally:
+                    act.lock.release()
                 return
             self._watch(act)
 

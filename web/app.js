@@ -437,7 +437,7 @@ const views = {
     if (hl.viewer_port) {
       const open = h("button", { testid: "show-viewer", onclick: () => {
         viewer.replaceChildren(h("iframe", { testid: "viewer", src: `${location.protocol}//${location.hostname}:${hl.viewer_port}/`,
-          title: "3D view", style: "width:100%;height:480px;border:1px solid #d5dae0;border-radius:.3rem" }));
+          title: "3D view", class: "viewer-frame" }));
       } }, "Show the 3D view");
       viewer.append(open);
     } else viewer.append(h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --viewer-port 0)."));
@@ -458,7 +458,7 @@ const views = {
       h("section", { class: "controls" }, h("h2", {}, `Run ${id}`),
         btn("arm", "Arm"), btn("start", "Start"), btn("stop", "Stop"),
         h("span", {}, " keys: ", h("kbd", {}, "a"), " ", h("kbd", {}, "s"), " ", h("kbd", {}, "x"), " · E-STOP ", h("kbd", {}, "Esc")),
-        h("form", { style: "display:inline;margin-left:1rem", onsubmit: async ev => {
+        h("form", { class: "inline-form", onsubmit: async ev => {
           ev.preventDefault();
           try { await api("POST", `/runs/${id}/markers`, { label: marker.value || "marker" }); marker.value = ""; } catch (e) { status(e.message, true); }
         } }, marker, h("button", { disabled: !canWrite() }, "Mark")),

@@ -12,8 +12,9 @@ from typing import Annotated, Any, TypeVar
 
 import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
-from fastapi.responses import Response, StreamingResponse
+from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field
+from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session, col, select
 
 from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, RunState, SafetyLimitsSet, json_safe
@@ -190,7 +191,7 @@ def stop(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
 @router.post("/{run_id}/estop", response_model=RunPublic, responses=errors(404, 409))
 async def estop(
     run_id: PathId, sup: Sup, who: OperatorOnLoop, request: Request, response: Response, body: EstopBody | None = None
-) -> Run:
+) -> Run | Response:
     """E-stop: torque off at once, the run aborted with the reason (any role that can operate).
 
     The fast path: on the event loop, as soon as the caller is known, the e-stop goes to the
@@ -203,25 +204,56 @@ async def estop(
     reason = body.reason if body else ""
     sent_epoch = time.time()  # before the pipe write: the engine, at a higher priority, can be safe
     sent = sup.send_estop(run_id, by=who.name, reason=reason)  # before this thread runs again
-    run, safe_epoch = await asyncio.to_thread(_estop_and_end, request, sup, run_id, who, reason, sent)
-    if safe_epoch is not None:
-        response.headers["X-TAWE-Safe-At-Epoch-Ms"] = f"{safe_epoch * 1e3:.1f}"
-        if sent is not None:  # the message left for the engine (auth done)
-            response.headers["X-TAWE-Sent-At-Epoch-Ms"] = f"{sent_epoch * 1e3:.1f}"
-        response.headers["X-TAWE-After-Safe-Ms"] = f"{max(0.0, time.time() - safe_epoch) * 1e3:.1f}"
-        received = getattr(request.state, "received_epoch", None)
-        if received is not None:  # when the service got the request (before auth and the route)
-            response.headers["X-TAWE-Received-At-Epoch-Ms"] = f"{received * 1e3:.1f}"
+    try:
+        run, safe_epoch = await asyncio.to_thread(_estop_and_end, request, sup, run_id, who, reason, sent)
+    except SQLAlchemyError:  # fail-safe: the stop itself succeeded; the record follows when the database answers
+        if sent is None:
+            raise
+        return JSONResponse(
+            {
+                "id": run_id,
+                "state": RunState.ABORTED.value,
+                "final": False,
+                "detail": "torque off and the E-STOP latched; the database did not answer: the run's end is stored when it does",
+            },
+            headers=_safe_headers(sup.safe_epoch(run_id), sent_epoch, request),
+        )
+    response.headers.update(_safe_headers(safe_epoch, sent_epoch if sent is not None else None, request))
     return run
+
+
+def _safe_headers(safe_epoch: float | None, sent_epoch: float | None, request: Request) -> dict[str, str]:
+    """The e-stop's instants on the service's wall clock (the docstring of :func:`estop`)."""
+    if safe_epoch is None:
+        return {}
+    out = {
+        "X-TAWE-Safe-At-Epoch-Ms": f"{safe_epoch * 1e3:.1f}",
+        "X-TAWE-After-Safe-Ms": f"{max(0.0, time.time() - safe_epoch) * 1e3:.1f}",
+    }
+    if sent_epoch is not None:  # the message left for the engine (auth done)
+        out["X-TAWE-Sent-At-Epoch-Ms"] = f"{sent_epoch * 1e3:.1f}"
+    received = getattr(request.state, "received_epoch", None)
+    if received is not None:  # when the service got the request (before auth and the route)
+        out["X-TAWE-Received-At-Epoch-Ms"] = f"{received * 1e3:.1f}"
+    return out
 
 
 def _estop_and_end(
     request: Request, sup: RunSupervisor, run_id: int, who: Principal, reason: str, sent: int | None
 ) -> tuple[Run, float | None]:
+    """End the live run aborted (no database before the latch: RunSupervisor.estop), then read
+    it back; a run that is not the live one is answered as :func:`_command` does (404, or the
+    ended run unchanged)."""
+    safe: float | None = None
+    if sup.is_live(run_id) or sent is not None:
+        try:
+            safe = sup.estop(run_id, by=who.name, reason=reason, sent=sent)[1]
+        except SupervisorError:
+            pass  # not the active run (any longer): _command says what it is
     with Session(request.app.state.db) as db:
-        run, out = _command(run_id, db, who, lambda: sup.estop(run_id, by=who.name, reason=reason, sent=sent), ends_run=True)
-        # ended already (by the E-STOP relay's e-stop, say): when that one found the engine safe
-        return run, (sup.safe_epoch(run_id) if out is None or out[1] is None else out[1])
+        run, out = _command(run_id, db, who, lambda: sup.estop(run_id, by=who.name, reason=reason, sent=None), ends_run=True)
+        # ended already (by the relay's e-stop, or above): when an e-stop found the engine safe
+        return run, safe if safe is not None else (out[1] if out is not None and out[1] is not None else sup.safe_epoch(run_id))
 
 
 @router.post("/{run_id}/clear-estop", response_model=RunPublic, responses=errors(404, 409))

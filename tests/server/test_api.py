@@ -20,6 +20,7 @@ from server.app import Settings, create_app
 from server.auth import issue_token
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import SHARED_HOST_SAFETY
+from tests.support.service import local_client
 
 pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
@@ -38,7 +39,7 @@ SCENARIO: dict[str, Any] = {
 @pytest.fixture
 def client(db_url: str) -> Iterator[TestClient]:
     app = create_app(Settings(db_url=db_url, admin_token=ADMIN))
-    with TestClient(app) as c:
+    with local_client(app) as c:
         yield c
 
 
@@ -157,7 +158,7 @@ def test_estop_aborts_with_the_reason(client: TestClient) -> None:
 
 def test_the_estop_is_latched_until_an_admin_clears_it(db_url: str) -> None:
     app = create_app(Settings(db_url=db_url, admin_token=ADMIN))
-    with TestClient(app) as c:
+    with local_client(app) as c:
         first = new_run(c)
         rid = first["id"]
         c.post(f"/runs/{rid}/estop", json={"reason": "test"}, headers=h())
@@ -168,7 +169,7 @@ def test_the_estop_is_latched_until_an_admin_clears_it(db_url: str) -> None:
         assert c.post(f"/runs/{rid}/clear-estop", headers=h(operator)).status_code == 403
     # the latch survives a restart of the service
     app = create_app(Settings(db_url=db_url, admin_token=ADMIN))
-    with TestClient(app) as c:
+    with local_client(app) as c:
         assert c.get("/health").json()["estop_latched"] == {"run_id": rid, "reason": "e-stop by admin: test"}
         cleared = c.post(f"/runs/{rid}/clear-estop", headers=h())
         assert cleared.status_code == 200 and cleared.json()["state"] == "aborted"

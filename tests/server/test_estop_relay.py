@@ -28,6 +28,7 @@ from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 from tawe_lab.sim import engine_for_scenario
+from tests.support.service import local_client
 
 SL = TELEMETRY.slices
 ORIGIN = "http://127.0.0.1:8000"
@@ -145,7 +146,7 @@ ADMIN = "relay-admin-token"
 @pytest.fixture
 def client(db_url: str) -> Iterator[TestClient]:
     app = create_app(Settings(db_url=db_url, admin_token=ADMIN, estop_relay=True))
-    with TestClient(app) as c:
+    with local_client(app) as c:
         yield c
 
 

@@ -16,6 +16,7 @@ from server.app import Settings, create_app
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.hardware import hardware_worker_factory
 from tawe_lab.rig import Rig, emulated_rig
+from tests.support.service import local_client
 
 pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
@@ -32,7 +33,7 @@ def rig_and_client(tmp_path: Path) -> Iterator[tuple[Rig, TestClient, dict[str, 
             db_url=f"sqlite:///{tmp_path / 'tawe.db'}", admin_token=ADMIN, mode="hardware",
             ports=(rig.servo_port, rig.board_port), worker_factory=factory,
         )  # fmt: skip
-        with TestClient(create_app(settings)) as c:
+        with local_client(create_app(settings)) as c:
             yield rig, c, sc
 
 

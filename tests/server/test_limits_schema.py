@@ -18,6 +18,7 @@ from server.app import Settings, create_app
 from tawe_engine.safety import SafetyLimits
 from tawe_engine.schema import Spec, specs
 from tests.support.bad_values import SECTIONS, field_cases
+from tests.support.service import local_client
 
 ADMIN = "admin-token-for-limits-tests"
 H = {"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}
@@ -25,7 +26,7 @@ H = {"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}
 
 @pytest.fixture
 def client(db_url: str) -> Iterator[TestClient]:
-    with TestClient(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+    with local_client(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
         yield c
 
 

@@ -28,6 +28,7 @@ from schemathesis.specs.openapi.checks import (
 
 from server.app import Settings, create_app
 from tests.conftest import fresh_database
+from tests.support.service import local_client
 
 pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
@@ -48,7 +49,8 @@ SENT = ("method", "url", "params", "headers", "cookies", "json", "content", "dat
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     with (
         fresh_database(tmp_path_factory.mktemp("fuzz")) as db,
-        TestClient(create_app(Settings(db_url=db, admin_token=ADMIN))) as c,
+        # the fuzzer's forged tokens are not the guessing the throttle is for (tests/server/test_guard.py)
+        local_client(create_app(Settings(db_url=db, admin_token=ADMIN, auth_failures_allowed=10**9))) as c,
     ):
         # some data to find: a subject, a session, a parameter set
         subj = c.post("/subjects", json={"code": "F-1"}, headers=AUTH).json()

@@ -11,13 +11,14 @@ from sqlmodel import Session, select
 from db.models import ApiToken, AuditLog
 from server.app import Settings, create_app
 from server.client import LabClient, LabError
+from tests.support.service import LOCAL, local_client
 
 ADMIN = "admin-token-for-user-tests"
 
 
 @pytest.fixture
 def client(db_url: str) -> Iterator[TestClient]:
-    with TestClient(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+    with local_client(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
         yield c
 
 
@@ -142,26 +143,26 @@ def test_the_last_admin_cannot_lock_everyone_out(client: TestClient) -> None:
 
 
 def test_the_env_admin_token_is_restored_at_start(db_url: str) -> None:
-    with TestClient(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+    with local_client(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
         admin = c.get("/me", headers=h()).json()
         _, other = make_user(c, "admin.b", "admin")
         c.post(f"/tokens/{admin['token_id']}/revoke", headers=h(other))
         c.patch(f"/users/{admin['user_id']}", json={"role": "viewer"}, headers=h(other))
         assert c.get("/me", headers=h()).status_code == 401
-    with TestClient(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+    with local_client(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
         assert c.get("/me", headers=h()).json() == admin
 
 
 def test_the_python_client_manages_users_and_reports_422_fields(client: TestClient) -> None:
-    lab = LabClient("http://testserver", ADMIN, http=client)
+    lab = LabClient(LOCAL, ADMIN, http=client)
     uid = lab.create_user("script.b", "operator")["id"]
     tok = lab.issue_token(uid, "block design")
-    me = LabClient("http://testserver", tok, http=client).me()
+    me = LabClient(LOCAL, tok, http=client).me()
     assert (me["name"], me["role"]) == ("script.b", "operator")
     with pytest.raises(LabError) as err:
         lab.create_session(4242)
     assert err.value.status == 422 and str(err.value) == "HTTP 422: body.subject_id: no subject 4242"
     assert lab.revoke_token(me["token_id"])["revoked"] is True
     with pytest.raises(LabError) as err:
-        LabClient("http://testserver", tok, http=client).me()
+        LabClient(LOCAL, tok, http=client).me()
     assert err.value.status == 401

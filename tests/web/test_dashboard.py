@@ -25,6 +25,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.realtime]  # Chromium against the
 ROOT = Path(__file__).resolve().parents[2]
 SHOTS = ROOT / "results" / "screenshots"
 TOKEN = "dashboard-test-admin-token"
+CSP_VIOLATIONS: list[str] = []
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +37,14 @@ def db_url(tmp_path_factory: pytest.TempPathFactory) -> str:
 def base_url(db_url: str) -> Iterator[str]:
     with service_process(TOKEN, db_url=db_url, with_viewer=True) as url:
         yield url
+
+
+@pytest.fixture(autouse=True)
+def no_csp_violations() -> Iterator[None]:
+    """Every page of every test: the service's Content-Security-Policy blocked nothing."""
+    CSP_VIOLATIONS.clear()
+    yield
+    assert CSP_VIOLATIONS == []
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +73,8 @@ def signed_in_with_subject(browser: object, base_url: str, code: str) -> Page:
     if isinstance(health, dict) and health.get("estop_latched"):
         api(base_url, f"/runs/{health['estop_latched']['run_id']}/clear-estop", {})
     page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
+    # the service's Content-Security-Policy (server.guard) must not block anything the page uses
+    page.on("console", lambda m: CSP_VIOLATIONS.append(m.text) if "Content Security Policy" in m.text else None)
     sign_in(page, base_url, TOKEN)
     page.get_by_test_id("subject-code").fill(code)
     page.get_by_test_id("add-subject").click()
@@ -140,6 +151,7 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     page.wait_for_timeout(1500)
     page.screenshot(path=str(SHOTS / "viewer_3d.png"))
     page.close()
+    assert CSP_VIOLATIONS == []  # the charts, the relay's socket, the 3D view's frame: all allowed
 
 
 def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser: object, db_url: str) -> None:

@@ -146,6 +146,7 @@ class EngineWorker:
         self.tripped: Tripped | None = None  # its first trip (an e-stop or a safety trip), as it reported it
         self.stopped = threading.Event()  # the worker is gone (ended, crashed or killed)
         self._heartbeats_suspended = False
+        self._killing = False
         self._threads: list[threading.Thread] = []
         self.relay: mp.process.BaseProcess | None = None
         self._ping: Connection | None = None
@@ -234,6 +235,8 @@ class EngineWorker:
         self.process.join(timeout_s)
         if self.process.is_alive():
             self.kill(close_ring=False)
+        else:
+            self.stopped.wait(2.0)  # its last messages (Stopped, then the pipe's end) read: a final state
         self._stop_relay()
         if close_ring:
             self._close_ring()
@@ -244,10 +247,12 @@ class EngineWorker:
 
     def kill(self, *, close_ring: bool = True) -> None:
         if self.process is not None and self.process.is_alive():
+            self._killing = True  # the pipe's end that follows is this kill, not a crash
             self.process.kill()
             self.process.join(5.0)
             with self._cond:
                 self._move("kill")
+            self.stopped.wait(2.0)
         self._stop_relay()
         if close_ring:
             self._close_ring()
@@ -388,7 +393,8 @@ class EngineWorker:
                         self._move("stopped")
                 self._cond.notify_all()
         with self._cond:
-            self._move("fail")  # the pipe closed without a Stopped: crashed or killed (a final state stays)
+            # the pipe closed without a Stopped: killed by kill(), else crashed (a final state stays)
+            self._move("kill" if self._killing else "fail")
             self.stopped.set()
             self._cond.notify_all()
 

@@ -232,6 +232,15 @@ def test_engine_goes_safe_when_its_parent_is_killed() -> None:
         parent.wait()
 
 
+def test_a_killed_worker_is_killed_not_failed() -> None:
+    w = worker()
+    assert w.state is HandleState.READY
+    w.kill()
+    assert w.state is HandleState.KILLED and not w.alive and w.stopped.is_set()
+    w.stop()  # nothing left to stop: a final state stays
+    assert w.state is HandleState.KILLED
+
+
 def test_a_failing_setup_is_reported_not_hung() -> None:
     bad = dict(SCENARIO, subject={"d_a1_m": [0.0, 0.45, 0.0]})  # the chain cannot close
     w = EngineWorker(functools.partial(engine_for_scenario, bad), WorkerConfig())

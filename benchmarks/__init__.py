@@ -9,7 +9,7 @@ from typing import Any
 
 from benchmarks.components import bench_control, bench_sim, bench_vme, bench_wki
 from benchmarks.estop import bench_estop
-from benchmarks.runtime import bench_loop, bench_persist, bench_rt, bench_service
+from benchmarks.runtime import bench_export, bench_loop, bench_persist, bench_rt, bench_service
 
 __all__ = ["BENCHES"]
 
@@ -23,4 +23,5 @@ BENCHES: dict[str, Callable[..., dict[str, Any]]] = {
     "persist": bench_persist,
     "service": bench_service,
     "estop": bench_estop,
+    "export": bench_export,
 }

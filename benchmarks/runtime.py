@@ -17,7 +17,7 @@ from db.engine import init_db, make_engine
 from db.records import new_run_row, stored_summary
 from db.samples import ChunkWriter
 from server.client import LabClient
-from server.process import service_process
+from server.process import service_process, started_service
 from server.supervisor import RunSupervisor
 from tawe_engine.runtime.engine import run_headless
 from tawe_engine.runtime.processes import process_context
@@ -30,7 +30,7 @@ from tawe_lab.machine import cpu_burners, machine_info, pin_one_core
 from tawe_lab.scenario import example_scenario
 from tawe_lab.sim import build_engine, build_simulation, engine_for_scenario, schedule_for
 
-__all__ = ["bench_loop", "bench_persist", "bench_rt", "bench_service"]
+__all__ = ["bench_export", "bench_loop", "bench_persist", "bench_rt", "bench_service"]
 
 SCENARIO = "examples/active_fixed.toml"  # what the JSON says the runs ran
 
@@ -355,6 +355,7 @@ def _persist_writer(url: str, seconds: float, prog: Any) -> dict[str, Any]:
     db.dispose()
     return {
         "what": "ChunkWriter alone: synthetic telemetry rows at 250 Hz (simulated clock), 250-row chunks, read back",
+        "run_id": run_id,
         "simulated_seconds": seconds,
         "channels": width,
         "samples_written": n,
@@ -547,5 +548,80 @@ def bench_service(*, quick: bool = False, progress: Any = None) -> dict[str, Any
         "samples_lost": max((v["samples_lost"] or 0) for v in out.values()),
         "deadline_miss_fraction_alone": out["alone"]["deadline_miss_fraction"],
         "deadline_miss_fraction_with_clients": out["with_clients"]["deadline_miss_fraction"],
+        "machine": machine_info(),
+    }
+
+
+def _rss_mb(pid: int) -> float:
+    """The resident set of process ``pid`` now (MB, from /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def bench_export(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    """The memory of a whole run's download: a run of two hours at 250 Hz (ten minutes with
+    ``quick``) written with db.samples.ChunkWriter, then `tawe serve` on that database streams
+    it as CSV, as Parquet and as /samples JSON while the service's resident set is sampled
+    every 20 ms. Goal (issue #21): ≤ 100 MB above the service's idle RSS for each."""
+    import tempfile
+    import threading
+
+    import httpx
+
+    prog = progress or (lambda d, t: None)
+    seconds = 600.0 if quick else 7200.0
+    token = "bench-export-admin"
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{tmp}/export.db"
+        written = _persist_writer(url, seconds, lambda f: prog(0.3 * f, 1.0))
+        run_id = int(written["run_id"])
+        paths = {
+            "csv": f"/runs/{run_id}/export?format=csv",
+            "parquet": f"/runs/{run_id}/export?format=parquet",
+            "samples_json": f"/runs/{run_id}/samples",
+        }
+        for i, (name, path) in enumerate(paths.items()):
+            with started_service(token, db_url=url, with_relay=False) as svc:  # a fresh service per export
+                pid = svc.process.pid
+                time.sleep(1.0)
+                idle = _rss_mb(pid)
+                peak = [idle]
+                done = threading.Event()
+
+                def sample(peak: list[float] = peak, done: threading.Event = done, pid: int = pid) -> None:
+                    while not done.wait(0.02):
+                        peak[0] = max(peak[0], _rss_mb(pid))
+
+                t = threading.Thread(target=sample, daemon=True)
+                t.start()
+                t0 = time.perf_counter()
+                size = 0
+                with httpx.stream("GET", svc.url + path, headers={"Authorization": f"Bearer {token}"}, timeout=1200.0) as r:
+                    status = r.status_code
+                    for block in r.iter_bytes():
+                        size += len(block)
+                done.set()
+                t.join()
+                out[name] = {
+                    "status": status,
+                    "bytes": size,
+                    "seconds": time.perf_counter() - t0,
+                    "idle_rss_mb": idle,
+                    "peak_rss_mb": peak[0],
+                    "rss_above_idle_mb": peak[0] - idle,
+                }
+            prog(0.3 + 0.7 * (i + 1) / len(paths), 1.0)
+    return {
+        "bench": "export",
+        "what": "a whole run streamed by `tawe serve` (CSV, Parquet, /samples JSON), the service's RSS sampled every 20 ms",
+        "simulated_seconds": seconds,
+        "samples": written["samples_stored"],
+        "channels": TELEMETRY.width,
+        "exports": out,
+        "max_rss_above_idle_mb": max(v["rss_above_idle_mb"] for v in out.values()),
+        "goal_rss_above_idle_mb": 100.0,
         "machine": machine_info(),
     }

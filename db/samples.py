@@ -72,7 +72,15 @@ class ChunkWriter:
         return n
 
 
-def iter_chunks(s: Session, run_id: int) -> Iterator[Array]:
-    """The run's rows chunk by chunk, in order."""
-    for ch in s.exec(select(SampleChunk).where(SampleChunk.run_id == run_id).order_by(col(SampleChunk.seq))):
-        yield np.frombuffer(ch.data, dtype=np.float64).reshape(ch.n_rows, ch.width)
+def iter_chunks(s: Session, run_id: int, batch: int = 64) -> Iterator[Array]:
+    """The run's rows chunk by chunk, in order, in constant memory: the chunks are fetched
+    ``batch`` at a time (a server-side cursor where the database has one), as plain columns (no
+    ORM objects kept by the session)."""
+    q = (
+        select(col(SampleChunk.n_rows), col(SampleChunk.width), col(SampleChunk.data))
+        .where(SampleChunk.run_id == run_id)
+        .order_by(col(SampleChunk.seq))
+        .execution_options(yield_per=batch)
+    )
+    for n_rows, width, data in s.connection().execute(q):
+        yield np.frombuffer(data, dtype=np.float64).reshape(n_rows, width)

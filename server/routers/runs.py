@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import io
 import json
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from typing import Annotated, Any, TypeVar
@@ -289,6 +290,13 @@ def _chunks(db: DbSession, run_id: int) -> Iterator[np.ndarray]:
     return iter_chunks(db, run_id)
 
 
+def _streamed_chunks(request: Request, run_id: int) -> Iterator[np.ndarray]:
+    """The run's rows chunk by chunk on a session of their own, for a response body that is
+    sent after the request's session has closed: constant memory whatever the run's length."""
+    with Session(request.app.state.db) as s:
+        yield from iter_chunks(s, run_id)
+
+
 def _same_layout(run: Run) -> None:
     """Samples are decoded with this version's telemetry layout: refuse a run stored with another
     one rather than label its columns wrongly."""
@@ -303,6 +311,7 @@ def _same_layout(run: Run) -> None:
 @router.get("/{run_id}/samples", responses={**errors(404, 409), 200: {"content": {"application/json": {}}}})
 def samples(
     run_id: PathId,
+    request: Request,
     db: DbSession,
     _: Viewer,
     start: Annotated[int, Query(ge=0, description="first sample index")] = 0,
@@ -311,17 +320,18 @@ def samples(
 ) -> StreamingResponse:
     """``{"run_id", "start", "stop", "every", "columns": [...], "rows": [[...], ...]}`` (NaN as
     null), streamed chunk by chunk so a large download never holds the interpreter for long (the
-    engine's heartbeat thread lives in this process)."""
+    engine's heartbeat thread lives in this process), in constant memory."""
     run = get_run(run_id, db, _)
     _same_layout(run)
     end = run.sample_count if stop is None else min(stop, run.sample_count)
     head = json.dumps({"run_id": run_id, "start": start, "stop": end, "every": every, "columns": TELEMETRY.column_names()})
-    chunks = list(_chunks(db, run_id))
 
     def body() -> Iterator[str]:
         yield head[:-1] + ', "rows": ['
         k, first, offset = 0, True, start  # offset: the next sample index to keep
-        for rows in chunks:
+        for rows in _streamed_chunks(request, run_id):
+            if k >= end:
+                break
             lo, hi = k, k + rows.shape[0]
             k = hi
             if hi <= max(start, offset) or lo >= end:
@@ -396,29 +406,23 @@ def tremor(
     },
 )
 def export(
-    run_id: PathId, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv|parquet)$")] = "csv"
-) -> StreamingResponse | Response:
+    run_id: PathId, request: Request, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv|parquet)$")] = "csv"
+) -> StreamingResponse:
     """Every sample of the run: CSV (one header line, one line per sample) or Parquet (one
-    float64 column per channel element, the same names)."""
+    float64 column per channel element, the same names; a row group per EXPORT_ROW_GROUP
+    samples), streamed in constant memory (Parquet through a temporary file: its footer comes
+    last)."""
     _same_layout(get_run(run_id, db, _))
     if format == "parquet":
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        parts = list(_chunks(db, run_id))
-        data = np.vstack(parts) if parts else np.empty((0, TELEMETRY.width))
-        table = pa.table({name: data[:, k] for k, name in enumerate(TELEMETRY.column_names())})
-        buf = io.BytesIO()
-        pq.write_table(table, buf, compression="zstd")
-        return Response(
-            buf.getvalue(),
+        return StreamingResponse(
+            _parquet_blocks(request, run_id),
             media_type="application/vnd.apache.parquet",
             headers={"Content-Disposition": f'attachment; filename="run-{run_id}.parquet"'},
         )
 
     def lines() -> Iterator[str]:
         yield ",".join(TELEMETRY.column_names()) + "\n"
-        for rows in _chunks(db, run_id):
+        for rows in _streamed_chunks(request, run_id):
             buf = io.StringIO()
             np.savetxt(buf, rows, delimiter=",", fmt="%.9g")
             yield buf.getvalue()
@@ -426,3 +430,37 @@ def export(
     return StreamingResponse(
         lines(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'}
     )
+
+
+EXPORT_ROW_GROUP = 10_000  # samples per Parquet row group (40 s at 250 Hz, 6 MB of float64)
+
+
+def _parquet_blocks(request: Request, run_id: int, block: int = 1 << 20) -> Iterator[bytes]:
+    """The run as Parquet: row groups written to a temporary file as the chunks arrive (memory
+    bounded by one row group), then the file sent in ``block``-byte pieces."""
+    import pyarrow as pa  # the Parquet export only
+    import pyarrow.parquet as pq
+
+    names = TELEMETRY.column_names()
+    schema = pa.schema([(n, pa.float64()) for n in names])
+    with tempfile.TemporaryFile() as f:
+        with pq.ParquetWriter(f, schema, compression="zstd") as w:
+            pending: list[np.ndarray] = []
+            n = 0
+
+            def flush() -> None:
+                data = np.vstack(pending)
+                w.write_table(pa.table({name: data[:, k] for k, name in enumerate(names)}, schema=schema))
+                pending.clear()
+
+            for rows in _streamed_chunks(request, run_id):
+                pending.append(rows)
+                n += rows.shape[0]
+                if n >= EXPORT_ROW_GROUP:
+                    flush()
+                    n = 0
+            if pending:
+                flush()  # (a run without samples is a file with the schema and no row group)
+        f.seek(0)
+        while piece := f.read(block):
+            yield piece

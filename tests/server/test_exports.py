@@ -1,0 +1,64 @@
+"""Exports and sample reads of a long run, streamed chunk by chunk (issue #21): every sample,
+in order, across several Parquet row groups and many chunks, equal to what was stored."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from fastapi.testclient import TestClient
+
+from db.records import new_run_row
+from db.samples import ChunkWriter
+from server.app import Settings, create_app
+from server.routers.runs import EXPORT_ROW_GROUP
+from tawe_engine.telemetry import TELEMETRY
+from tests.support.service import local_client
+
+ADMIN = "export-admin-token"
+N = 2 * EXPORT_ROW_GROUP + 1234  # three row groups, 90 chunks
+
+
+@pytest.fixture
+def stored(db_url: str) -> Iterator[tuple[TestClient, int, np.ndarray]]:
+    with local_client(create_app(Settings(db_url=db_url, admin_token=ADMIN))) as c:
+        db = c.app.state.db  # type: ignore[attr-defined]
+        rid = new_run_row(db, {})
+        rows = np.random.default_rng(3).normal(size=(N, TELEMETRY.width))
+        cyc = TELEMETRY.slices["cycle"].start
+        rows[:, cyc] = np.arange(N)
+        rows[5, 7] = np.nan  # a missing value stays missing
+        w = ChunkWriter(db, rid, cycle_col=cyc)
+        for k in range(0, N, 250):
+            w.add(rows[k : k + 250])
+            w.flush()
+        yield c, rid, rows
+
+
+def h() -> dict[str, str]:
+    return {"Authorization": f"Bearer {ADMIN}"}
+
+
+def test_parquet_and_csv_hold_every_sample_in_order(stored: tuple[TestClient, int, np.ndarray]) -> None:
+    c, rid, rows = stored
+    pq_resp = c.get(f"/runs/{rid}/export?format=parquet", headers=h())
+    f = pq.ParquetFile(io.BytesIO(pq_resp.content))
+    assert f.metadata.num_row_groups == 3 and f.metadata.num_rows == N
+    back = np.column_stack([f.read().column(n).to_numpy() for n in TELEMETRY.column_names()])
+    np.testing.assert_array_equal(back, rows)  # bit for bit, NaN where it was
+    csv = np.loadtxt(io.StringIO(c.get(f"/runs/{rid}/export?format=csv", headers=h()).text), delimiter=",", skiprows=1)
+    np.testing.assert_allclose(csv, rows, rtol=1e-8)  # %.9g
+
+
+def test_sample_reads_page_across_chunks(stored: tuple[TestClient, int, np.ndarray]) -> None:
+    c, rid, rows = stored
+    for start, stop, every in ((0, None, 1), (249, 1251, 7), (N - 3, None, 1), (10_000, 10_001, 1), (N, None, 1)):
+        doc = c.get(
+            f"/runs/{rid}/samples", params={"start": start, **({"stop": stop} if stop else {}), "every": every}, headers=h()
+        ).json()
+        want = rows[start : (stop or N) : every]
+        got = np.array([[np.nan if v is None else v for v in r] for r in doc["rows"]]).reshape(-1, TELEMETRY.width)
+        np.testing.assert_array_equal(got, want)

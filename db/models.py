@@ -386,11 +386,21 @@ class ApiToken(SQLModel, table=True):
     created_at: datetime = Field(default_factory=utcnow)
     revoked: bool = False
     revoked_at: datetime | None = None
+    expires_at: datetime | None = None  # None: never (the TAWE_ADMIN_TOKEN the service is started with)
+
+
+MAX_TOKEN_DAYS = 365.0
 
 
 class TokenCreate(SQLModel):
     user_id: int = Field(ge=1, le=MAX_ID)
     label: str = Field(default="", max_length=64, description="what the token is for, e.g. 'block-design script'")
+    expires_in_days: float | None = Field(
+        default=None,
+        gt=0,
+        le=MAX_TOKEN_DAYS,
+        description="how long it is valid (default: the service's token lifetime, 90 days); never past the issuing token's own expiry",
+    )
 
 
 class TokenPublic(SQLModel):
@@ -400,6 +410,7 @@ class TokenPublic(SQLModel):
     created_at: datetime
     revoked: bool
     revoked_at: datetime | None
+    expires_at: datetime | None
 
 
 class TokenIssued(TokenPublic):

@@ -57,6 +57,7 @@ class Settings:
     port: int = 8000
     # the Host names the service answers to (server.guard; default: the loopback names and --host)
     allowed_hosts: tuple[str, ...] | None = None
+    token_days: float = 90.0  # how long a token issued through POST /tokens is valid by default
     auth_failures_allowed: int = THROTTLE_FAILURES  # refused tokens per address and minute before 429 (server.guard)
 
     @classmethod
@@ -186,7 +187,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         token = str(hello.get("token", "")) if isinstance(hello, dict) else ""
         db, cache = ws.app.state.db, ws.app.state.principals
         generation = cache.generation
-        if not token or await asyncio.to_thread(lookup, db, token) is None:
+        who = await asyncio.to_thread(lookup, db, token) if token else None
+        if who is None:
             await ws.close(code=4401)
             return
         period = 1.0 / hz
@@ -200,10 +202,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         next_frame = time.monotonic()
         try:
             while True:
-                if cache.generation != generation:  # a token was revoked or a user changed: is it this one?
+                if cache.generation != generation or who.expired():  # revoked, a user changed, or expired
                     generation = cache.generation
-                    if await asyncio.to_thread(lookup, db, token) is None:
-                        await ws.close(code=4401, reason="token revoked")
+                    who = await asyncio.to_thread(lookup, db, token)
+                    if who is None:
+                        await ws.close(code=4401, reason="token revoked or expired")
                         return
                 if not sup.is_live(run_id):  # the run ended
                     await ws.send_json({"run_id": run_id, "active": False})

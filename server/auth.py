@@ -10,11 +10,12 @@ import secrets
 import threading
 import time
 from dataclasses import dataclass
+from datetime import UTC, datetime
 
 from sqlalchemy.engine import Engine
 from sqlmodel import Session, select
 
-from db.models import ROLES, ApiToken, User
+from db.models import ROLES, ApiToken, User, utcnow
 
 __all__ = [
     "Principal",
@@ -35,6 +36,10 @@ class Principal:
     role: str
     user_id: int = 0
     token_id: int = 0
+    expires_at: datetime | None = None  # the token's (None: never)
+
+    def expired(self, now: datetime | None = None) -> bool:
+        return self.expires_at is not None and (now or utcnow()) >= self.expires_at
 
 
 def hash_token(token: str) -> str:
@@ -85,7 +90,7 @@ class PrincipalCache:
     def get(self, token_sha256: str) -> Principal | None:
         with self._lock:
             hit = self._d.get(token_sha256)
-            if hit is None or time.monotonic() - hit[1] > self.ttl_s:
+            if hit is None or time.monotonic() - hit[1] > self.ttl_s or hit[0].expired():
                 return None
             return hit[0]
 
@@ -111,7 +116,13 @@ def lookup_sha256(db: Engine, token_sha256: str) -> Principal | None:
         user = s.get(User, row.user_id)
         if user is None or user.id is None or row.id is None:
             return None
-        return Principal(user.name, user.role, user.id, row.id)
+        who = Principal(user.name, user.role, user.id, row.id, _aware(row.expires_at))
+        return None if who.expired() else who
+
+
+def _aware(t: datetime | None) -> datetime | None:
+    """A stored instant as UTC (SQLite hands naive datetimes back)."""
+    return t if t is None or t.tzinfo is not None else t.replace(tzinfo=UTC)
 
 
 def bootstrap_admin(db: Engine, env_token: str | None) -> str | None:

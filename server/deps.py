@@ -67,7 +67,7 @@ def _authorize(request: Request, cred: HTTPAuthorizationCredentials | None, role
     if who is None:
         who = lookup_sha256(request.app.state.db, digest)
         if who is None:
-            raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
+            raise HTTPException(401, "unknown, revoked or expired token", headers={"WWW-Authenticate": "Bearer"})
         cache.put(digest, who)
     request.state.principal = who  # known even when refused: the audit log names the caller
     if not role_at_least(who.role, role):

@@ -24,7 +24,7 @@ class ErrorBody(BaseModel):
 
 
 _WHAT = {
-    401: "missing, unknown or revoked bearer token",
+    401: "missing, unknown, revoked or expired bearer token",
     403: "the token's role is not enough",
     404: "no such resource",
     409: "conflicts with the resource's state",

@@ -154,7 +154,7 @@ class Guard:
             if scope["method"] in WRITE_METHODS and _is_api(scope["path"]):
                 if token:
                     self.failed.add(client)
-                detail = "unknown or revoked token" if token else "missing bearer token (Authorization: Bearer <token>)"
+                detail = "unknown, revoked or expired token" if token else "missing bearer token (Authorization: Bearer <token>)"
                 await _respond(send, 401, {"detail": detail}, bearer=True)
                 return
         if length is None and scope["method"] in WRITE_METHODS:

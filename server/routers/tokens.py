@@ -7,13 +7,15 @@ API (``TAWE_ADMIN_TOKEN`` at the next start restores an admin token in any case)
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException
+from datetime import timedelta
+
+from fastapi import APIRouter, HTTPException, Request
 from sqlmodel import Session, col, func, select
 
 from db.models import ApiToken, TokenCreate, TokenIssued, TokenPublic, User, utcnow
 from server.auth import Principal, hash_token, new_token, role_at_least
 from server.deps import DbSession, PathId, Principals, QueryId, Viewer
-from server.errors import errors
+from server.errors import errors, invalid
 from server.routers.users import get_user_row
 
 router = APIRouter(prefix="/tokens", tags=["users and tokens"])
@@ -25,11 +27,20 @@ def _may_manage(who: Principal, user_id: int) -> None:
 
 
 @router.post("", response_model=TokenIssued, status_code=201, responses=errors(404))
-def issue(body: TokenCreate, db: DbSession, who: Viewer) -> TokenIssued:
+def issue(body: TokenCreate, request: Request, db: DbSession, who: Viewer) -> TokenIssued:
+    """A new token for ``user_id`` (yourself, or anyone for an admin), valid ``expires_in_days``
+    (default ``Settings.token_days``, 90) and never past the issuing token's own expiry: a stolen
+    token cannot outlive itself by minting another."""
     _may_manage(who, body.user_id)
     get_user_row(db, body.user_id)
+    days = body.expires_in_days if body.expires_in_days is not None else request.app.state.settings.token_days
+    expires = utcnow() + timedelta(days=days)
+    if who.expires_at is not None and expires > who.expires_at:
+        if body.expires_in_days is not None:
+            raise invalid("expires_in_days", f"must end by the issuing token's own expiry ({who.expires_at.isoformat()})")
+        expires = who.expires_at
     tok = new_token()
-    row = ApiToken(user_id=body.user_id, token_sha256=hash_token(tok), label=body.label)
+    row = ApiToken(user_id=body.user_id, token_sha256=hash_token(tok), label=body.label, expires_at=expires)
     db.add(row)
     db.commit()
     db.refresh(row)

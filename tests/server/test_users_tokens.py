@@ -166,3 +166,32 @@ def test_the_python_client_manages_users_and_reports_422_fields(client: TestClie
     with pytest.raises(LabError) as err:
         LabClient(LOCAL, tok, http=client).me()
     assert err.value.status == 401
+
+
+def test_tokens_expire_and_cannot_outlive_the_token_that_issued_them(client: TestClient) -> None:
+    from datetime import UTC, datetime, timedelta
+
+    c = client
+    uid, tok = make_user(c, "nurse.x", "operator")  # issued by the admin's never-expiring token
+    rows = c.get("/tokens", params={"user_id": uid}, headers=h()).json()
+    left = datetime.fromisoformat(rows[0]["expires_at"]) - datetime.now(UTC)
+    assert timedelta(days=89.9) < left <= timedelta(days=90)  # the default lifetime
+    short = c.post("/tokens", json={"user_id": uid, "expires_in_days": 1}, headers=h(tok))
+    assert short.status_code == 201
+    short_tok, short_exp = short.json()["token"], datetime.fromisoformat(short.json()["expires_at"])
+    # a one-day token mints no longer one, and its default is clamped to its own end
+    too_long = c.post("/tokens", json={"user_id": uid, "expires_in_days": 2}, headers=h(short_tok))
+    assert too_long.status_code == 422 and "expires_in_days" in too_long.text
+    clamped = c.post("/tokens", json={"user_id": uid}, headers=h(short_tok))
+    assert clamped.status_code == 201 and datetime.fromisoformat(clamped.json()["expires_at"]) == short_exp
+    assert c.post("/tokens", json={"user_id": uid, "expires_in_days": 400}, headers=h()).status_code == 422
+    # once past its expiry a token is refused everywhere, like a revoked one
+    with Session(c.app.state.db) as s:  # type: ignore[attr-defined]
+        row = s.exec(select(ApiToken).where(ApiToken.id == short.json()["id"])).one()
+        row.expires_at = datetime.now(UTC) - timedelta(seconds=1)
+        s.add(row)
+        s.commit()
+    c.app.state.principals.clear()  # type: ignore[attr-defined]
+    r = c.get("/me", headers=h(short_tok))
+    assert r.status_code == 401 and "expired" in r.json()["detail"]
+    assert c.get("/me", headers=h(tok)).status_code == 200

@@ -36,7 +36,6 @@ SCENARIO = "examples/active_fixed.toml"  # what the JSON says the runs ran
 
 
 def _scenario(duration_s: float, **estimation: Any) -> Any:
-
     sc = example_scenario("active_fixed", duration_s=duration_s)
     if estimation:
         sc = sc.model_copy(update={"estimation": sc.estimation.model_copy(update=estimation)})
@@ -136,7 +135,6 @@ def _load_process(ring_name: str, width: int, stop: Any, out: Any) -> None:
 
 
 def _one_rt(seconds: float, loaded: bool, spin_s: float | None, prog: Any, offset: float, total: float) -> dict[str, Any]:
-
     sc = _scenario(max(seconds + 10.0, 60.0))
     cpus = sorted(os.sched_getaffinity(0))
     cfg = WorkerConfig(cpu=cpus[-1]) if spin_s is None else WorkerConfig(cpu=cpus[-1], spin_s=spin_s)

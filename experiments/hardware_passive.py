@@ -145,7 +145,6 @@ def _window(r: dict[str, Any], t_from: float) -> np.ndarray:
 
 
 def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
-
     prog = progress or (lambda d, t: None)
     T = 15.0 if quick else 30.0
     sc = _scenario(T + 30.0)  # the rig's plant may run longer than the measured window

@@ -16,6 +16,7 @@ as ``field.path: message`` per problem).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import httpx
@@ -146,20 +147,16 @@ class LabClient:
 
     def wait_until_final(self, run_id: int, timeout_s: float = 600.0, poll_s: float = 0.2) -> dict[str, Any]:
         """The run once it has ended and everything it recorded is stored (``final``)."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            r = self.run(run_id)
-            if r["final"]:
-                return r
-            if time.monotonic() > deadline:
-                raise LabError(408, f"run {run_id} still {r['state']} after {timeout_s} s")
-            time.sleep(poll_s)
+        return self._wait_run(run_id, lambda r: bool(r["final"]), timeout_s, poll_s)
 
     def wait_for_state(self, run_id: int, states: set[str], timeout_s: float = 600.0, poll_s: float = 0.2) -> dict[str, Any]:
+        return self._wait_run(run_id, lambda r: r["state"] in states, timeout_s, poll_s)
+
+    def _wait_run(self, run_id: int, done: Callable[[dict[str, Any]], bool], timeout_s: float, poll_s: float) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
         while True:
             r = self.run(run_id)
-            if r["state"] in states:
+            if done(r):
                 return r
             if time.monotonic() > deadline:
                 raise LabError(408, f"run {run_id} still {r['state']} after {timeout_s} s")

@@ -70,7 +70,7 @@ class FailedAuth:
         self._lock = threading.Lock()
 
     def _recent(self, client: str, now: float) -> deque[float]:
-        q = self._by_client.setdefault(client, deque())
+        q = self._by_client.get(client, deque())  # an address with no refusals gets no entry
         while q and now - q[0] > self.window_s:
             q.popleft()
         return q
@@ -78,7 +78,8 @@ class FailedAuth:
     def add(self, client: str) -> None:
         now = time.monotonic()
         with self._lock:
-            self._recent(client, now).append(now)
+            self._by_client[client] = q = self._recent(client, now)
+            q.append(now)
             if len(self._by_client) > 10_000:  # bounded: forget the quiet ones
                 for c in [c for c, q in self._by_client.items() if not q]:
                     del self._by_client[c]

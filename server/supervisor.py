@@ -74,7 +74,6 @@ class SupervisorError(RuntimeError):
 
 
 def default_worker_factory(scenario: dict[str, Any]) -> EngineWorker:
-
     return EngineWorker(functools.partial(engine_for_scenario, scenario), WorkerConfig())
 
 

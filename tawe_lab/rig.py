@@ -48,7 +48,6 @@ class RigCoupling:
     """Steps the plant to the bus's time and puts the servos on exoskeleton joints 1-2."""
 
     def __init__(self, sim: Any, t0: float) -> None:
-
         self.sim = sim
         sc = sim.scenario
         self.dev = SimulatedTawe(
@@ -78,7 +77,6 @@ class RigCoupling:
 
 
 def _rig_main(conn: Connection, scenario: dict[str, Any]) -> None:
-
     # The rig stands in for hardware that never waits for a scheduler: the first core (the engine's
     # worker takes the last), SCHED_FIFO below the worker and its relay where permitted, else
     # niceness -15 (devices.emulate.hardware_like_scheduling)

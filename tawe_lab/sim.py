@@ -399,5 +399,4 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
 
 
 def _state_name(v: float) -> str:
-
     return EngineState(int(v)).name.lower()

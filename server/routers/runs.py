@@ -54,7 +54,6 @@ def _code_version() -> str:
 
 @router.post("", response_model=RunPublic, status_code=201, responses=errors(409))
 def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request: Request) -> Run:
-
     lab_session = db.get(LabSession, body.session_id)
     if lab_session is None:
         raise invalid("session_id", f"no session {body.session_id}")
@@ -252,9 +251,9 @@ def _estop_and_end(
         except SupervisorError:
             pass  # not the active run (any longer): _command says what it is
     with Session(request.app.state.db) as db:
-        run, out = _command(run_id, db, who, lambda: sup.estop(run_id, by=who.name, reason=reason, sent=None), ends_run=True)
+        run, _ = _command(run_id, db, who, lambda: sup.estop(run_id, by=who.name, reason=reason, sent=None), ends_run=True)
         # ended already (by the relay's e-stop, or above): when an e-stop found the engine safe
-        return run, safe if safe is not None else (out[1] if out is not None and out[1] is not None else sup.safe_epoch(run_id))
+        return run, safe if safe is not None else sup.safe_epoch(run_id)
 
 
 @router.post("/{run_id}/clear-estop", response_model=RunPublic, responses=errors(404, 409))

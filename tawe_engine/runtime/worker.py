@@ -394,9 +394,7 @@ class EngineWorker:
                 self._cond.notify_all()
         with self._cond:
             # the pipe closed without a Stopped: killed by kill(), else crashed (a final state stays)
-            self._move("kill" if self._killing else "fail")
-            self.stopped.set()
-            self._cond.notify_all()
+            self._move("kill" if self._killing else "fail")  # a final state: `stopped` is set
 
     def _heartbeat(self) -> None:
         """Ping the relay (which heartbeats the worker) and, as a second path, the worker itself."""

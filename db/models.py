@@ -352,16 +352,64 @@ class User(SQLModel, table=True):
     name: str = Field(index=True, unique=True, max_length=64)
     role: str = "viewer"
     created_at: datetime = Field(default_factory=utcnow)
+    # Argon2id (server.passwords); None: no password sign-in (a script's account, or not set yet)
+    password_hash: str | None = Field(default=None, max_length=256)
+    password_changed_at: datetime | None = None
+
+
+PASSWORD_MAX_LENGTH = 128  # server.passwords: the policy's bounds and checks
+
+
+def _password_field(description: str) -> Any:
+    return Field(min_length=1, max_length=PASSWORD_MAX_LENGTH, description=description)
 
 
 class UserCreate(SQLModel):
     name: str = _code_field("an account name (a person or a script), no patient data")
     role: Role = "viewer"
+    password: str | None = Field(
+        default=None,
+        max_length=PASSWORD_MAX_LENGTH,
+        description="for sign-in with a user name (checked against the password policy); none: tokens only",
+    )
 
     @field_validator("name")
     @classmethod
     def _plain(cls, v: str) -> str:
         return _check_code(v)
+
+
+class SignIn(SQLModel):
+    name: str = Field(min_length=1, max_length=64)
+    password: str = _password_field("the user's password")
+
+
+class FirstAdmin(SignIn):
+    """The first admin's account, set up once with the code printed at the first start."""
+
+    name: str = _code_field("the first admin's user name, e.g. 'a.clinician'")
+    password: str = _password_field("their password (the policy: GET /auth/status)")
+
+    @field_validator("name")
+    @classmethod
+    def _plain(cls, v: str) -> str:
+        return _check_code(v)
+
+
+class PasswordChange(SQLModel):
+    current_password: str = _password_field("the password in use now")
+    new_password: str = _password_field("the new password (the policy: GET /auth/status)")
+
+
+class PasswordSet(SQLModel):
+    password: str = _password_field("the user's new password (the policy: GET /auth/status)")
+
+
+class SignedIn(SQLModel):
+    token: str = Field(description="the session's bearer token: shown this once, only its SHA-256 is stored")
+    expires_at: datetime
+    name: str
+    role: str
 
 
 class UserUpdate(SQLModel):
@@ -374,6 +422,8 @@ class UserPublic(SQLModel):
     role: str
     created_at: datetime
     active_tokens: int = 0
+    has_password: bool = False  # may sign in with a password (POST /auth/sign-in)
+    password_changed_at: datetime | None = None
 
 
 class ApiToken(SQLModel, table=True):
@@ -387,8 +437,10 @@ class ApiToken(SQLModel, table=True):
     revoked: bool = False
     revoked_at: datetime | None = None
     expires_at: datetime | None = None  # None: never (the TAWE_ADMIN_TOKEN the service is started with)
+    kind: str = Field(default="script", max_length=16)  # TOKEN_KINDS: "session" tokens come from a sign-in
 
 
+TOKEN_KINDS = ("script", "session")
 MAX_TOKEN_DAYS = 365.0
 
 
@@ -406,6 +458,7 @@ class TokenCreate(SQLModel):
 class TokenPublic(SQLModel):
     id: int
     user_id: int
+    kind: str
     label: str
     created_at: datetime
     revoked: bool

@@ -9,12 +9,14 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import os
+import secrets
 import sys
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -31,13 +33,18 @@ from server.auth import PrincipalCache, bootstrap_admin, lookup
 from server.errors import AUTH_ERRORS, validation_error_response
 from server.estop_relay import EstopRelay
 from server.guard import THROTTLE_FAILURES, FailedAuth, Guard, default_allowed_hosts
-from server.routers import estop_relay, me, runs, scenarios, sessions, sets, subjects, tokens, users
+from server.passwords import Passwords
+from server.routers import auth, estop_relay, me, runs, scenarios, sessions, sets, subjects, tokens, users, viewer
+from server.routers.auth import ACCOUNT_FAILURES, ACCOUNT_WINDOW_S
+from server.routers.viewer import VIEWER_TICKET_TTL_S
+from server.sockets import TOKEN_RECHECK_S, PrincipalWatch
 from server.supervisor import RunSupervisor, SupervisorError, default_worker_factory
+from server.tickets import Tickets
+from server.viewer import LiveViewer
 from tawe_engine.telemetry import TELEMETRY
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
 log = logging.getLogger(__name__)
-TOKEN_RECHECK_S = 0.25  # an open telemetry socket notices a revoked token this fast
 
 __all__ = ["Settings", "create_app"]
 
@@ -47,7 +54,8 @@ class Settings:
     db_url: str = "sqlite:///tawe.db"
     mode: str = "sim"
     ports: tuple[str, str] | None = None  # hardware mode: (servo bus, sensor board)
-    viewer_port: int | None = None  # the viser 3D view on this port (None: no 3D view)
+    viewer: bool = False  # the viser 3D view, reached through the service at /viewer/ (server.routers.viewer)
+    viewer_port: int = 0  # the loopback port viser binds privately (0: a free one)
     admin_token: str | None = None
     worker_factory: Callable[[dict[str, Any]], Any] = field(default=default_worker_factory)
     on_admin_token: Callable[[str], None] | None = None  # called once with a generated admin token
@@ -58,15 +66,19 @@ class Settings:
     # the Host names the service answers to (server.guard; default: the loopback names and --host)
     allowed_hosts: tuple[str, ...] | None = None
     token_days: float = 90.0  # how long a token issued through POST /tokens is valid by default
+    session_hours: float = 12.0  # how long a sign-in with a password lasts (server.routers.auth)
     auth_failures_allowed: int = THROTTLE_FAILURES  # refused tokens per address and minute before 429 (server.guard)
+
+    def __post_init__(self) -> None:
+        for k in ("session_hours", "token_days"):
+            v = getattr(self, k)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} must be a positive number, not {v!r}")
 
     @classmethod
     def from_env(cls, **over: Any) -> Settings:
         s = cls(db_url=os.environ.get("TAWE_DB_URL", cls.db_url), admin_token=os.environ.get("TAWE_ADMIN_TOKEN") or None)
-        for k, v in over.items():
-            if v is not None:
-                setattr(s, k, v)
-        return s
+        return replace(s, **{k: v for k, v in over.items() if v is not None})  # checked again
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -83,15 +95,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if tok is not None and settings.on_admin_token is not None:
             settings.on_admin_token(tok)
         app.state.db = db
-        app.state.principals = PrincipalCache()  # cleared by /tokens and /users on every change
+        app.state.principals = PrincipalCache()  # cleared by /tokens, /users, /auth and /me on every change
+        app.state.passwords = Passwords()  # Argon2id, at most two hashes at once (server.passwords)
+        app.state.account_failures = FailedAuth(ACCOUNT_FAILURES, ACCOUNT_WINDOW_S)
         app.state.settings = settings
         app.state.estop_relay = relay = _start_relay(settings, db, lambda: app.state.supervisor)
         app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory, None if relay is None else relay.engine)
         app.state.viewer = None
-        if settings.viewer_port is not None:
-            from server.viewer import LiveViewer
-
-            app.state.viewer = LiveViewer(settings.viewer_port, sup.latest_for_view)
+        app.state.viewer_tickets = Tickets(secrets.token_bytes(32), VIEWER_TICKET_TTL_S)
+        app.state.viewer_sockets = 0
+        if settings.viewer:
+            app.state.viewer = LiveViewer(sup.latest_for_view, port=settings.viewer_port)
             app.state.viewer.start()
         try:
             yield
@@ -106,9 +120,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # API docs from the vendored Swagger UI (web/docs.html), not FastAPI's CDN page
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.add_exception_handler(RequestValidationError, validation_error_response)
-    routers = (subjects, sessions, sets, runs, estop_relay, users, tokens, me, scenarios)
+    routers = (subjects, sessions, sets, runs, estop_relay, users, tokens, me, scenarios, viewer)
     for r in routers:
         app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token
+    app.include_router(auth.router)  # sign-in and its status need none
     # the dashboard (web/, no CDN: everything it loads is served from here)
     app.mount("/ui", StaticFiles(directory=WEB_DIR, html=True), name="ui")
 
@@ -127,7 +142,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if request.method in ("POST", "PUT", "PATCH", "DELETE"):
             who = getattr(request.state, "principal", None)
             entry = AuditLog(
-                user=who.name if who else "-", method=request.method, path=request.url.path, status=response.status_code
+                user=who.name if who else "-",
+                method=request.method,
+                path=request.url.path,
+                status=response.status_code,
+                detail=getattr(request.state, "audit_detail", ""),  # what a route says it did (never a secret)
             )
             try:
                 await asyncio.to_thread(_store, request.app.state.db, entry)
@@ -149,7 +168,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "engine_scheduling": sup.scheduling,
             "estop_latched": sup.latched,  # {"run_id", "reason"} until an admin clears it
             "telemetry_layout": TELEMETRY.signature,
-            "viewer_port": settings.viewer_port,
+            "viewer": app.state.viewer is not None,  # the 3D view at /viewer/ (GET /viewer-ticket)
             "estop_relay": app.state.estop_relay is not None and app.state.estop_relay.url() is not None,
         }
 
@@ -185,12 +204,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await ws.close(code=4401)
             return
         token = str(hello.get("token", "")) if isinstance(hello, dict) else ""
-        db, cache = ws.app.state.db, ws.app.state.principals
-        generation = cache.generation
+        db = ws.app.state.db
         who = await asyncio.to_thread(lookup, db, token) if token else None
         if who is None:
             await ws.close(code=4401)
             return
+        watch = PrincipalWatch(ws.app.state.principals, lambda: lookup(db, token), who)
         period = 1.0 / hz
         sup: RunSupervisor = ws.app.state.supervisor
         names = [c.name for c in TELEMETRY.channels]
@@ -202,12 +221,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         next_frame = time.monotonic()
         try:
             while True:
-                if cache.generation != generation or who.expired():  # revoked, a user changed, or expired
-                    generation = cache.generation
-                    who = await asyncio.to_thread(lookup, db, token)
-                    if who is None:
-                        await ws.close(code=4401, reason="token revoked or expired")
-                        return
+                if await watch.current() is None:  # revoked, a user changed, or expired
+                    await ws.close(code=4401, reason="token revoked or expired")
+                    return
                 if not sup.is_live(run_id):  # the run ended
                     await ws.send_json({"run_id": run_id, "active": False})
                     await ws.close()
@@ -229,17 +245,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         url = relay.url(hostname) if relay is not None else None
         if url:
             out["connect-src"] = url.rstrip("/")
-        if settings.viewer_port:
-            host = f"[{hostname}]" if ":" in hostname else hostname
-            out["frame-src"] = f"http://{host}:{settings.viewer_port}"
+        if settings.viewer:
+            out["frame-src"] = "'self'"  # the 3D view at /viewer/
         return out
 
+    app.state.failed_auth = failed = FailedAuth(limit=settings.auth_failures_allowed)
     app.add_middleware(
         Guard,  # outermost: before the audit log, any route and any body
         allowed_hosts=settings.allowed_hosts or default_allowed_hosts(settings.host),
         db=lambda: app.state.db,
         principals=lambda: app.state.principals,
-        failed=FailedAuth(limit=settings.auth_failures_allowed),
+        failed=failed,
         csp_sources=csp_sources,
     )
     return app

@@ -25,6 +25,7 @@ __all__ = [
     "issue_token",
     "lookup",
     "lookup_sha256",
+    "lookup_token_id",
     "new_token",
     "role_at_least",
 ]
@@ -111,13 +112,24 @@ def lookup(db: Engine, token: str) -> Principal | None:
 def lookup_sha256(db: Engine, token_sha256: str) -> Principal | None:
     with Session(db) as s:
         row = s.exec(select(ApiToken).where(ApiToken.token_sha256 == token_sha256, ApiToken.revoked == False)).first()  # noqa: E712
-        if row is None:
-            return None
-        user = s.get(User, row.user_id)
-        if user is None or user.id is None or row.id is None:
-            return None
-        who = Principal(user.name, user.role, user.id, row.id, _aware(row.expires_at))
-        return None if who.expired() else who
+        return _principal(s, row)
+
+
+def lookup_token_id(db: Engine, token_id: int) -> Principal | None:
+    """The principal of the live token ``token_id`` (what a 3D view ticket names), or None."""
+    with Session(db) as s:
+        return _principal(s, s.get(ApiToken, token_id))
+
+
+def _principal(s: Session, row: ApiToken | None) -> Principal | None:
+    """A token row's principal, or None when it is missing, revoked, expired or has no user."""
+    if row is None or row.revoked:
+        return None
+    user = s.get(User, row.user_id)
+    if user is None or user.id is None or row.id is None:
+        return None
+    who = Principal(user.name, user.role, user.id, row.id, _aware(row.expires_at))
+    return None if who.expired() else who
 
 
 def _aware(t: datetime | None) -> datetime | None:

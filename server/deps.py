@@ -13,6 +13,7 @@ from sqlmodel import Session
 
 from db.models import MAX_ID
 from server.auth import Principal, PrincipalCache, hash_token, lookup_sha256, role_at_least
+from server.passwords import Passwords as PasswordHasher_
 from server.supervisor import RunSupervisor
 
 __all__ = [
@@ -20,7 +21,9 @@ __all__ = [
     "DbSession",
     "Operator",
     "OperatorOnLoop",
+    "Passwords",
     "PathId",
+    "Principals",
     "QueryId",
     "Viewer",
     "add_unique",
@@ -52,6 +55,14 @@ async def get_principals(request: Request) -> PrincipalCache:
 
 
 Principals = Annotated[PrincipalCache, Depends(get_principals)]
+
+
+async def get_passwords(request: Request) -> PasswordHasher_:
+    p: PasswordHasher_ = request.app.state.passwords
+    return p
+
+
+Passwords = Annotated[PasswordHasher_, Depends(get_passwords)]
 
 _bearer = HTTPBearer(auto_error=False, description="an API token: Authorization: Bearer <token>")
 

@@ -29,7 +29,8 @@ _WHAT = {
     404: "no such resource",
     409: "conflicts with the resource's state",
     413: "the request body is larger than 1 MiB (server.guard)",
-    429: "too many refused tokens from this address; wait Retry-After seconds (a valid token is never throttled)",
+    429: "too many refused tokens or sign-ins (from this address, or for this account); wait Retry-After seconds "
+    "(a valid token is never throttled)",
 }
 
 

@@ -30,8 +30,6 @@ the REST request alone does all of it, as before.
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import json
 import logging
 import os
@@ -45,40 +43,18 @@ from multiprocessing.connection import Connection
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from server.tickets import Tickets
 from tawe_engine.runtime.processes import process_context
 from tawe_engine.runtime.scheduling import DEFAULT_RT_PRIORITY, apply_scheduling, raise_priority
 from tawe_engine.runtime.worker import ESTOP_SIGNAL
 
-__all__ = ["ESTOP_RELAY_PRIORITY", "MAX_CONNECTIONS", "TICKET_TTL_S", "EstopRelay", "RelayTickets"]
+__all__ = ["ESTOP_RELAY_PRIORITY", "MAX_CONNECTIONS", "TICKET_TTL_S", "EstopRelay"]
 
 log = logging.getLogger(__name__)
 ESTOP_RELAY_PRIORITY = DEFAULT_RT_PRIORITY - 5  # below the engine's loop, above the heartbeat relay (70)
 TICKET_TTL_S = 60.0
 MAX_CONNECTIONS = 16
 MAX_FRAME_BYTES = 512
-
-
-class RelayTickets:
-    """Short-lived tickets for the relay's WebSocket: ``<expiry epoch s>.<name>.<hex HMAC>``."""
-
-    def __init__(self, secret: bytes, ttl_s: float = TICKET_TTL_S) -> None:
-        self.secret = secret
-        self.ttl_s = ttl_s
-
-    def _mac(self, body: str) -> str:
-        return hmac.new(self.secret, body.encode(), hashlib.sha256).hexdigest()
-
-    def mint(self, name: str, now: float | None = None) -> str:
-        body = f"{int((time.time() if now is None else now) + self.ttl_s)}.{name}"
-        return f"{body}.{self._mac(body)}"
-
-    def verify(self, ticket: str, now: float | None = None) -> str | None:
-        """The name the ticket was minted for, or None (forged, malformed or expired)."""
-        body, sep, mac = ticket.rpartition(".")
-        exp, sep2, name = body.partition(".")
-        if not (sep and sep2 and exp.isdigit() and name) or not hmac.compare_digest(mac, self._mac(body)):
-            return None
-        return name if int(exp) >= (time.time() if now is None else now) else None
 
 
 class EstopRelay:
@@ -98,7 +74,7 @@ class EstopRelay:
         this process for every relayed E-STOP."""
         self.host, self.origins, self.on_estop = host, origins, on_estop
         self.port, self.rt_priority = port, rt_priority
-        self.tickets = RelayTickets(secrets.token_bytes(32))
+        self.tickets = Tickets(secrets.token_bytes(32), TICKET_TTL_S)
         self.process: Any = None
         self._conn: Connection | None = None
         self._lock = threading.Lock()
@@ -213,7 +189,7 @@ def _relay_main(
     # first, so that every thread (the server's, one per connection) inherits it
     if rt_priority is None or not apply_scheduling(fifo_priority=rt_priority).realtime:
         raise_priority(-10)
-    tickets = RelayTickets(secret)
+    tickets = Tickets(secret, TICKET_TTL_S)
     target = _Target()
     send_lock = threading.Lock()
     count_lock = threading.Lock()

@@ -62,7 +62,8 @@ def default_allowed_hosts(bind_host: str) -> tuple[str, ...]:
 
 
 class FailedAuth:
-    """Refused tokens per client address within a sliding window (thread-safe)."""
+    """Refusals per key within a sliding window (thread-safe, bounded): refused tokens per client
+    address here, refused sign-ins per account name in server.routers.auth."""
 
     def __init__(self, limit: int = THROTTLE_FAILURES, window_s: float = THROTTLE_WINDOW_S) -> None:
         self.limit, self.window_s = limit, window_s
@@ -83,6 +84,10 @@ class FailedAuth:
             if len(self._by_client) > 10_000:  # bounded: forget the quiet ones
                 for c in [c for c, q in self._by_client.items() if not q]:
                     del self._by_client[c]
+
+    def clear(self, client: str) -> None:
+        with self._lock:
+            self._by_client.pop(client, None)
 
     def blocked(self, client: str) -> float | None:
         """Seconds until ``client`` may try again, or None when it may now."""
@@ -185,7 +190,7 @@ class Guard:
                 names = {k.lower() for k, _ in hdrs}
                 hdrs += [(k, v) for k, v in SECURITY_HEADERS if k not in names]
                 ctype = next((v for k, v in hdrs if k.lower() == b"content-type"), b"")
-                if ctype.startswith(b"text/html"):
+                if ctype.startswith(b"text/html") and b"content-security-policy" not in names:  # a route may set its own
                     hdrs.append((b"content-security-policy", self._csp(hostname).encode("latin-1")))
                 if message.get("status") == 401 and client is not None:
                     self.failed.add(client)  # a token the route refused (reads are checked there)
@@ -213,8 +218,12 @@ class Guard:
         return "; ".join(f"{k} {v}" for k, v in parts.items())
 
 
+PUBLIC_PATHS = frozenset({"/health", "/docs", "/openapi.json", "/auth/status", "/auth/sign-in"})
+
+
 def _is_api(path: str) -> bool:
-    return not (path == "/" or path.startswith("/ui") or path in ("/health", "/docs", "/openapi.json"))
+    """A path that needs a token (sign-in itself does not: it is how one gets one)."""
+    return not (path == "/" or path.startswith("/ui") or path in PUBLIC_PATHS)
 
 
 async def _respond(

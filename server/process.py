@@ -46,15 +46,16 @@ def started_service(
 ) -> Iterator[ServiceProcess]:
     """The service's process, its base URL (once /health answers) and its database: ``token``
     is its admin token; the database is ``db_url`` or a fresh SQLite file in a temporary
-    directory; ``with_viewer`` starts the viser 3D view on a free port (/health tells which);
+    directory; ``with_viewer`` starts the viser 3D view (behind the service at /viewer/);
     ``with_relay=False`` runs it without the E-STOP relay (server.estop_relay).
     It is terminated (SIGTERM, then SIGKILL after 20 s) when the block ends, if still running."""
     with tempfile.TemporaryDirectory() as tmp:
         port = _free_port()
         env = dict(os.environ, TAWE_ADMIN_TOKEN=token)
         db = db_url or f"sqlite:///{tmp}/service.db"
-        viewer = str(_free_port()) if with_viewer else "0"
-        cmd = [sys.executable, "-m", "tawe_cli", "serve", "--sim", "--port", str(port), "--db", db, "--viewer-port", viewer]
+        cmd = [sys.executable, "-m", "tawe_cli", "serve", "--sim", "--port", str(port), "--db", db]
+        if not with_viewer:
+            cmd.append("--no-viewer")
         cmd += [] if with_relay else ["--no-estop-relay"]
         # its own process group: a Ctrl-C meant for the caller does not reach it (the block's end
         # stops it with SIGTERM), and a signal can be sent to the service with its workers

@@ -1,7 +1,12 @@
 """The live 3D view (viser): forearm, hand and the six exoskeleton links from forward kinematics at
 the live state, with frame toggles; in simulation the identified wrist frame W1 against the true
 one. Owned by the app's lifespan; a thread reads the newest telemetry row of the active run from
-the engine's ring (not the 5 Hz writer) and updates the scene at ``rate_hz``.
+the engine's ring (not the 5 Hz writer), computes the poses once and draws them for every client
+at ``rate_hz``.
+
+viser listens on a private loopback port and is reached only through the service at /viewer/
+(server.routers.viewer: ticket, Origin, message size). Each browser gets its own scene and its
+own controls: one client's toggles never change another's view, nor what the service computes.
 
 Kinematics: the frame tree of the published subject on the exoskeleton as built
 (:func:`tawe_lab.sim.device_params`), at q = [y (the WKI's wrist angles), q_exo (the encoders)];
@@ -12,9 +17,13 @@ identified = A1 ⊗ (d_a,1, ξ_a,1) from the WKI's estimate; W1 true = the true 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import itertools
+import logging
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,12 +38,14 @@ from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import build_simulation, device_params
 
-__all__ = ["LiveViewer"]
+__all__ = ["MAX_CLIENTS", "LiveViewer"]
+log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 ARM = ("arm_imu1", "arm_base_dev", "arm_dev_flex", "arm_imu2", "hand_com")
 EXO = ("exo_imu1", "exo_med", "exo_pan", "exo_link12", "exo_link23", "exo_link34", "exo_link45", "exo_attach", "exo_imu2")
 SL = TELEMETRY.slices
+FRAMES = ("arm_imu1", "arm_base_dev", "arm_imu2", "exo_imu2")
 
 
 class _Pose:
@@ -86,10 +97,72 @@ def _z_to(d: Array) -> Array:
     return np.asarray(q / np.linalg.norm(q), dtype=np.float64)
 
 
-class LiveViewer:
-    """``start()`` / ``stop()``; ``source()`` returns (row (width,) or None, scenario or None)."""
+MAX_CLIENTS = 8  # browsers on the 3D view at once (each gets its own scene: bounded work)
 
-    def __init__(self, port: int, source: Any, *, host: str = "127.0.0.1", rate_hz: float = 30.0) -> None:
+
+@dataclass
+class _Drawn:
+    """What one tick computed, shared by every client: the device tree's poses, the identified
+    and true W1 (position (3,), [w,x,y,z] (4,)) when known, the true tree's poses, a status line."""
+
+    pose: _Pose
+    w1_id: tuple[Array, Array] | None
+    truth: _Pose | None
+    w1_true: tuple[Array, Array] | None
+    status: str
+
+
+class _ClientView:
+    """One browser's scene and controls (viser's per-client API)."""
+
+    def __init__(self, client: Any, eye: Array, centre: Array) -> None:
+        self.client = client
+        client.camera.fov = np.radians(50.0)
+        client.camera.position = tuple(eye)
+        client.camera.look_at = tuple(centre)
+        g, sc = client.gui, client.scene
+        sc.set_up_direction("+z")
+        self.show_arm = g.add_checkbox("forearm and hand", True)
+        self.show_exo = g.add_checkbox("exoskeleton links", True)
+        self.show_frames = g.add_checkbox("frames (A1, W1, A2, E2)", True)
+        self.show_truth = g.add_checkbox("simulation: true kinematics", True)
+        self.status = g.add_markdown("no active run")
+        self.arm = _Links(sc, "/arm", ARM, (70, 70, 70), 0.006)
+        self.exo = _Links(sc, "/exo", EXO, (25, 118, 210), 0.004)
+        self.arm_true = _Links(sc, "/truth/arm", ARM, (190, 190, 190), 0.003)
+        self.frames = {n: sc.add_frame(f"/frames/{n}", axes_length=0.025, axes_radius=0.0015) for n in FRAMES}
+        self.w1_id = sc.add_frame("/frames/W1_identified", axes_length=0.035, axes_radius=0.002)
+        self.w1_true = sc.add_frame("/truth/W1_true", axes_length=0.035, axes_radius=0.001)
+
+    def draw(self, f: _Drawn) -> None:
+        d = f.pose.data
+        with self.client.atomic():
+            self.arm.visible = self.show_arm.value
+            self.exo.visible = self.show_exo.value
+            self.arm.update(f.pose)
+            self.exo.update(f.pose)
+            for n, fr in self.frames.items():
+                i = f.pose.tree.index[n]
+                fr.position, fr.wxyz = d.p[i], d.quat[i]
+                fr.visible = self.show_frames.value
+            if f.w1_id is not None:
+                self.w1_id.position, self.w1_id.wxyz = f.w1_id
+            self.w1_id.visible = f.w1_id is not None and self.show_frames.value
+            if f.truth is not None and f.w1_true is not None:
+                self.w1_true.position, self.w1_true.wxyz = f.w1_true
+                self.arm_true.visible = self.w1_true.visible = self.show_truth.value
+                self.arm_true.update(f.truth)
+            else:
+                self.w1_true.visible = False
+        self.status.content = f.status
+
+
+class LiveViewer:
+    """``start()`` / ``stop()``; ``source()`` returns (row (width,) or None, scenario or None).
+    ``port``: the loopback port viser binds (0: a free one; ``self.port`` says which after
+    ``start()``)."""
+
+    def __init__(self, source: Any, *, port: int = 0, host: str = "127.0.0.1", rate_hz: float = 30.0) -> None:
         self.port = port
         self.host = host
         self.source = source
@@ -99,13 +172,17 @@ class LiveViewer:
         self._thread: threading.Thread | None = None
         self._scenario_key: str | None = None
         self._true: _Pose | None = None
+        self._clients: dict[int, _ClientView] = {}
+        self._lock = threading.Lock()
 
     def start(self) -> None:
         import viser
 
-        self.server = srv = viser.ViserServer(host=self.host, port=self.port, verbose=False)
-        srv.scene.set_up_direction("+z")
-
+        # viser prints its own (private) address on stdout: browsers use /viewer/, so say that instead
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = srv = viser.ViserServer(host=self.host, port=self.port, verbose=False)
+        self.port = srv.get_port()
+        log.info("3D view: viser on %s:%d (private), reached through /viewer/", self.host, self.port)
         self.pose = _Pose(build_tawe_tree(device_params(parse_scenario({}))))
         # the camera starts on the model: it looks at the centre of the arm and the linkage at
         # rest (~0.17 m across) from ~0.27 m, a 50° field of view, slightly from above and the side
@@ -116,28 +193,22 @@ class LiveViewer:
 
         @srv.on_client_connect
         def _(client: Any) -> None:
-            client.camera.fov = np.radians(50.0)
-            client.camera.position = tuple(eye)
-            client.camera.look_at = tuple(centre)
+            view = _ClientView(client, eye, centre)
+            with self._lock:  # drawn from the next tick on
+                self._clients[client.client_id] = view
 
-        g = srv.gui
-        self.show_arm = g.add_checkbox("forearm and hand", True)
-        self.show_exo = g.add_checkbox("exoskeleton links", True)
-        self.show_frames = g.add_checkbox("frames (A1, W1, A2, E2)", True)
-        self.show_truth = g.add_checkbox("simulation: true kinematics", True)
-        self.status = g.add_markdown("no active run")
-        sc = srv.scene
-        self.arm = _Links(sc, "/arm", ARM, (70, 70, 70), 0.006)
-        self.exo = _Links(sc, "/exo", EXO, (25, 118, 210), 0.004)
-        self.arm_true = _Links(sc, "/truth/arm", ARM, (190, 190, 190), 0.003)
-        self.frames = {
-            n: sc.add_frame(f"/frames/{n}", axes_length=0.025, axes_radius=0.0015)
-            for n in ("arm_imu1", "arm_base_dev", "arm_imu2", "exo_imu2")
-        }
-        self.w1_id = sc.add_frame("/frames/W1_identified", axes_length=0.035, axes_radius=0.002)
-        self.w1_true = sc.add_frame("/truth/W1_true", axes_length=0.035, axes_radius=0.001)
+        @srv.on_client_disconnect
+        def _(client: Any) -> None:
+            with self._lock:
+                self._clients.pop(client.client_id, None)
+
         self._thread = threading.Thread(target=self._loop, name="tawe-viewer", daemon=True)
         self._thread.start()
+
+    @property
+    def clients(self) -> int:
+        with self._lock:
+            return len(self._clients)
 
     def stop(self) -> None:
         self._stop.set()
@@ -151,52 +222,44 @@ class LiveViewer:
             nxt += self.period
             try:
                 row, scenario = self.source()
-                if row is not None:
-                    self._draw(row, scenario)
+                drawn = self._compute(row, scenario) if row is not None else None
+                if drawn is not None:
+                    with self._lock:
+                        views = list(self._clients.values())
+                    for v in views:
+                        v.draw(drawn)
+                    self.frames_drawn += 1
             except Exception as err:  # the view must never take the service down
-                self.status.content = f"viewer error: {err}"
+                log.warning("3D view: %s", err)
             delay = nxt - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
             else:
                 nxt = time.monotonic()
 
-    def _draw(self, row: Array, scenario: dict[str, Any] | None) -> None:
+    def _compute(self, row: Array, scenario: dict[str, Any] | None) -> _Drawn | None:
         y = row[SL["rho_rad"]]
         enc = row[SL["encoders_rad"]]
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(enc))):
-            return
+            return None
         d = self.pose.at(np.concatenate([y, enc]))
-        with self.server.atomic():
-            self.arm.visible = self.show_arm.value
-            self.exo.visible = self.show_exo.value
-            self.arm.update(self.pose)
-            self.exo.update(self.pose)
-            for n, fr in self.frames.items():
-                i = self.pose.tree.index[n]
-                fr.position, fr.wxyz = d.p[i], d.quat[i]
-                fr.visible = self.show_frames.value
-            xi = row[SL["wki_xi_a1"]]
-            da1 = row[SL["wki_d_a1_m"]]
-            if np.all(np.isfinite(xi)) and np.all(np.isfinite(da1)):
-                i0 = self.pose.tree.index["arm_imu1"]
-                R0 = d.R[i0]
-                self.w1_id.position = d.p[i0] + R0 @ da1
-                self.w1_id.wxyz = quat_mul(d.quat[i0], quat_normalize(xi))
-                self.w1_id.visible = self.show_frames.value
-            truth = self._truth(scenario)
-            qt = np.concatenate([row[SL["sim_rho_true_rad"]], row[SL["sim_q_exo_rad"]]])
-            if truth is not None and np.all(np.isfinite(qt)):
-                dt = truth.at(qt)
-                i = truth.tree.index["arm_base_dev"]
-                self.w1_true.position, self.w1_true.wxyz = dt.p[i], dt.quat[i]
-                self.arm_true.visible = self.w1_true.visible = self.show_truth.value
-                self.arm_true.update(truth)
-            else:
-                self.w1_true.visible = False
+        w1_id = None
+        xi = row[SL["wki_xi_a1"]]
+        da1 = row[SL["wki_d_a1_m"]]
+        if np.all(np.isfinite(xi)) and np.all(np.isfinite(da1)):
+            i0 = self.pose.tree.index["arm_imu1"]
+            w1_id = (d.p[i0] + d.R[i0] @ da1, quat_mul(d.quat[i0], quat_normalize(xi)))
+        truth = self._truth(scenario)
+        qt = np.concatenate([row[SL["sim_rho_true_rad"]], row[SL["sim_q_exo_rad"]]])
+        w1_true = None
+        if truth is not None and np.all(np.isfinite(qt)):
+            dt = truth.at(qt)
+            i = truth.tree.index["arm_base_dev"]
+            w1_true = (dt.p[i].copy(), dt.quat[i].copy())
+        else:
+            truth = None
         state = EngineState(int(row[SL["engine_state"]][0])).name.lower()
-        self.status.content = f"engine {state} · cycle {int(row[SL['cycle']][0])}"
-        self.frames_drawn += 1
+        return _Drawn(self.pose, w1_id, truth, w1_true, f"engine {state} · cycle {int(row[SL['cycle']][0])}")
 
     def _truth(self, scenario: dict[str, Any] | None) -> _Pose | None:
         """The true tree of a simulated run's subject (built once per scenario)."""

@@ -63,12 +63,23 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--host", default="127.0.0.1")
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--db", default=None, metavar="URL", help="SQLAlchemy URL (default: TAWE_DB_URL or sqlite:///tawe.db)")
-    v.add_argument("--viewer-port", type=int, default=8081, metavar="P", help="the viser 3D view's port (0: none)")
+    v.add_argument(
+        "--no-viewer", dest="viewer", action="store_false", help="no 3D view (default: viser behind the service at /viewer/)"
+    )
+    v.add_argument(
+        "--viewer-port", type=int, default=0, metavar="P", help="the loopback port viser binds privately (default 0: a free one)"
+    )
     v.add_argument(
         "--estop-relay",
         action=argparse.BooleanOptionalAction,
         default=True,
         help="the dashboard's E-STOP through a real-time relay process on a free port of --host (default: on)",
+    )
+    v.add_argument(
+        "--session-hours", type=float, default=None, metavar="H", help="how long a sign-in with a password lasts (default 12)"
+    )
+    v.add_argument(
+        "--token-days", type=float, default=None, metavar="D", help="scripts' tokens from POST /tokens: default lifetime (90)"
     )
     v.add_argument(
         "--nice",

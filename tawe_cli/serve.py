@@ -9,6 +9,7 @@ from dataclasses import replace
 import uvicorn
 
 from server.app import Settings, create_app
+from server.guard import MAX_BODY_BYTES
 from tawe_cli.output import EXIT_INPUT, EXIT_OK
 from tawe_engine.runtime.scheduling import raise_priority
 from tawe_lab.hardware import hardware_worker_factory
@@ -26,8 +27,14 @@ def run(args: argparse.Namespace) -> int:
         hardware = (ports[0], ports[1])
 
     def show_token(tok: str) -> None:
+        # the first start: this code names the first admin (user name and password) in the
+        # dashboard, once; until then it is also an admin API token. The link's code sits after
+        # '#', which the browser never sends over the network.
+        host = f"[{args.host}]" if ":" in args.host else args.host
         print(
-            f"tawe serve: generated the admin API token (shown once; set TAWE_ADMIN_TOKEN to choose your own):\n  {tok}",
+            "tawe serve: first start. Set up the first admin (user name and password) at\n"
+            f"  http://{host}:{args.port}/ui/#/setup?code={tok}\n"
+            "  (the set-up code is shown once; until it is used it is also an admin API token; set TAWE_ADMIN_TOKEN to choose your own)",
             file=sys.stderr,
             flush=True,
         )
@@ -35,17 +42,20 @@ def run(args: argparse.Namespace) -> int:
     settings = Settings.from_env(
         db_url=args.db,
         on_admin_token=show_token,
-        viewer_port=args.viewer_port or None,
+        viewer=args.viewer,
+        viewer_port=args.viewer_port,
         estop_relay=args.estop_relay,
         host=args.host,
         port=args.port,
+        session_hours=args.session_hours,
+        token_days=args.token_days,
     )
     if hardware is not None:
         settings = replace(settings, mode="hardware", ports=hardware, worker_factory=hardware_worker_factory(*hardware))
     app = create_app(settings)
     print(
         f"tawe serve: TAWE Lab in {settings.mode} mode on http://{args.host}:{args.port}/ (dashboard: /ui/, API docs: /docs"
-        + (f", 3D view on port {settings.viewer_port}" if settings.viewer_port else "")
+        + (", 3D view: /viewer/" if settings.viewer else "")
         + f"), database {settings.db_url}",
         file=sys.stderr,
         flush=True,
@@ -55,5 +65,6 @@ def run(args: argparse.Namespace) -> int:
         # same machine must not starve it (Chromium raises its own display threads to -8 when
         # permitted; docs/dashboard.md); the engine worker stays above it at -10
         raise_priority(args.nice)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+    # every socket of the service takes small messages from browsers: 1 MiB like a request body
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning", ws_max_size=MAX_BODY_BYTES)
     return EXIT_OK

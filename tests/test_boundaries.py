@@ -82,7 +82,6 @@ ALLOWED: dict[str, set[str]] = {
 }
 # a project import inside a function only where it defers a heavy optional dependency
 DEFERRED: dict[tuple[str, str], str] = {
-    ("server/app.py", "server.viewer"): "viser, only when the service runs a 3D view",
     ("tawe_cli/sim.py", "experiments.sim_plot"): "matplotlib, only for `tawe sim --plot`",
 }
 

@@ -14,17 +14,22 @@ import stat
 import sys
 import time
 from collections.abc import Callable
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
+import viser
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
+from websockets.typing import Subprotocol
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.client import LabClient
 from server.guard import MAX_BODY_BYTES, THROTTLE_FAILURES
 from server.process import started_service
+from server.routers.auth import ACCOUNT_FAILURES
+from server.routers.viewer import MAX_CLIENT_MESSAGE_BYTES
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 
 TOKEN = "probe-security-admin"
@@ -41,7 +46,7 @@ def main() -> int:
         results.append((name, why))
         print(f"PASS {name}" if why is None else f"FAIL {name}: {why}", flush=True)
 
-    with started_service(TOKEN) as svc:
+    with started_service(TOKEN, with_viewer=True) as svc:
         url, port = svc.url, svc.url.rsplit(":", 1)[1]
         auth = {"Authorization": f"Bearer {TOKEN}"}
         http = httpx.Client(base_url=url, timeout=30.0)
@@ -107,6 +112,34 @@ def main() -> int:
             except InvalidStatus as err:
                 return None if err.response.status_code == 401 else f"status {err.response.status_code}"
 
+        def viewer_behind_the_service() -> str | None:
+            if http.get("/viewer-ticket").status_code != 401:
+                return "a 3D view ticket without a token"
+            if http.get("/viewer/1.1.forged/").status_code != 401:
+                return "a forged ticket opened the 3D view"
+            path = http.get("/viewer-ticket", headers=auth).json()["url"]
+            page = http.get(path)
+            if page.status_code != 200 or "frame-ancestors 'self'" not in page.headers.get("content-security-policy", ""):
+                return f"the 3D view's page: {page.status_code}, {page.headers.get('content-security-policy')!r}"
+            ws_url = f"ws://127.0.0.1:{port}{path.rstrip('/')}"
+            proto = [Subprotocol(f"viser-v{viser.__version__}")]
+            try:
+                with connect(ws_url, origin="http://evil.example", subprotocols=proto, open_timeout=10) as ws:  # type: ignore[arg-type]
+                    ws.recv(timeout=5)
+                return "a foreign Origin opened the 3D view's socket"
+            except (InvalidStatus, ConnectionClosed):
+                pass
+            with connect(ws_url, subprotocols=proto, open_timeout=10, max_size=None) as ws:
+                ws.recv(timeout=10)  # viser answers through the service
+                ws.send(b"\0" * (MAX_CLIENT_MESSAGE_BYTES + 1))
+                try:
+                    while True:
+                        ws.recv(timeout=5)
+                except ConnectionClosed as closed:
+                    code = closed.rcvd.code if closed.rcvd else None
+                    return None if code == 1009 else f"an oversized message closed it with {code}"
+            return "unreachable"
+
         def revoked_token_socket_closes() -> str | None:
             with LabClient(url, TOKEN) as lab:
                 ses = lab.create_session(lab.create_subject("PROBE-1")["id"])
@@ -130,6 +163,26 @@ def main() -> int:
                 finally:
                     lab.stop(rid)
 
+        def password_sign_in() -> str | None:
+            weak = http.post("/auth/setup", json={"name": "probe.admin", "password": "Password2026!"}, headers=auth)
+            if weak.status_code != 422:
+                return f"a common password got {weak.status_code} at the set-up"
+            ok = http.post("/auth/setup", json={"name": "probe.admin", "password": "probe orchard at dusk"}, headers=auth)
+            if ok.status_code != 200:
+                return f"the set-up got {ok.status_code}"
+            hours = http.get("/auth/status").json()["session_hours"]
+            left = datetime.fromisoformat(ok.json()["expires_at"]) - datetime.now(UTC)
+            if not timedelta(0) < left <= timedelta(hours=hours):
+                return f"a sign-in lasts {left}, not at most {hours} h"
+            wrong = http.post("/auth/sign-in", json={"name": "probe.admin", "password": "probe orchard at dawn"})
+            nobody = http.post("/auth/sign-in", json={"name": "probe.nobody", "password": "probe orchard at dusk"})
+            if not (wrong.status_code == nobody.status_code == 401 and wrong.json() == nobody.json()):
+                return "a wrong password and an unknown user are told apart"
+            for i in range(ACCOUNT_FAILURES):
+                http.post("/auth/sign-in", json={"name": "probe.admin", "password": f"guess {i}"})
+            held = http.post("/auth/sign-in", json={"name": "probe.admin", "password": "probe orchard at dusk"})
+            return None if held.status_code == 429 else f"the account was not held after guesses ({held.status_code})"
+
         def guessing_is_throttled() -> str | None:  # last: it blocks this address for a minute
             codes = [
                 http.get("/subjects", headers={"Authorization": f"Bearer guess-{i}"}).status_code
@@ -150,7 +203,9 @@ def main() -> int:
             database_private,
             telemetry_rate_bounded,
             relay_needs_a_ticket,
+            viewer_behind_the_service,
             revoked_token_socket_closes,
+            password_sign_in,
             guessing_is_throttled,
         ):
             check(fn.__name__, fn)

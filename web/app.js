@@ -54,6 +54,50 @@ function detail(data) {  // FastAPI errors: {"detail": str | [{loc, msg}]}
 
 const canWrite = () => S.role === "operator" || S.role === "admin";
 
+function signedIn(token, who) {  // a session (or a token) accepted: keep it for this tab only
+  Object.assign(S, { token, role: who.role, name: who.name });
+  sessionStorage.setItem("tawe.token", token);
+  sessionStorage.setItem("tawe.role", who.role);
+  sessionStorage.setItem("tawe.name", who.name);
+  location.hash = "#/subjects";
+}
+
+async function signOut() {
+  try { await api("POST", "/auth/sign-out"); } catch (e) { if (e.message !== "unauthorized") { status(`sign out: ${e.message}`, true); return; } }
+  logout("signed out");
+}
+
+async function usersAdmin() {  // admins: the users, their passwords (set or reset: audited)
+  const rows = h("tbody", { testid: "users" });
+  const err = h("div", { class: "error" });
+  const load = async () => {
+    const users = await api("GET", "/users");
+    rows.replaceChildren(...users.map(u => {
+      const pw = h("input", { type: "password", autocomplete: "new-password", placeholder: "new password", testid: `reset-password-${u.name}` });
+      const set = h("button", { testid: `set-password-${u.name}`, onclick: async () => {
+        try { await api("PUT", `/users/${u.id}/password`, { password: pw.value }); status(`password of ${u.name} set; their sign-ins ended`); await load(); }
+        catch (e) { err.textContent = `${u.name}: ${e.message}`; }
+      } }, u.has_password ? "Reset password" : "Set password");
+      return h("tr", {}, h("td", {}, u.name), h("td", {}, u.role), h("td", {}, u.has_password ? "yes" : "no"),
+        h("td", {}, String(u.active_tokens)), h("td", {}, pw, " ", set));
+    }));
+  };
+  const name = h("input", { testid: "new-user-name", placeholder: "user name" });
+  const role = h("select", { testid: "new-user-role" }, ...["viewer", "operator", "admin"].map(r => h("option", { value: r }, r)));
+  const pw = h("input", { type: "password", testid: "new-user-password", autocomplete: "new-password", placeholder: "password (optional)" });
+  const add = h("form", { onsubmit: async ev => {
+    ev.preventDefault();
+    try {
+      await api("POST", "/users", { name: name.value.trim(), role: role.value, password: pw.value || null });
+      name.value = pw.value = ""; err.textContent = ""; await load();
+    } catch (e) { err.textContent = e.message; }
+  } }, name, " ", role, " ", pw, " ", h("button", { testid: "add-user" }, "Add user"));
+  await load();
+  return h("div", {}, h("h3", {}, "Users"),
+    h("table", {}, h("thead", {}, h("tr", {}, ...["name", "role", "password", "live tokens", ""].map(c => h("th", {}, c)))), rows),
+    add, err);
+}
+
 function logout(msg) {
   if (relay.ws) { const ws = relay.ws; relay.ws = null; ws.close(); }
   sessionStorage.clear();
@@ -152,6 +196,7 @@ document.addEventListener("keydown", ev => {
   if (btn) { const b = document.querySelector(`[data-testid="${btn}"]`); if (b && !b.disabled) b.click(); }
 });
 $("#estop").addEventListener("click", ev => estop(ev.timeStamp));
+$("#sign-out").addEventListener("click", signOut);
 
 function showState(state) {
   const el = $("#run-state");
@@ -254,24 +299,94 @@ function runCharts(container, limit, keep) {
 
 // ------------------------------------------------------------------ views
 const views = {
-  login() {
-    const tok = h("input", { type: "password", testid: "token", autocomplete: "off", placeholder: "API token" });
-    const err = h("div", { class: "error" });
+  async login() {
+    // clinicians sign in with a user name and password (a session of a few hours); scripts and
+    // the first start use an API token
+    const name = h("input", { testid: "user-name", autocomplete: "username", placeholder: "user name", required: true });
+    const pw = h("input", { type: "password", testid: "password", autocomplete: "current-password", placeholder: "password", required: true });
+    const err = h("div", { class: "error", testid: "sign-in-error" });
     const form = h("form", {
       onsubmit: async ev => {
         ev.preventDefault();
-        S.token = tok.value.trim();
-        try {
-          const me = await api("GET", "/me");
-          Object.assign(S, { role: me.role, name: me.name });
-          sessionStorage.setItem("tawe.token", S.token);
-          sessionStorage.setItem("tawe.role", me.role);
-          sessionStorage.setItem("tawe.name", me.name);
-          location.hash = "#/subjects";
-        } catch (e) { err.textContent = `Sign-in failed: ${e.message}`; }
+        err.textContent = "";
+        const r = await fetch("/auth/sign-in", {
+          method: "POST", headers: { "Content-Type": "application/json" },
+          body: JSON.stringify({ name: name.value.trim(), password: pw.value }),
+        });
+        const data = await r.json();
+        pw.value = "";
+        if (!r.ok) { err.textContent = `Sign-in failed: ${detail(data)}`; return; }
+        signedIn(data.token, data);
       },
-    }, h("label", {}, "API token"), tok, " ", h("button", { testid: "login" }, "Sign in"), err);
-    return h("section", {}, h("h2", {}, "Sign in"), form);
+    }, h("label", {}, "User name"), name, " ", h("label", {}, "Password"), pw, " ",
+      h("button", { testid: "sign-in" }, "Sign in"), err);
+    const tok = h("input", { type: "password", testid: "token", autocomplete: "off", placeholder: "API token" });
+    const terr = h("div", { class: "error" });
+    const tokenForm = h("form", {
+      onsubmit: async ev => {
+        ev.preventDefault();
+        S.token = tok.value.trim();
+        try { signedIn(S.token, await api("GET", "/me")); } catch (e) { terr.textContent = `Sign-in failed: ${e.message}`; }
+      },
+    }, h("label", {}, "API token"), tok, " ", h("button", { testid: "login" }, "Sign in with a token"), terr);
+    const st = await (await fetch("/auth/status")).json();
+    const setup = st.setup_required
+      ? h("p", { testid: "setup-note" }, "First start: no admin has a password yet. Open the set-up link that ",
+          h("code", {}, "tawe serve"), " printed, or ", h("a", { href: "#/setup" }, "set up the first admin"), " with its code.")
+      : "";
+    return h("section", {}, h("h2", {}, "Sign in"), setup, form,
+      h("p", { class: "muted" }, `A sign-in lasts ${st.session_hours} h.`),
+      h("h3", {}, "Or, with an API token (scripts)"), tokenForm);
+  },
+
+  setup(params) {
+    // the first admin, once: the code printed at the first start (in the link after '#', never
+    // sent to the service except as the bearer token of this one request)
+    const code = h("input", { type: "password", testid: "setup-code", autocomplete: "off", value: params.get("code") || "" });
+    const name = h("input", { testid: "setup-name", autocomplete: "username", placeholder: "e.g. a.clinician", required: true });
+    const pw = h("input", { type: "password", testid: "setup-password", autocomplete: "new-password", required: true });
+    const pw2 = h("input", { type: "password", testid: "setup-password2", autocomplete: "new-password", required: true });
+    const err = h("div", { class: "error", testid: "setup-error" });
+    if (params.get("code")) history.replaceState(null, "", "#/setup");  // the code leaves the address bar
+    const form = h("form", {
+      onsubmit: async ev => {
+        ev.preventDefault();
+        if (pw.value !== pw2.value) { err.textContent = "the two passwords differ"; return; }
+        const r = await fetch("/auth/setup", {
+          method: "POST", headers: { "Authorization": `Bearer ${code.value.trim()}`, "Content-Type": "application/json" },
+          body: JSON.stringify({ name: name.value.trim(), password: pw.value }),
+        });
+        const data = await r.json();
+        if (!r.ok) { err.textContent = `Set-up failed: ${detail(data)}`; return; }
+        signedIn(data.token, data);
+      },
+    }, h("label", {}, "Set-up code"), code, h("label", {}, "Admin user name"), name,
+      h("label", {}, "Password (12 characters or more; a pass phrase is fine)"), pw, h("label", {}, "Password again"), pw2,
+      h("button", { testid: "setup-submit" }, "Set up the first admin"), err);
+    return h("section", { class: "narrow" }, h("h2", {}, "First start: the first admin"), form);
+  },
+
+  async account() {
+    const cur = h("input", { type: "password", testid: "current-password", autocomplete: "current-password" });
+    const pw = h("input", { type: "password", testid: "new-password", autocomplete: "new-password" });
+    const pw2 = h("input", { type: "password", testid: "new-password2", autocomplete: "new-password" });
+    const msg = h("div", { testid: "password-result" });
+    const change = h("form", {
+      onsubmit: async ev => {
+        ev.preventDefault();
+        msg.className = "error";
+        if (pw.value !== pw2.value) { msg.textContent = "the two passwords differ"; return; }
+        try {
+          await api("PUT", "/me/password", { current_password: cur.value, new_password: pw.value });
+          msg.className = ""; msg.textContent = "Password changed; your other sign-ins have ended.";
+          cur.value = pw.value = pw2.value = "";
+        } catch (e) { msg.textContent = e.message; }
+      },
+    }, h("label", {}, "Current password"), cur, h("label", {}, "New password"), pw, h("label", {}, "New password again"), pw2,
+      h("button", { testid: "change-password" }, "Change my password"), msg);
+    const parts = [h("h2", {}, `Account: ${S.name} (${S.role})`), h("h3", {}, "My password"), change];
+    if (S.role === "admin") parts.push(await usersAdmin());
+    return h("section", { class: "narrow" }, ...parts);
   },
 
   async subjects() {
@@ -434,13 +549,17 @@ const views = {
     // the 3D view is loaded on request: without a GPU its software WebGL costs a core or more,
     // which on a small lab PC is time the engine's loop may need
     const viewer = h("div", {});
-    if (hl.viewer_port) {
-      const open = h("button", { testid: "show-viewer", onclick: () => {
-        viewer.replaceChildren(h("iframe", { testid: "viewer", src: `${location.protocol}//${location.hostname}:${hl.viewer_port}/`,
-          title: "3D view", class: "viewer-frame" }));
+    if (hl.viewer) {
+      // the view is served by the service at /viewer/<ticket>/: a short-lived ticket for this
+      // sign-in (the iframe cannot carry the bearer token); its controls are this browser's own
+      const open = h("button", { testid: "show-viewer", onclick: async () => {
+        try {
+          const t = await api("GET", "/viewer-ticket");
+          viewer.replaceChildren(h("iframe", { testid: "viewer", src: t.url, title: "3D view", class: "viewer-frame" }));
+        } catch (e) { status(`3D view: ${e.message}`, true); }
       } }, "Show the 3D view");
       viewer.append(open);
-    } else viewer.append(h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --viewer-port 0)."));
+    } else viewer.append(h("p", { testid: "viewer-off" }, "The 3D view is off (tawe serve --no-viewer)."));
     const isAdmin = S.role === "admin";
     const clearBtn = h("button", {
       testid: "clear-estop", class: "clear-estop", disabled: !isAdmin,
@@ -744,8 +863,9 @@ async function route() {
   const [path, query] = location.hash.slice(1).split("?");
   const parts = (path || "/").split("/").filter(Boolean);
   const params = new URLSearchParams(query || "");
-  if (!S.token && parts[0] !== "login") { location.hash = "#/login"; return; }
+  if (!S.token && parts[0] !== "login" && parts[0] !== "setup") { location.hash = "#/login"; return; }
   $("#nav").hidden = !S.token;
+  $("#sign-out").hidden = !S.token;
   connectRelay();
   $("#who").textContent = S.token ? `${S.name} (${S.role})${canWrite() ? "" : " — read only"}` : "";
   const name = parts[0] || "subjects";

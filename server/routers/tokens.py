@@ -2,17 +2,19 @@
 revoke their own (a lost laptop) and issue themselves a new one (rotation).
 
 The token itself is in the response that issues it and nowhere else: only its SHA-256 is stored.
-Revoking is idempotent. The last active token of the last admin cannot be revoked through the
-API (``TAWE_ADMIN_TOKEN`` at the next start restores an admin token in any case)."""
+Revoking is idempotent. The last active admin token cannot be revoked through the API while no
+admin has a password to sign in with (``TAWE_ADMIN_TOKEN`` at the next start restores an admin
+token in any case)."""
 
 from __future__ import annotations
 
 from datetime import timedelta
 
 from fastapi import APIRouter, HTTPException, Request
-from sqlmodel import Session, col, func, select
+from sqlmodel import col, select
 
-from db.models import ApiToken, TokenCreate, TokenIssued, TokenPublic, User, utcnow
+from db.models import ApiToken, TokenCreate, TokenIssued, TokenPublic, utcnow
+from server.accounts import last_way_in
 from server.auth import Principal, hash_token, new_token, role_at_least
 from server.deps import DbSession, PathId, Principals, QueryId, Viewer
 from server.errors import errors, invalid
@@ -60,19 +62,6 @@ def list_tokens(db: DbSession, who: Viewer, user_id: QueryId = None) -> list[Api
     return list(db.exec(q).all())
 
 
-def _is_last_admin_token(db: Session, row: ApiToken) -> bool:
-    user = db.get(User, row.user_id)
-    if user is None or user.role != "admin":
-        return False
-    active_admin_tokens = db.exec(
-        select(func.count())
-        .select_from(ApiToken)
-        .join(User, col(User.id) == col(ApiToken.user_id))
-        .where(User.role == "admin", ApiToken.revoked == False)  # noqa: E712
-    ).one()
-    return int(active_admin_tokens) <= 1
-
-
 @router.post("/{token_id}/revoke", response_model=TokenPublic, responses=errors(404, 409))
 def revoke(token_id: PathId, db: DbSession, who: Viewer, principals: Principals) -> ApiToken:
     row = db.get(ApiToken, token_id)
@@ -81,7 +70,7 @@ def revoke(token_id: PathId, db: DbSession, who: Viewer, principals: Principals)
     _may_manage(who, row.user_id)
     if row.revoked:
         return row
-    if _is_last_admin_token(db, row):
+    if last_way_in(db, row):
         raise HTTPException(409, "this is the last active admin token; issue another admin token first")
     row.revoked, row.revoked_at = True, utcnow()
     db.add(row)

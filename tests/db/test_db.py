@@ -14,7 +14,7 @@ from db.models import Run, Subject
 from db.models import Session as LabSession
 from db.samples import ChunkWriter, iter_chunks
 
-HEAD = "0003"
+HEAD = "0004"
 
 
 def test_migrations_create_exactly_the_models_schema(db_url: str) -> None:
@@ -72,6 +72,8 @@ def test_upgrade_keeps_tokens_issued_before_labels_existed(db_url: str) -> None:
     init_db(eng)
     who = lookup(eng, "old-token")
     assert who is not None and (who.name, who.role) == ("old", "operator")
-    with eng.connect() as conn:  # a token from before labels and expiry: no label, never expires
-        assert conn.execute(text("SELECT label, revoked_at, expires_at FROM apitoken")).one() == ("", None, None)
+    with eng.connect() as conn:  # a token from before labels and expiry: no label, never expires, a script's
+        assert conn.execute(text("SELECT label, revoked_at, expires_at, kind FROM apitoken")).one() == ("", None, None, "script")
+        # and its user has no password: it signs in with its token, as before
+        assert conn.execute(text('SELECT password_hash, password_changed_at FROM "user"')).one() == (None, None)
     assert bootstrap_admin(eng, None) is not None  # no admin yet: one is generated

@@ -325,7 +325,14 @@ def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClie
 
 def test_me_examples_and_schema_for_the_dashboard(client: TestClient) -> None:
     c = client
-    assert c.get("/me", headers=h()).json() == {"name": "admin", "role": "admin", "user_id": 1, "token_id": 1}
+    assert c.get("/me", headers=h()).json() == {
+        "name": "admin",
+        "role": "admin",
+        "user_id": 1,
+        "token_id": 1,
+        "session": False,  # TAWE_ADMIN_TOKEN: a script's token, never expiring
+        "expires_at": None,
+    }
     assert c.get("/me").status_code == 401
     ex = {e["name"]: e for e in c.get("/scenarios/examples", headers=h()).json()}
     assert {"active_fixed", "active_sweep", "passive", "passive_position"} <= set(ex)

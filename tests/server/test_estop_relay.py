@@ -22,7 +22,8 @@ from websockets.sync.connection import Connection as WsConnection
 from db.models import AuditLog
 from server.app import Settings, create_app
 from server.auth import issue_token
-from server.estop_relay import ESTOP_RELAY_PRIORITY, EstopRelay, RelayTickets
+from server.estop_relay import ESTOP_RELAY_PRIORITY, TICKET_TTL_S, EstopRelay
+from server.tickets import Tickets
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
@@ -41,14 +42,14 @@ SCENARIO: dict[str, Any] = {
 
 
 def test_tickets_name_their_holder_and_cannot_be_forged_or_reused_late() -> None:
-    t = RelayTickets(b"k" * 32, ttl_s=60.0)
+    t = Tickets(b"k" * 32, ttl_s=60.0)
     tk = t.mint("alice", now=1000.0)
     assert t.verify(tk, now=1000.0) == "alice" and t.verify(tk, now=1060.0) == "alice"
     assert t.verify(tk, now=1060.5) is None  # expired
     exp, name, mac = tk.split(".")
     assert t.verify(f"{exp}.mallory.{mac}", now=1000.0) is None  # another name under the same MAC
     assert t.verify(f"{int(exp) + 3600}.{name}.{mac}", now=1000.0) is None  # a later expiry
-    assert RelayTickets(b"x" * 32).verify(tk, now=1000.0) is None  # another service's secret
+    assert Tickets(b"x" * 32, TICKET_TTL_S).verify(tk, now=1000.0) is None  # another service's secret
     for bad in ("", "alice", "1.2", "..", f"x.{name}.{mac}", f"{exp}..{mac}"):
         assert t.verify(bad, now=1000.0) is None
     # names may contain dots (the MAC is the last field, the expiry the first)
@@ -82,7 +83,7 @@ def test_the_relay_stops_the_live_engine_and_only_for_a_ticket_holder() -> None:
         for ticket, origin, status in (
             (None, ORIGIN, 401),
             ("123.alice.00", ORIGIN, 401),
-            (RelayTickets(b"z" * 32).mint("alice"), ORIGIN, 401),
+            (Tickets(b"z" * 32, TICKET_TTL_S).mint("alice"), ORIGIN, 401),
             (relay.tickets.mint("alice"), "http://evil.example", 403),
         ):
             with pytest.raises(InvalidStatus) as err:

@@ -22,7 +22,7 @@ ADMIN = "guard-admin-token"
 
 @pytest.fixture
 def client(db_url: str) -> Iterator[TestClient]:
-    with local_client(create_app(Settings(db_url=db_url, admin_token=ADMIN, viewer_port=8081))) as c:
+    with local_client(create_app(Settings(db_url=db_url, admin_token=ADMIN, viewer=True))) as c:
         yield c
 
 
@@ -95,7 +95,7 @@ def test_pages_have_security_headers_and_a_strict_csp(client: TestClient) -> Non
     directives = dict(d.strip().split(" ", 1) for d in csp.split(";"))
     assert directives["script-src"] == "'self'" and directives["style-src"] == "'self'"
     assert directives["object-src"] == "'none'" and directives["frame-ancestors"] == "'none'"
-    assert directives["frame-src"] == "http://127.0.0.1:8081"  # the 3D view, named
+    assert directives["frame-src"] == "'self'"  # the 3D view, at /viewer/
     assert "http" not in directives["script-src"] + directives["connect-src"]  # no CDN
     for name, value in (("x-content-type-options", "nosniff"), ("x-frame-options", "DENY"), ("referrer-policy", "no-referrer")):
         assert page.headers[name] == value

@@ -38,7 +38,14 @@ def make_user(c: TestClient, name: str, role: str) -> tuple[int, str]:
 def test_admin_creates_users_whose_tokens_carry_their_role(client: TestClient) -> None:
     c = client
     uid, tok = make_user(c, "nurse.a", "operator")
-    assert c.get("/me", headers=h(tok)).json() == {"name": "nurse.a", "role": "operator", "user_id": uid, "token_id": 2}
+    me = c.get("/me", headers=h(tok)).json()
+    assert {k: me[k] for k in ("name", "role", "user_id", "token_id", "session")} == {
+        "name": "nurse.a",
+        "role": "operator",
+        "user_id": uid,
+        "token_id": 2,
+        "session": False,  # a script's token (POST /tokens), not a sign-in
+    }
     # an operator may create subjects but not users
     assert c.post("/subjects", json={"code": "P-1"}, headers=h(tok)).status_code == 201
     r = c.post("/users", json={"name": "x", "role": "admin"}, headers=h(tok))

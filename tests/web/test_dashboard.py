@@ -1,7 +1,7 @@
 """The dashboard in Debian's headless Chromium driven by Playwright, against ``tawe serve`` in
 its own process (sim mode, a fresh SQLite file): sign in, create a subject, start a 10 s
 simulated run (40 s, e-stopped long before), watch the live chart change, press E-STOP, see the 3D view render, press E-STOP on the keyboard, see the run aborted;
-a viewer token sees the console with every control disabled. Screenshots are kept in
+a viewer token sees the console with every control disabled, and its 3D view's toggles are its own. Screenshots are kept in
 results/screenshots/ (and the live console one in docs/img/ when TAWE_DOCS_SCREENSHOT=1)."""
 
 from __future__ import annotations
@@ -175,6 +175,22 @@ def test_a_viewer_sees_everything_but_cannot_change_state(base_url: str, browser
     expect(page.get_by_test_id("estop-latched")).to_be_visible()
     expect(page.get_by_test_id("clear-estop")).to_be_disabled()
     page.screenshot(path=str(SHOTS / "viewer_console.png"))
+    # the 3D view opens for a viewer too (through the service, with a ticket of its sign-in);
+    # its toggles are its own: the same view in an admin's browser keeps its own state
+    other = browser.new_page()  # type: ignore[attr-defined]
+    sign_in(other, base_url, TOKEN)
+    other.goto(f"{base_url}/ui/#/run/{runs[-1]['id']}")
+    boxes = []
+    for p in (page, other):
+        p.get_by_test_id("show-viewer").click()
+        box = p.frame_locator('[data-testid="viewer"]').get_by_label("forearm and hand")
+        expect(box).to_be_checked(timeout=20_000)
+        boxes.append(box)
+    boxes[0].uncheck(force=True)
+    expect(boxes[0]).not_to_be_checked()
+    other.wait_for_timeout(1000)
+    expect(boxes[1]).to_be_checked()
+    other.close()
     page.close()
     # an admin clears it from the console; the header badge goes
     admin = browser.new_page()  # type: ignore[attr-defined]
@@ -308,6 +324,56 @@ def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser
     page.get_by_test_id("subject-P-WEB-3").click()
     expect(page.locator(".session")).to_have_count(1)
     expect(page.locator(".session tbody tr")).to_have_count(3)
+    page.close()
+
+
+def test_a_clinician_signs_in_with_a_password(base_url: str, browser: object) -> None:
+    """First start: the set-up link names the first admin; they add a clinician with a password;
+    the clinician signs in with it (no token anywhere), changes it, signs out; a wrong password
+    is refused with a message."""
+    page = browser.new_page()  # type: ignore[attr-defined]
+    page.goto(f"{base_url}/ui/")
+    expect(page.get_by_test_id("setup-note")).to_be_visible()
+    page.goto(f"{base_url}/ui/#/setup?code={TOKEN}")  # what `tawe serve` prints at the first start
+    expect(page.get_by_test_id("setup-code")).to_have_value(TOKEN)
+    assert "code=" not in page.url  # it leaves the address bar at once
+    page.get_by_test_id("setup-name").fill("a.clinician")
+    page.get_by_test_id("setup-password").fill("plum orchard at dusk")
+    page.get_by_test_id("setup-password2").fill("plum orchard at dusk")
+    page.get_by_test_id("setup-submit").click()
+    expect(page.locator("#who")).to_contain_text("a.clinician (admin)")
+    page.get_by_test_id("account").click()
+    page.get_by_test_id("new-user-name").fill("nurse.c")
+    page.get_by_test_id("new-user-role").select_option("operator")
+    page.get_by_test_id("new-user-password").fill("seven quiet lanterns")
+    page.get_by_test_id("add-user").click()
+    expect(page.get_by_test_id("users")).to_contain_text("nurse.c")
+    page.screenshot(path=str(SHOTS / "account_admin.png"))
+    page.get_by_test_id("sign-out").click()
+    expect(page.get_by_test_id("sign-in")).to_be_visible()
+    # the clinician: a wrong password first
+    page.get_by_test_id("user-name").fill("nurse.c")
+    page.get_by_test_id("password").fill("seven loud lanterns")
+    page.get_by_test_id("sign-in").click()
+    expect(page.get_by_test_id("sign-in-error")).to_contain_text("wrong user name or password")
+    page.get_by_test_id("password").fill("seven quiet lanterns")
+    page.get_by_test_id("sign-in").click()
+    expect(page.locator("#who")).to_contain_text("nurse.c (operator)")
+    page.get_by_test_id("account").click()
+    page.get_by_test_id("current-password").fill("seven quiet lanterns")
+    page.get_by_test_id("new-password").fill("Password2026!")
+    page.get_by_test_id("new-password2").fill("Password2026!")
+    page.get_by_test_id("change-password").click()
+    expect(page.get_by_test_id("password-result")).to_contain_text("common")  # the policy, in words
+    page.get_by_test_id("new-password").fill("amber tide pools")
+    page.get_by_test_id("new-password2").fill("amber tide pools")
+    page.get_by_test_id("change-password").click()
+    expect(page.get_by_test_id("password-result")).to_contain_text("Password changed")
+    page.get_by_test_id("sign-out").click()
+    page.get_by_test_id("user-name").fill("nurse.c")
+    page.get_by_test_id("password").fill("amber tide pools")
+    page.get_by_test_id("sign-in").click()
+    expect(page.locator("#who")).to_contain_text("nurse.c (operator)")
     page.close()
 
 

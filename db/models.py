@@ -284,6 +284,8 @@ class Run(SQLModel, table=True):
     created_at: datetime = Field(default_factory=utcnow)
     started_at: datetime | None = None
     ended_at: datetime | None = None
+    protocol_id: int | None = Field(default=None, foreign_key="protocol.id", index=True)  # a block of this protocol
+    protocol_block: int | None = None  # its index in the protocol's order (0-based)
 
 
 class RunCreate(SQLModel):
@@ -314,12 +316,127 @@ class RunPublic(SQLModel):
     created_at: datetime
     started_at: datetime | None
     ended_at: datetime | None
+    protocol_id: int | None = None
+    protocol_block: int | None = None
 
     @computed_field  # type: ignore[prop-decorator]
     @property
     def final(self) -> bool:
         """The run has ended and everything it recorded is stored (clients need no list of states)."""
         return RunState(self.state).final
+
+
+# ----------------------------------------------------------------------------- protocols
+
+
+class ProtocolState(StrEnum):
+    """A protocol's lifecycle (server.protocols.PROTOCOL_TRANSITIONS)::
+
+    created --start--> running <--pause/resume--> paused
+    running --(a block with a prompt)--> awaiting_operator --resume--> running
+    running --(the last block ended)--> complete
+    created | running | paused | awaiting_operator --abort, an E-STOP or a trip--> aborted
+    running | paused | awaiting_operator --(the service restarted)--> interrupted --resume--> running
+    """
+
+    CREATED = "created"
+    RUNNING = "running"
+    PAUSED = "paused"
+    AWAITING_OPERATOR = "awaiting_operator"
+    COMPLETE = "complete"
+    ABORTED = "aborted"
+    INTERRUPTED = "interrupted"
+
+    @property
+    def ended(self) -> bool:
+        return self in (ProtocolState.COMPLETE, ProtocolState.ABORTED)
+
+
+CONDITIONS = ("off", "passive", "active", "sham")
+Condition = Literal["off", "passive", "active", "sham"]
+
+
+class ProtocolBlockIn(SQLModel):
+    condition: Condition
+    duration_s: float = Field(ge=3.0, le=1800.0, description="the block's recording, from its start (s)")
+    parameter_set_id: int | None = Field(default=None, ge=1, le=MAX_ID)
+    prompt: str | None = Field(
+        default=None,
+        max_length=500,
+        description="shown to the operator before the block (e.g. 'ask the subject to relax the arm'); the protocol waits"
+        " for POST /protocols/{id}/resume, then counts down rest_s",
+    )
+
+
+class Randomize(SQLModel):
+    seed: int = Field(ge=0, le=2**31 - 1)
+
+
+class ProtocolCreate(SQLModel):
+    session_id: int = Field(ge=1, le=MAX_ID)
+    blocks: list[ProtocolBlockIn] = Field(min_length=1, max_length=40)
+    rest_s: float = Field(default=10.0, ge=0.0, le=1800.0, description="rest between blocks (s), counted down")
+    randomize: Randomize | None = Field(
+        default=None, description="balanced order from this seed (permuted blocks, each condition once per round)"
+    )
+    blind: bool = Field(default=False, description="conditions hidden from viewers and operators until the protocol ends")
+    example: str = Field(default="active_fixed", max_length=64, description="the example scenario each block runs")
+    scenario: dict[str, Any] | None = Field(default=None, description="or a scenario of its own (docs/scenario.md)")
+    safety_limits_id: int | None = Field(
+        default=None, ge=1, le=MAX_ID, description="a version of the subject's safety limits (default: the latest)"
+    )
+
+
+class Protocol(SQLModel, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    session_id: int = Field(foreign_key="session.id", index=True)
+    state: ProtocolState = Field(default=ProtocolState.CREATED, sa_type=AutoString, index=True)
+    plan: dict[str, Any] = Field(sa_column=Column(JSON, nullable=False))  # the ProtocolCreate as given
+    # in the order they run: [{"index", "condition", "duration_s", "parameter_set_id", "prompt", "run_id", "state", "metrics"}]
+    blocks: list[dict[str, Any]] = Field(default_factory=list, sa_column=Column(JSON, nullable=False))
+    next_block: int = 0  # the first block not yet complete
+    seed: int | None = None
+    blind: bool = False
+    reason: str = ""
+    summary: dict[str, Any] = Field(default_factory=dict, sa_column=Column(JSON, nullable=False))
+    created_by: str = ""
+    created_at: datetime = Field(default_factory=utcnow)
+    started_at: datetime | None = None
+    ended_at: datetime | None = None
+    unblinded_by: str | None = None
+    unblinded_at: datetime | None = None
+
+
+class ProtocolBlockPublic(SQLModel):
+    index: int
+    condition: str  # "blinded" while hidden from the caller
+    duration_s: float
+    run_id: int | None
+    state: str  # pending, running, completed, stopped, aborted, failed, repeat
+    metrics: dict[str, Any] | None = None
+
+
+class ProtocolPublic(SQLModel):
+    id: int
+    session_id: int
+    state: ProtocolState
+    blind: bool
+    blinded: bool = Field(description="conditions are hidden from this caller now")
+    seed: int | None
+    rest_s: float
+    next_block: int
+    blocks: list[ProtocolBlockPublic]
+    prompt: str | None = Field(default=None, description="what the operator is asked now (awaiting_operator)")
+    rest_until_epoch: float | None = Field(default=None, description="the rest before the next block ends at this instant")
+    summary: dict[str, Any] | None = Field(
+        default=None, description='{"reduction_by_condition": {condition: {"wfe", "rud"}}, ...}; null while blinded'
+    )
+    reason: str
+    created_by: str
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+    unblinded_by: str | None
 
 
 class Event(SQLModel, table=True):

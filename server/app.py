@@ -29,12 +29,13 @@ from sqlmodel import Session
 
 from db.engine import init_db, make_engine
 from db.models import AuditLog
-from server.auth import PrincipalCache, bootstrap_admin, lookup
+from server.auth import PrincipalCache, bootstrap_admin, lookup, lookup_token_id
 from server.errors import AUTH_ERRORS, validation_error_response
 from server.estop_relay import EstopRelay
 from server.guard import THROTTLE_FAILURES, FailedAuth, Guard, default_allowed_hosts
 from server.passwords import Passwords
-from server.routers import auth, estop_relay, me, runs, scenarios, sessions, sets, subjects, tokens, users, viewer
+from server.protocols import ProtocolExecutor
+from server.routers import auth, estop_relay, me, protocols, runs, scenarios, sessions, sets, subjects, tokens, users, viewer
 from server.routers.auth import ACCOUNT_FAILURES, ACCOUNT_WINDOW_S
 from server.routers.viewer import VIEWER_TICKET_TTL_S
 from server.sockets import TOKEN_RECHECK_S, PrincipalWatch
@@ -99,8 +100,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.passwords = Passwords()  # Argon2id, at most two hashes at once (server.passwords)
         app.state.account_failures = FailedAuth(ACCOUNT_FAILURES, ACCOUNT_WINDOW_S)
         app.state.settings = settings
-        app.state.estop_relay = relay = _start_relay(settings, db, lambda: app.state.supervisor)
+        app.state.estop_relay = relay = _start_relay(settings, db, lambda: app.state.supervisor, lambda: app.state.principals)
         app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory, None if relay is None else relay.engine)
+        app.state.protocols = ProtocolExecutor(db, sup, mode=settings.mode)  # after the supervisor's reconciliation
         app.state.viewer = None
         app.state.viewer_tickets = Tickets(secrets.token_bytes(32), VIEWER_TICKET_TTL_S)
         app.state.viewer_sockets = 0
@@ -112,6 +114,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if app.state.viewer is not None:
                 app.state.viewer.stop()
+            await asyncio.to_thread(app.state.protocols.shutdown)  # a protocol left running is interrupted at the next start
             await asyncio.to_thread(app.state.supervisor.shutdown)
             if relay is not None:
                 relay.stop()
@@ -120,7 +123,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # API docs from the vendored Swagger UI (web/docs.html), not FastAPI's CDN page
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.add_exception_handler(RequestValidationError, validation_error_response)
-    routers = (subjects, sessions, sets, runs, estop_relay, users, tokens, me, scenarios, viewer)
+    routers = (subjects, sessions, sets, runs, protocols, estop_relay, users, tokens, me, scenarios, viewer)
     for r in routers:
         app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token
     app.include_router(auth.router)  # sign-in and its status need none
@@ -294,7 +297,9 @@ def service_origins(host: str, port: int) -> tuple[str, ...] | None:
     return tuple(f"http://{h}:{port}" for h in hosts)
 
 
-def _start_relay(settings: Settings, db: Any, supervisor: Callable[[], RunSupervisor]) -> EstopRelay | None:
+def _start_relay(
+    settings: Settings, db: Any, supervisor: Callable[[], RunSupervisor], principals: Callable[[], PrincipalCache]
+) -> EstopRelay | None:
     """The E-STOP relay on the service's host, when the settings ask for it. Its e-stops end the
     run here (aborted, latched, audited) on the relay's receiving thread; the engine is safe
     already."""
@@ -311,6 +316,12 @@ def _start_relay(settings: Settings, db: Any, supervisor: Callable[[], RunSuperv
         finally:
             _store(db, AuditLog(user=by, method="WS", path=f"/estop-relay (run {rid})", status=status))
 
-    relay = EstopRelay(settings.host, service_origins(settings.host, settings.port), relayed)
+    relay = EstopRelay(
+        settings.host,
+        service_origins(settings.host, settings.port),
+        relayed,
+        token_live=lambda tid: lookup_token_id(db, tid),
+        generation=lambda: principals().generation,
+    )
     relay.start()
     return relay

@@ -14,7 +14,7 @@ real-time permission changes nothing but its priority; only a service started wi
 the REST request alone does all of it, as before.
 
 - **Who may connect.** A browser gets a ticket from ``GET /estop-relay`` (operators and admins):
-  ``<expiry>.<name>.<HMAC-SHA256>`` under a secret that exists only in this service and its relay,
+  ``<expiry>.<token id>:<name>.<HMAC-SHA256>`` (server.tickets) under a secret that exists only in this service and its relay,
   valid for :data:`TICKET_TTL_S`; the WebSocket handshake carries it as ``?ticket=``. An
   ``Origin`` header, when present, must be one of the service's own origins (not checked for a
   service bound to every address, where the ticket alone decides). It listens on the service's
@@ -25,7 +25,13 @@ the REST request alone does all of it, as before.
   stops the device whatever run the page shows; the answer says which run that was.
 - **Messages.** Page → relay ``{"estop": run_id | null, "reason": str}``; relay → page
   ``{"ok": true, "run_id", "received_epoch_ms", "sent_epoch_ms"}`` or ``{"ok": false, "error"}``.
-  Relay → service (pipe) ``("listening", port)``, ``("estop", {...the same, "by", "reason"})``.
+  Relay → service (pipe) ``("listening", port)``, ``("estop", {...the same, "by", "reason"})``,
+  ``("opened", token_id)``, ``("closed", token_id)``; service → relay ``("engine", run_id, pid)``,
+  ``("revoke", token_id, None)``, ``("stop", None, None)``.
+- **Revocation.** The service watches the tokens of the relay's open sockets: when a token is
+  revoked, its user changed or it expired (the token cache's generation moved, or an expiry
+  passed), it checks them within ``TOKEN_RECHECK_S`` and tells the relay to close the sockets of
+  each dead one (4401), as the service's own sockets do.
 """
 
 from __future__ import annotations
@@ -39,10 +45,14 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from datetime import datetime
 from multiprocessing.connection import Connection
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from db.models import utcnow
+from server.auth import Principal
+from server.sockets import TOKEN_RECHECK_S
 from server.tickets import Tickets
 from tawe_engine.runtime.processes import process_context
 from tawe_engine.runtime.scheduling import DEFAULT_RT_PRIORITY, apply_scheduling, raise_priority
@@ -68,17 +78,33 @@ class EstopRelay:
         *,
         port: int = 0,
         rt_priority: int | None = ESTOP_RELAY_PRIORITY,
+        token_live: Callable[[int], Principal | None] | None = None,
+        generation: Callable[[], int] | None = None,
     ) -> None:
         """``origins``: the service's own (``http://127.0.0.1:8000`` ...; None: not checked, the
         ticket still is); ``port`` 0: any free port on ``host``; ``on_estop`` runs on a thread of
-        this process for every relayed E-STOP."""
+        this process for every relayed E-STOP. ``token_live(token_id)`` → the token's principal or
+        None, and ``generation()`` (the token cache's, server.auth.PrincipalCache): with both, the
+        sockets of a token that is revoked or expires are closed."""
         self.host, self.origins, self.on_estop = host, origins, on_estop
         self.port, self.rt_priority = port, rt_priority
+        self.token_live, self.generation = token_live, generation
         self.tickets = Tickets(secrets.token_bytes(32), TICKET_TTL_S)
         self.process: Any = None
         self._conn: Connection | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._open: dict[int, int] = {}  # token id → open sockets (the relay says)
+        self._open_lock = threading.Lock()
+        self._stopping = threading.Event()
+
+    def ticket(self, who: Principal) -> str:
+        """A ticket for ``who``'s token (its sockets close when that token dies)."""
+        return self.tickets.mint(f"{who.token_id}:{who.name}")
+
+    def open_tokens(self) -> dict[int, int]:
+        with self._open_lock:
+            return dict(self._open)
 
     def url(self, hostname: str | None = None) -> str | None:
         """The relay's WebSocket URL as seen from a client that reached the service at
@@ -106,12 +132,19 @@ class EstopRelay:
         self._conn = mine
         self._thread = threading.Thread(target=self._receive, name="tawe-estop-relay-rx", daemon=True)
         self._thread.start()
+        if self.token_live is not None and self.generation is not None:
+            threading.Thread(target=self._watch_tokens, name="tawe-estop-relay-tokens", daemon=True).start()
 
     def engine(self, run_id: int | None, pid: int | None) -> None:
         """The engine worker the relay stops from now on (None, None: no live engine)."""
         self._send(("engine", run_id, pid))
 
+    def revoke(self, token_id: int) -> None:
+        """Close every relay socket of ``token_id`` (4401)."""
+        self._send(("revoke", token_id, None))
+
     def stop(self) -> None:
+        self._stopping.set()
         self._send(("stop", None, None))
         if self.process is not None:
             self.process.join(5.0)
@@ -143,6 +176,40 @@ class EstopRelay:
                     self.on_estop(value)
                 except Exception:  # the engine is safe regardless; say what failed to be recorded
                     log.exception("recording the E-STOP relay's e-stop %s failed", value)
+            elif kind in ("opened", "closed"):
+                with self._open_lock:
+                    n = self._open.get(value, 0) + (1 if kind == "opened" else -1)
+                    if n > 0:
+                        self._open[value] = n
+                    else:
+                        self._open.pop(value, None)
+
+    def _watch_tokens(self) -> None:
+        """Every TOKEN_RECHECK_S: when the token cache moved or a known expiry passed, look up the
+        open sockets' tokens and have the relay close those of dead ones."""
+        assert self.token_live is not None and self.generation is not None
+        seen_generation = -1
+        seen: set[int] = set()
+        expiries: dict[int, datetime | None] = {}
+        while not self._stopping.wait(TOKEN_RECHECK_S):
+            open_ids = set(self.open_tokens())
+            now = utcnow()
+            gen = self.generation()
+            due = gen != seen_generation or open_ids - seen or any(e is not None and e <= now for e in expiries.values())
+            if not due:
+                continue
+            seen_generation, seen = gen, open_ids
+            expiries = {}
+            for tid in open_ids:
+                try:
+                    who = self.token_live(tid)
+                except Exception:  # the database is down: keep the socket (it can only stop the device)
+                    log.exception("checking the E-STOP relay socket's token %d failed", tid)
+                    continue
+                if who is None:
+                    self.revoke(tid)
+                else:
+                    expiries[tid] = who.expires_at
 
 
 # --------------------------------------------------------------------------- the relay process
@@ -205,6 +272,8 @@ def _relay_main(
     def who_of(path: str) -> str | None:
         return tickets.verify(parse_qs(urlsplit(path).query).get("ticket", [""])[0])
 
+    by_token: dict[int, set[ServerConnection]] = {}
+
     def check(ws: ServerConnection, request: Any) -> Any:
         origin = request.headers.get("Origin")  # the service's pages, or a client that sends none
         if origins is not None and origin is not None and origin not in origins:
@@ -216,9 +285,15 @@ def _relay_main(
         return None
 
     def handle(ws: ServerConnection) -> None:
-        who = (who_of(ws.request.path) if ws.request is not None else None) or "?"
+        subject = (who_of(ws.request.path) if ws.request is not None else None) or "?"
+        tid_s, sep, name = subject.partition(":")
+        token_id, who = (int(tid_s), name) if sep and tid_s.isdigit() else (None, subject)
         with count_lock:
             open_sockets[0] += 1
+            if token_id is not None:
+                by_token.setdefault(token_id, set()).add(ws)
+        if token_id is not None:
+            to_service(("opened", token_id))
         try:
             for frame in ws:
                 received = time.time()
@@ -242,6 +317,12 @@ def _relay_main(
         finally:
             with count_lock:
                 open_sockets[0] -= 1
+                if token_id is not None:
+                    by_token.get(token_id, set()).discard(ws)
+                    if not by_token.get(token_id):
+                        by_token.pop(token_id, None)
+            if token_id is not None:
+                to_service(("closed", token_id))
 
     try:
         sock = socket.create_server((host, port), family=socket.AF_INET6 if ":" in host else socket.AF_INET)
@@ -268,6 +349,11 @@ def _relay_main(
                 break
             if kind == "engine":
                 target.set(run_id, pid)
+            elif kind == "revoke":  # run_id carries the token id
+                with count_lock:
+                    doomed = list(by_token.get(run_id, ()))
+                for ws in doomed:
+                    ws.close(4401, "token revoked or expired")
     finally:
         server.shutdown()
         target.set(None, None)

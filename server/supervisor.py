@@ -128,17 +128,50 @@ class RunSupervisor:
         self.active: _Active | None = None
         self.scheduling: dict[str, Any] | None = None  # the newest worker's (Scheduling.as_dict): /health, run records
         self._lock = threading.RLock()
+        self.reconciled = self._reconcile()  # what a crash of the service left live
         self.latched = self._latch_from_db()
+
+    # ------------------------------------------------------------------ restart
+    def _reconcile(self) -> list[dict[str, Any]]:
+        """At start no engine is ours, so a run the database holds as live was left by a service
+        that died (SIGKILL, power): it becomes failed (reason: service restarted). One left armed
+        or running had torque on: it also sets the E-STOP latch (a ``latch`` event), so nothing
+        moves until an admin has looked. Returns ``[{"run_id", "was"}]``."""
+        from sqlmodel import col, select
+
+        out: list[dict[str, Any]] = []
+        with Session(self.db) as s:
+            live = [r.value for r in _LIVE]
+            for run in s.exec(select(Run).where(col(Run.state).in_(live)).order_by(col(Run.id))).all():
+                assert run.id is not None
+                was = RunState(run.state)
+                run.state = RunState.FAILED
+                run.reason = f"service restarted while the run was {was.value}"
+                run.ended_at = run.ended_at or utcnow()
+                s.add(run)
+                last_t = max((e.t_s for e in s.exec(select(Event).where(Event.run_id == run.id)).all()), default=0.0)
+                if was in (RunState.ARMED, RunState.RUNNING):
+                    s.add(Event(run_id=run.id, t_s=last_t, kind="latch", cause="service restarted", values={"was": was.value}))
+                out.append({"run_id": run.id, "was": was.value})
+            s.commit()
+        for r in out:
+            log.warning("run %d was %s when the service stopped: now failed", r["run_id"], r["was"])
+        return out
 
     # ------------------------------------------------------------------ the E-STOP latch
     def _latch_from_db(self) -> dict[str, Any] | None:
         """DESIGN.md §6: after an e-stop or a safety trip nothing moves again until an admin
-        clears it. The latch is the newest aborted run without a ``clear_estop`` event, so it
-        survives a restart of the service."""
-        from sqlmodel import col, select
+        clears it. The latch is the newest run that ended aborted, or that a restart found armed
+        or running (a ``latch`` event), without a ``clear_estop`` event, so it survives a restart
+        of the service."""
+        from sqlmodel import col, or_, select
 
         with Session(self.db) as s:
-            run = s.exec(select(Run).where(Run.state == RunState.ABORTED.value).order_by(col(Run.id).desc())).first()
+            latching = or_(
+                Run.state == RunState.ABORTED.value,
+                col(Run.id).in_(select(Event.run_id).where(Event.kind == "latch")),
+            )
+            run = s.exec(select(Run).where(latching).order_by(col(Run.id).desc())).first()
             if run is None or run.id is None:
                 return None
             cleared = s.exec(

@@ -106,7 +106,7 @@ class PipelineConfig:
     """Everything one cycle needs; validated once (each part validates its own fields)."""
 
     rate_hz: float = 250.0
-    controller_kind: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
+    controller_kind: Literal["off", "pd", "smc", "iorac", "transparent", "servo_position"] = "off"
     control: ControllerConfig = DEFAULT_IORAC
     params: TaweParams = field(default_factory=TaweParams)
     wrist_model: str = param(
@@ -143,8 +143,8 @@ class PipelineConfig:
     servo_torque_constant_nm_a: tuple[float, float] = TAWE_SERVO_TORQUE_CONSTANTS_NM_A
 
     def __post_init__(self) -> None:
-        if self.controller_kind not in ("off", "pd", "smc", "iorac", "servo_position"):
-            raise ConfigError("must be off, pd, smc, iorac or servo_position", field="controller.kind")
+        if self.controller_kind not in ("off", "pd", "smc", "iorac", "transparent", "servo_position"):
+            raise ConfigError("must be off, pd, smc, iorac, transparent or servo_position", field="controller.kind")
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ConfigError("must be positive", field="pipeline.rate_hz")
         check_fields(self, "pipeline")
@@ -473,13 +473,15 @@ class Pipeline:
         return None
 
 
-def _kind(k: str) -> Literal["pd", "smc", "iorac"]:
+def _kind(k: str) -> Literal["pd", "smc", "iorac", "transparent"]:
     if k == "pd":
         return "pd"
     if k == "smc":
         return "smc"
     if k == "iorac":
         return "iorac"
+    if k == "transparent":
+        return "transparent"
     raise ConfigError("no controller to build for kind 'off'", field="controller.kind")
 
 
@@ -574,7 +576,7 @@ def parameter_catalogue(c: PipelineConfig) -> list[dict[str, Any]]:
     declaration (unit, doc, bounds, kind, shape, live, tighter, eq; :func:`tawe_engine.schema.catalogue`).
     ``live``: may change while torque is enabled (safety limits: always, only tighter)."""
     out: list[dict[str, Any]] = [
-        _kind_entry("controller.kind", c.controller_kind, ("off", "pd", "smc", "iorac", "servo_position"))
+        _kind_entry("controller.kind", c.controller_kind, ("off", "pd", "smc", "iorac", "transparent", "servo_position"))
     ]
     for sec, obj in _sections(c).items():
         out += catalogue(obj, sec, live_override=True if sec == "safety" else None)

@@ -1,17 +1,41 @@
-"""Scripted protocols as data: what each block of a protocol runs. The example protocol script
-(experiments/protocol_blocks.py, over REST) and the dashboard's protocol runner
-(``GET /scenarios/protocols``) both take their blocks from here.
+"""Protocols as data: what each block of a protocol runs, in which order, and the one metric
+every summary of a block comes from. The service's protocol executor (server.protocols) runs
+them; the example protocol (experiments/protocol_blocks.py), the dashboard and LabClient only
+start, watch and command it.
 
 The block design (sec. 6.3 in spirit): exoskeleton off, then passive and active suppression
-alternating, each block one run of ``examples/active_fixed.toml`` with that block's controller."""
+alternating, each block one run of ``examples/active_fixed.toml`` with that block's controller.
+Conditions: ``off`` (worn, unpowered), ``passive`` (IO-RAC), ``active`` (IO-RAC + the BMFLC
+tremor term), ``sham`` (powered, armed and ramped in like the others, the servos enabled, but
+the controller transparent: only the device's own gravity and friction compensated)."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
+from tawe_engine.signals import TREMOR_BAND_HZ, band_power
 from tawe_lab.example_scenarios import load_example
 
-__all__ = ["BLOCKS", "SETTLE_S", "SHARED_HOST_SAFETY", "block_design", "block_kinds", "block_scenario"]
+__all__ = [
+    "BLOCKS",
+    "CONDITIONS",
+    "SETTLE_S",
+    "SHARED_HOST_SAFETY",
+    "balanced_order",
+    "block_design",
+    "block_kinds",
+    "block_metrics",
+    "block_scenario",
+    "json_copy",
+    "reduction_by_condition",
+]
+
+CONDITIONS = ("off", "passive", "active", "sham")
+_CONTROLLER = {"off": "off", "passive": "iorac", "active": "iorac", "sham": "transparent"}
 
 MAX_PAIRS = 5
 
@@ -37,14 +61,18 @@ SHARED_HOST_SAFETY: dict[str, float | int] = {
 }
 
 
-def block_scenario(kind: str, seconds: float, safety: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The scenario of one block: ``kind`` off | passive | active, ``seconds`` long."""
-    if kind not in ("off", "passive", "active"):
-        raise ValueError(f"block kind must be off, passive or active, not {kind!r}")
-    sc = load_example("active_fixed")
-    sc["run"]["duration_s"] = max(seconds, sc["controller"]["exo_on_s"] + 2.5)
-    ctl = sc["controller"]
-    ctl["kind"] = "off" if kind == "off" else "iorac"
+def block_scenario(
+    kind: str, seconds: float, safety: dict[str, Any] | None = None, base: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The scenario of one block: ``kind`` one of :data:`CONDITIONS`, ``seconds`` long, from
+    ``base`` (default ``examples/active_fixed.toml``) with that condition's controller."""
+    if kind not in CONDITIONS:
+        raise ValueError(f"block condition must be one of {', '.join(CONDITIONS)}, not {kind!r}")
+    sc = load_example("active_fixed") if base is None else json_copy(base)
+    sc.setdefault("run", {})
+    ctl = sc.setdefault("controller", {})
+    sc["run"]["duration_s"] = max(seconds, float(ctl.get("exo_on_s", 2.0)) + 2.5)
+    ctl["kind"] = _CONTROLLER[kind]
     ctl["active"] = kind == "active"
     if kind != "active":
         for k in ("bmflc_band_hz", "bmflc_step_hz", "gamma_inv_bmflc"):
@@ -66,3 +94,97 @@ def block_design(block_s: float = 20.0, safety: dict[str, Any] | None = None, pa
             {"block": i + 1, "kind": k, "scenario": block_scenario(k, block_s, safety)} for i, k in enumerate(block_kinds(pairs))
         ],
     }
+
+
+def json_copy(doc: dict[str, Any]) -> dict[str, Any]:
+    """A deep copy of a JSON-like scenario (dicts, lists, scalars)."""
+    import copy
+
+    return copy.deepcopy(doc)
+
+
+def balanced_order(conditions: list[str], seed: int) -> list[int]:
+    """A randomized order of the blocks (indices into ``conditions``), balanced over time by
+    permuted-block randomization: the blocks are dealt into rounds, each round holding every
+    condition at most once (its k-th block of each condition in round k), and each round is
+    shuffled with ``numpy.random.default_rng(seed)``. So no condition gathers at the end (fatigue,
+    learning), and the same seed gives the same order on any machine."""
+    rng = np.random.default_rng(seed)
+    seen: dict[str, int] = {}
+    rounds: dict[int, list[int]] = {}
+    for i, c in enumerate(conditions):
+        k = seen.get(c, 0)
+        seen[c] = k + 1
+        rounds.setdefault(k, []).append(i)
+    order: list[int] = []
+    for k in sorted(rounds):
+        r = rounds[k]
+        order += [r[j] for j in rng.permutation(len(r))]
+    return order
+
+
+Array = NDArray[np.float64]
+
+
+def block_metrics(
+    t_s: Array, started: Array, angle: Array, u_nm: Array, rate_hz: float, intended: Array | None = None
+) -> dict[str, Any]:
+    """The one metric of a protocol's block (every summary comes from here).
+
+    ``t_s`` (n,) engine time; ``started`` (n,) bool, the controller running (an off block: never,
+    then its whole recording counts); ``angle`` (n, 2) the wrist angles [wfe, rud] to judge (the
+    true angle in simulation, the measured y on the device), rad; ``u_nm`` (n, 2) the servo
+    torques; ``intended`` (n, 2) the voluntary movement (simulation) or None. The first
+    :data:`SETTLE_S` after the start (ramp-in, transients) are left out.
+
+    Returns ``{"analysed_s", "tremor_band_power_rad2": [wfe, rud], "tremor_rms_deg": [..],
+    "peak_hz": [..], "voluntary_tracking_rms_deg": [..] or None, "max_abs_u_nm"}`` (None where
+    fewer than 64 samples are left)."""
+    t_s = np.asarray(t_s, dtype=float)
+    t0 = (t_s[started][0] if np.any(started) else (t_s[0] if t_s.size else 0.0)) + SETTLE_S
+    seg = t_s >= t0
+    a = np.asarray(angle, dtype=float)[seg]
+    ok = a.shape[0] >= 64 and bool(np.all(np.isfinite(a)))
+    powers = [band_power(a[:, j], rate_hz) for j in range(2)] if ok else [None, None]
+    peaks: list[float | None] = [None, None]
+    if ok:
+        for j in range(2):
+            x = a[:, j] - a[:, j].mean()
+            f = np.fft.rfftfreq(x.size, 1.0 / rate_hz)
+            X = np.abs(np.fft.rfft(x * np.hanning(x.size)))
+            band = (f >= TREMOR_BAND_HZ[0]) & (f <= TREMOR_BAND_HZ[1])
+            peaks[j] = float(f[band][np.argmax(X[band])])
+    tracking = None
+    if intended is not None and ok:
+        d = a - np.asarray(intended, dtype=float)[seg]
+        tracking = [float(np.degrees(np.sqrt(np.mean(d[:, j] ** 2)))) for j in range(2)]
+    u = np.asarray(u_nm, dtype=float)
+    return {
+        "analysed_s": float(seg.sum() / rate_hz),
+        "tremor_band_power_rad2": powers,
+        "tremor_rms_deg": [None if p is None else float(np.degrees(math.sqrt(p))) for p in powers],
+        "peak_hz": peaks,
+        "voluntary_tracking_rms_deg": tracking,
+        "max_abs_u_nm": float(np.nanmax(np.abs(u))) if u.size and np.any(np.isfinite(u)) else 0.0,
+    }
+
+
+def reduction_by_condition(blocks: list[dict[str, Any]]) -> dict[str, Any]:
+    """``{condition: {"wfe", "rud"}}``: 1 − (the condition's mean tremor-band power) / (the off
+    blocks' mean), per DOF, over the blocks that have metrics; every condition but off. Empty
+    without an off block with metrics. ``blocks``: [{"condition", "metrics"}]."""
+
+    def mean_power(cond: str) -> list[float] | None:
+        ps = [b["metrics"]["tremor_band_power_rad2"] for b in blocks if b["condition"] == cond and b.get("metrics")]
+        ps = [p for p in ps if None not in p]
+        return [float(np.mean([p[j] for p in ps])) for j in range(2)] if ps else None
+
+    off = mean_power("off")
+    if off is None or min(off) <= 0.0:
+        return {}
+    out: dict[str, Any] = {}
+    for cond in CONDITIONS[1:]:
+        m = mean_power(cond)
+        if m is not None:
+            out[cond] = {"wfe": 1.0 - m[0] / off[0], "rud": 1.0 - m[1] / off[1]}
+    return out

@@ -132,7 +132,12 @@ class _ControllerChoices(_Strict):
     ``bmflc_band_hz`` in steps of ``bmflc_step_hz``. Gains default to the TAWE IO-RAC of
     docs/control.md."""
 
-    kind: Literal["off", "pd", "smc", "iorac", "servo_position"] = "off"
+    kind: Literal["off", "pd", "smc", "iorac", "transparent", "servo_position"] = Field(
+        default="off",
+        description="off: worn, unpowered; pd / smc / iorac: the tracking controllers (docs/control.md); transparent:"
+        " powered and armed but only the device's own gravity and friction compensated (a protocol's sham condition);"
+        " servo_position: the servos hold the reference (sec. 6.3.2)",
+    )
     active: bool = False
     exo_on_s: NonNegFloat = 2.0
     bmflc_band_hz: tuple[PosFloat, PosFloat] = (3.0, 7.0)

@@ -181,7 +181,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         freqs = tuple(float(lo + k * c.bmflc_step_hz) for k in range(n))
         if c.phase_compensation:
             phase = _nominal_wrist_inertia(p, c.wrist_model or sc.subject.wrist_model)
-    law: Literal["pd", "smc", "iorac"] = c.kind if c.kind in ("pd", "smc") else "iorac"  # type: ignore[assignment]
+    law: Literal["pd", "smc", "iorac", "transparent"] = c.kind if c.kind in ("pd", "smc", "transparent") else "iorac"  # type: ignore[assignment]
     control = replace(
         DEFAULT_IORAC,
         kind=law,

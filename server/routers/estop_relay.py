@@ -27,4 +27,4 @@ def relay_ticket(request: Request, who: Operator) -> RelayTicket:
     url = relay.url(request.url.hostname) if relay is not None else None
     if url is None:
         return RelayTicket(url=None, ticket=None, expires_in_s=None)
-    return RelayTicket(url=url, ticket=relay.tickets.mint(who.name), expires_in_s=relay.tickets.ttl_s)
+    return RelayTicket(url=url, ticket=relay.ticket(who), expires_in_s=relay.tickets.ttl_s)

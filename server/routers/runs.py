@@ -18,18 +18,16 @@ from pydantic import BaseModel, Field
 from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session, col, select
 
-from db.models import Event, ParameterSet, Run, RunCreate, RunPublic, RunState, SafetyLimitsSet, json_safe
-from db.models import Session as LabSession
+from db.models import Event, Protocol, Run, RunCreate, RunPublic, RunState
 from db.samples import iter_chunks
 from server.auth import Principal
 from server.deps import Admin, DbSession, Operator, OperatorOnLoop, PathId, QueryId, Viewer, get_supervisor
-from server.errors import errors, invalid, invalid_many
-from server.routers.sets import safety_limits_from
+from server.errors import errors
+from server.routers.protocols import blinded_for, redact_run
+from server.run_factory import new_run
 from server.supervisor import RunSupervisor, SupervisorError
-from tawe_engine.errors import ConfigError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
 from tawe_engine.telemetry import TELEMETRY
-from tawe_lab.scenario import ScenarioError, parse_scenario
 
 router = APIRouter(prefix="/runs", tags=["runs"])
 Sup = Annotated[RunSupervisor, Depends(get_supervisor)]
@@ -43,116 +41,43 @@ class EstopBody(BaseModel):
     reason: str = Field(default="", max_length=500)
 
 
-def _code_version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("tawe-lab")
-    except metadata.PackageNotFoundError:
-        return "unknown"
-
-
 @router.post("", response_model=RunPublic, status_code=201, responses=errors(409))
 def create_run(body: RunCreate, db: DbSession, sup: Sup, who: Operator, request: Request) -> Run:
-    lab_session = db.get(LabSession, body.session_id)
-    if lab_session is None:
-        raise invalid("session_id", f"no session {body.session_id}")
-    try:
-        sc = parse_scenario(body.scenario, "scenario")
-    except ScenarioError as err:
-        raise invalid_many([(("body", "scenario", *loc), msg) for loc, msg in err.problems]) from None
-    params: dict[str, Any] = {}
-    ps = None
-    if body.parameter_set_id is not None:
-        ps = db.get(ParameterSet, body.parameter_set_id)
-        if ps is None:
-            raise invalid("parameter_set_id", f"no parameter set {body.parameter_set_id}")
-        params.update(ps.values)
-    # DESIGN.md §6: limits belong to a subject. A run uses a version of its session's subject's
-    # limits (the latest when none is named); they replace every safety.* of the scenario and the
-    # parameter set. A subject with no version yet runs with the scenario's [safety].
-    # They go into the scenario's [safety], so the engine is built with them (the servos' current
-    # limit too) and the run's scenario records what ran; a parameter set's safety.* apply after.
-    lim_row = _limits_version(db, body.safety_limits_id, lab_session.subject_id)
-    if lim_row is not None:
-        try:
-            lim = safety_limits_from(lim_row.limits)
-        except ConfigError as err:  # stored before a bound was tightened: say so, never run with it
-            raise invalid(
-                "safety_limits_id",
-                f"version {lim_row.version} of subject {lim_row.subject_id}'s safety limits no longer passes validation"
-                f" ({err}); record a new version",
-            ) from None
-        sc = parse_scenario({**sc.model_dump(mode="json"), "safety": json_safe(lim.as_dict())}, "scenario")
-    limits_used: dict[str, Any] = (
-        {"source": "subject", "id": lim_row.id, "version": lim_row.version, "subject_id": lim_row.subject_id}
-        if lim_row is not None
-        else {"source": "scenario", "id": None, "version": None, "subject_id": lab_session.subject_id}
-    )
-    run = Run(
-        session_id=body.session_id,
-        scenario=sc.model_dump(mode="json"),
-        parameter_set_id=body.parameter_set_id,
-        safety_limits_id=lim_row.id if lim_row is not None else None,
-        snapshot={"parameters": json_safe(params), "mode": request.app.state.settings.mode, "safety_limits": limits_used},
-        created_by=who.name,
-        code_version=_code_version(),
-        layout_signature=TELEMETRY.signature,
-        mode=request.app.state.settings.mode,
-    )
-    db.add(run)
-    db.commit()
-    db.refresh(run)
-    assert run.id is not None
-    try:
-        sup.create(run.id, sc.model_dump(mode="json"), params, duration_s=sc.run.duration_s)
-    except (SupervisorError, Exception) as err:  # the engine could not start: the run failed, say why
-        run.state, run.reason = RunState.FAILED, f"the engine did not start: {err}"
-        db.add(run)
-        db.commit()
-        if isinstance(err, SupervisorError):
-            raise HTTPException(409, run.reason) from None
-        raise invalid(f"scenario.{err.field}" if isinstance(err, ConfigError) and err.field else "scenario", run.reason) from None
-    run.snapshot = {**run.snapshot, "scheduling": sup.scheduling}  # what the engine of this run got (docs/engine.md)
-    db.add(run)
-    if ps is not None:
-        ps.locked = True
-        db.add(ps)
-    db.commit()
-    db.refresh(run)
-    return run
-
-
-def _limits_version(db: Session, limits_id: int | None, subject_id: int) -> SafetyLimitsSet | None:
-    """The named version (which must be one of ``subject_id``'s), else the subject's latest, else None."""
-    if limits_id is not None:
-        row = db.get(SafetyLimitsSet, limits_id)
-        if row is None:
-            raise invalid("safety_limits_id", f"no safety limits {limits_id}")
-        if row.subject_id != subject_id:
-            raise invalid(
-                "safety_limits_id",
-                f"safety limits {limits_id} belong to subject {row.subject_id}, not to this session's subject {subject_id}",
-            )
-        return row
-    q = select(SafetyLimitsSet).where(SafetyLimitsSet.subject_id == subject_id).order_by(col(SafetyLimitsSet.version).desc())
-    return db.exec(q).first()
+    return new_run(db, sup, body, mode=request.app.state.settings.mode, created_by=who.name)
 
 
 @router.get("", response_model=list[RunPublic])
-def list_runs(db: DbSession, _: Viewer, session_id: QueryId = None) -> list[Run]:
+def list_runs(db: DbSession, who: Viewer, session_id: QueryId = None) -> list[Run | RunPublic]:
     q = select(Run).order_by(col(Run.id))
     if session_id is not None:
         q = q.where(Run.session_id == session_id)
-    return list(db.exec(q).all())
+    return [_as_shown(db, r, who) for r in db.exec(q).all()]
 
 
 @router.get("/{run_id}", response_model=RunPublic, responses=errors(404))
-def get_run(run_id: PathId, db: DbSession, _: Viewer) -> Run:
+def get_run(run_id: PathId, db: DbSession, who: Viewer) -> Run | RunPublic:
+    """A run; a block of a blinded protocol shows no controller (its condition) to viewers and
+    operators until the protocol ends (server.routers.protocols)."""
+    return _as_shown(db, run_row(db, run_id), who)
+
+
+def run_row(db: Session, run_id: int) -> Run:
+    """The run's row (404 when there is none)."""
     run = db.get(Run, run_id)
     if run is None:
         raise HTTPException(404, f"no run {run_id}")
     return run
+
+
+def _as_shown(db: Session, run: Run, who: Principal) -> Run | RunPublic:
+    if run.protocol_id is None:
+        return run
+    proto = db.get(Protocol, run.protocol_id)
+    if proto is None or not blinded_for(proto, who):
+        return run
+    return RunPublic.model_validate(
+        run, update={"scenario": redact_run(run.scenario), "snapshot": {**run.snapshot, "parameters": {"blinded": True}}}
+    )
 
 
 T = TypeVar("T")
@@ -162,7 +87,7 @@ def _command(run_id: int, db: Session, who: Principal, call: Callable[[], T], *,
     """Run ``call`` (a supervisor request) on run ``run_id`` and return the run as it is then,
     with what ``call`` returned. A refusal is a 409. A request that ends the run (stop, e-stop)
     on a run that has already ended returns it unchanged: nothing moves, nothing changes."""
-    run = get_run(run_id, db, who)
+    run = run_row(db, run_id)
     if ends_run and RunState(run.state).final:
         return run, None
     try:
@@ -170,7 +95,7 @@ def _command(run_id: int, db: Session, who: Principal, call: Callable[[], T], *,
     except SupervisorError as err:
         raise HTTPException(409, str(err)) from None
     db.expire_all()
-    return get_run(run_id, db, who), out
+    return run_row(db, run_id), out
 
 
 @router.post("/{run_id}/arm", response_model=RunPublic, responses=errors(404, 409))
@@ -260,7 +185,7 @@ def _estop_and_end(
 def clear_estop(run_id: PathId, db: DbSession, sup: Sup, who: Admin) -> Run:
     """Release the E-STOP latch this run set (admins only): until then no run can be created
     (DESIGN.md §6). Idempotent when nothing is latched; 409 when another run holds the latch."""
-    run = get_run(run_id, db, who)
+    run = run_row(db, run_id)
     try:
         sup.clear_estop(run_id, by=who.name)
     except SupervisorError as err:
@@ -270,7 +195,7 @@ def clear_estop(run_id: PathId, db: DbSession, sup: Sup, who: Admin) -> Run:
 
 @router.post("/{run_id}/markers", status_code=201, responses=errors(404, 409))
 def add_marker(run_id: PathId, body: Marker, db: DbSession, sup: Sup, who: Operator) -> dict[str, Any]:
-    get_run(run_id, db, who)
+    run_row(db, run_id)
     try:
         sup.marker(run_id, body.label)
     except SupervisorError as err:
@@ -280,7 +205,7 @@ def add_marker(run_id: PathId, body: Marker, db: DbSession, sup: Sup, who: Opera
 
 @router.get("/{run_id}/events", responses=errors(404))
 def list_events(run_id: PathId, db: DbSession, _: Viewer) -> list[dict[str, Any]]:
-    get_run(run_id, db, _)
+    run_row(db, run_id)
     rows = db.exec(select(Event).where(Event.run_id == run_id).order_by(col(Event.id))).all()
     return [{"id": e.id, "t_s": e.t_s, "kind": e.kind, "cause": e.cause, "values": e.values} for e in rows]
 
@@ -320,7 +245,7 @@ def samples(
     """``{"run_id", "start", "stop", "every", "columns": [...], "rows": [[...], ...]}`` (NaN as
     null), streamed chunk by chunk so a large download never holds the interpreter for long (the
     engine's heartbeat thread lives in this process), in constant memory."""
-    run = get_run(run_id, db, _)
+    run = run_row(db, run_id)
     _same_layout(run)
     end = run.sample_count if stop is None else min(stop, run.sample_count)
     head = json.dumps({"run_id": run_id, "start": start, "stop": end, "every": every, "columns": TELEMETRY.column_names()})
@@ -371,7 +296,7 @@ def tremor(
 ) -> dict[str, Any]:
     """Tremor-band (3-12 Hz) power of the wrist angles over consecutive windows of the whole run
     (the run-history plot; the same estimate as `tawe sim`'s metrics, tawe_engine.signals)."""
-    run = get_run(run_id, db, _)
+    run = run_row(db, run_id)
     _same_layout(run)
     sl = TELEMETRY.slices
     cols = [sl["t_s"].start, *range(sl["rho_rad"].start, sl["rho_rad"].stop)]
@@ -411,7 +336,7 @@ def export(
     float64 column per channel element, the same names; a row group per EXPORT_ROW_GROUP
     samples), streamed in constant memory (Parquet through a temporary file: its footer comes
     last)."""
-    _same_layout(get_run(run_id, db, _))
+    _same_layout(run_row(db, run_id))
     if format == "parquet":
         return StreamingResponse(
             _parquet_blocks(request, run_id),

@@ -101,10 +101,13 @@ class BMFLCTremorRegressor:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """kind: "pd" | "smc" | "iorac". Gains per eq. 4.19-4.36; ``gamma_inv`` is the diagonal of
-    Γ⁻¹ for the model parameters and ``gamma_inv_bmflc`` for the BMFLC amplitudes."""
+    """kind: "pd" | "smc" | "iorac" | "transparent". Gains per eq. 4.19-4.36; ``gamma_inv`` is
+    the diagonal of Γ⁻¹ for the model parameters and ``gamma_inv_bmflc`` for the BMFLC amplitudes.
+    "transparent" (the sham condition of a protocol, not in the text) uses none of them: the
+    exoskeleton's own known dynamics at the measured state, no feedback, no adaptation, no tremor
+    term (:meth:`TrackingController.step`)."""
 
-    kind: Literal["pd", "smc", "iorac"] = "iorac"
+    kind: Literal["pd", "smc", "iorac", "transparent"] = "iorac"
     dt: float = 1.0 / 250.0  # the cycle period, set from the cycle rate (not a parameter)
     k_eps: tuple[float, ...] = param(
         (4.0, 4.0), unit="1/s", shape=(-1,), lo=0.0, lo_open=True, hi=1000.0, live=True,
@@ -159,8 +162,8 @@ class ControllerConfig:
     n_q: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
-        if self.kind not in ("pd", "smc", "iorac"):
-            raise ConfigError("must be 'pd', 'smc' or 'iorac'", field="controller.kind")
+        if self.kind not in ("pd", "smc", "iorac", "transparent"):
+            raise ConfigError("must be 'pd', 'smc', 'iorac' or 'transparent'", field="controller.kind")
         check_fields(self, "controller")
         n = len(self.k_eps)
         object.__setattr__(self, "n_q", n)
@@ -251,9 +254,27 @@ class TrackingController:
         self._set_bounds(config)
 
     def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
+        if self.config.kind == "transparent":
+            return self._step_transparent(t, y_dot, model)
         if self.fast:
             return self._step_fast(t, y, y_dot, r, r_dot, r_ddot, model)
         return self._step_reference(t, y, y_dot, r, r_dot, r_ddot, model)
+
+    def _step_transparent(self, t: float, y_dot: Array, model: ControlModel) -> Array:
+        """The sham condition: u_y = M_ct·0 + C_ct ẏ + g_ct, the known bodies' (the exoskeleton's
+        links, its damping) own dynamics at the measured velocity (eq. 2.43 with ζ = ẏ, ζ̇ = 0),
+        mapped to the servos as in eq. 4.8. No reference, no feedback (χ unused), no p̂ update,
+        no tremor term: the device carries its own weight and friction and nothing else. One
+        plain form (it has no fast one); (n_q,) in, (n_u,) out."""
+        if not hasattr(self, "_zero_acc"):
+            self._zero_acc = np.zeros(self.config.n_q)
+        mt = model.terms(t, np.asarray(y_dot), self._zero_acc)
+        u_y = mt.known
+        Jt = mt.J_u.T
+        u_exo = np.linalg.solve(Jt, u_y) if Jt.shape[0] == Jt.shape[1] else np.linalg.pinv(Jt) @ u_y
+        zero = np.zeros_like(u_y)
+        self.last = {"chi": zero, "u_ff": u_y, "u_fb": zero, "u_y": u_y}
+        return np.asarray(u_exo, dtype=np.float64)
 
     def _ensure_buffers(self) -> None:
         if hasattr(self, "_buf"):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlmodel import Session, select
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 from websockets.sync.connection import Connection as WsConnection
 
@@ -166,7 +166,7 @@ def test_a_relayed_estop_ends_the_run_aborted_latched_and_audited(client: TestCl
     assert info["expires_in_s"] == 60.0 and info["url"].startswith("ws://")
     relay: EstopRelay = c.app.state.estop_relay  # type: ignore[attr-defined]
     port = urlsplit(info["url"]).port  # the test client's host name is not a real one
-    assert port == relay.port and relay.tickets.verify(info["ticket"]) == "admin"
+    assert port == relay.port and relay.tickets.verify(info["ticket"]) == "1:admin"  # token 1, TAWE_ADMIN_TOKEN
 
     subj = c.post("/subjects", json={"code": "RELAY-1"}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
@@ -194,3 +194,34 @@ def test_a_relayed_estop_ends_the_run_aborted_latched_and_audited(client: TestCl
     # the relay no longer aims at the ended run's worker
     with _socket(relay, relay.tickets.mint("admin"), port=port) as ws:
         assert _ask(ws) == {"ok": False, "error": "no engine is running"}
+
+
+@pytest.mark.realtime  # the relay process
+def test_revoking_a_token_closes_its_relay_socket_within_a_second(client: TestClient) -> None:
+    c = client
+    relay: EstopRelay = c.app.state.estop_relay  # type: ignore[attr-defined]
+    op = issue_token(c.app.state.db, "nurse.r", "operator", label="relay test")  # type: ignore[attr-defined]
+    other = issue_token(c.app.state.db, "nurse.s", "operator", label="relay test")  # type: ignore[attr-defined]
+    tid = c.get("/me", headers=h(op)).json()["token_id"]
+    port = urlsplit(c.get("/estop-relay", headers=h(op)).json()["url"]).port
+    with (
+        _socket(relay, c.get("/estop-relay", headers=h(op)).json()["ticket"], port=port) as mine,
+        _socket(relay, c.get("/estop-relay", headers=h(other)).json()["ticket"], port=port) as theirs,
+    ):
+        assert _ask(mine) == {"ok": False, "error": "no engine is running"}  # open and answering
+        end = time.monotonic() + 5.0
+        while tid not in relay.open_tokens() and time.monotonic() < end:
+            time.sleep(0.02)
+        assert relay.open_tokens().get(tid) == 1
+        t0 = time.monotonic()
+        assert c.post(f"/tokens/{tid}/revoke", headers=h()).status_code == 200
+        with pytest.raises(ConnectionClosed) as closed:
+            mine.recv(timeout=5.0)
+        took = time.monotonic() - t0
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
+        assert took < 1.0, f"closed {took:.2f} s after the revoke"
+        assert _ask(theirs) == {"ok": False, "error": "no engine is running"}  # another token's stays
+    end = time.monotonic() + 5.0
+    while relay.open_tokens() and time.monotonic() < end:
+        time.sleep(0.02)
+    assert relay.open_tokens() == {}

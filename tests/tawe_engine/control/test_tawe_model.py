@@ -83,3 +83,27 @@ def test_fast_form_equals_the_reference_step_by_step() -> None:
                     x, y, rtol=1e-9, atol=1e-9 * (1.0 + float(np.max(np.abs(y)))), err_msg=f"{kind} {name} k={k}"
                 )
         np.testing.assert_allclose(fast._q, ref._terms.q, atol=1e-10)
+
+
+def test_transparent_carries_the_device_alone() -> None:
+    """The sham law (kind "transparent"): u_exo maps the known bodies' own C_ct ẏ + g_ct at the
+    measured state (ζ = ẏ, ζ̇ = 0) to the servos, whatever the reference; no feedback, no p̂ update."""
+    from tawe_engine.control.controllers import ControllerConfig, TrackingController
+
+    p = hand_at_frame_origin()
+    known = TaweControlModel(p).params_known  # the exoskeleton without the hand
+    full = ControlTargetingModel(known)
+    model = TaweControlModel(p)
+    ctl = TrackingController(ControllerConfig(kind="transparent"), n_p=10)
+    rng = np.random.default_rng(3)
+    p_hat0 = ctl.p_hat.copy()
+    for _ in range(4):
+        rho, rd = rng.uniform([-0.8, -0.5], [0.8, 0.3]), rng.uniform(-1.5, 1.5, 2)
+        model.update(rho, rd)
+        T = full.evaluate(rho, rd)
+        expected = np.linalg.solve(T.J_u_exo.T, T.C_ct @ rd + T.g_ct)
+        for r in (np.zeros(2), rng.uniform(-1, 1, 2)):  # the reference plays no part
+            u = ctl.step(0.0, rho, rd, r, rng.uniform(-1, 1, 2), rng.uniform(-3, 3, 2), model)
+            np.testing.assert_allclose(u, expected, rtol=1e-5, atol=1e-8)
+        assert np.all(ctl.last["u_fb"] == 0.0)
+    np.testing.assert_array_equal(ctl.p_hat, p_hat0)  # nothing adapts

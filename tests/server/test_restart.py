@@ -1,0 +1,129 @@
+"""What a crash of the service leaves (issue #22): at the next start, runs left live become
+failed (reason: service restarted); one left armed or running sets the E-STOP latch, and nothing
+moves until an admin clears it. Once in-process over a database holding such runs, once for real:
+`tawe serve` killed with SIGKILL during a run, then started again on the same database."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from sqlmodel import Session, select
+
+from db.engine import init_db, make_engine
+from db.models import Event, Run, RunState, Subject
+from db.models import Session as LabSession
+from server.process import started_service
+from server.supervisor import RunSupervisor
+from tawe_lab.protocols import SHARED_HOST_SAFETY
+
+
+def _runs(db_url: str, states: list[RunState]) -> list[int]:
+    eng = make_engine(db_url)
+    init_db(eng)
+    with Session(eng) as s:
+        subj = Subject(code="R-1")
+        s.add(subj)
+        s.commit()
+        ses = LabSession(subject_id=subj.id or 0)
+        s.add(ses)
+        s.commit()
+        ids = []
+        for st in states:
+            r = Run(session_id=ses.id or 0, scenario={}, state=st)
+            s.add(r)
+            s.commit()
+            ids.append(r.id or 0)
+    eng.dispose()
+    return ids
+
+
+def test_live_runs_left_by_a_crash_fail_and_armed_or_running_ones_latch(db_url: str) -> None:
+    created, armed, running, done = _runs(db_url, [RunState.CREATED, RunState.ARMED, RunState.RUNNING, RunState.COMPLETED])
+    eng = make_engine(db_url)
+    sup = RunSupervisor(eng)
+    assert sup.reconciled == [
+        {"run_id": created, "was": "created"},
+        {"run_id": armed, "was": "armed"},
+        {"run_id": running, "was": "running"},
+    ]
+    with Session(eng) as s:
+        got = {r.id: (r.state, r.reason) for r in s.exec(select(Run)).all()}
+        latches = [(e.run_id, e.kind, e.cause) for e in s.exec(select(Event)).all()]
+    assert got[created] == (RunState.FAILED, "service restarted while the run was created")
+    assert got[armed] == (RunState.FAILED, "service restarted while the run was armed")
+    assert got[running] == (RunState.FAILED, "service restarted while the run was running")
+    assert got[done][0] == RunState.COMPLETED  # an ended run is left as it was
+    assert latches == [(armed, "latch", "service restarted"), (running, "latch", "service restarted")]
+    # the newest latching run holds the latch; a new run is refused until an admin clears it
+    assert sup.latched == {"run_id": running, "reason": "service restarted while the run was running"}
+    sup.clear_estop(running, by="admin")
+    assert sup.latched is None
+    # and a second start finds nothing to do, the latch stays cleared
+    again = RunSupervisor(eng)
+    assert again.reconciled == [] and again.latched is None
+    eng.dispose()
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                stat = (p / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(p.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.realtime  # the service, its engine worker and its relay
+def test_a_service_killed_during_a_run_fails_it_and_latches_at_restart(tmp_path: Path) -> None:
+    token = "restart-admin-token"
+    db_url = f"sqlite:///{tmp_path / 'lab.db'}"
+    auth = {"Authorization": f"Bearer {token}"}
+    scenario = {"run": {"duration_s": 120.0}, "controller": {"kind": "iorac"}, "safety": dict(SHARED_HOST_SAFETY)}
+    with started_service(token, db_url=db_url) as svc:
+        c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
+        subj = c.post("/subjects", json={"code": "KILL-1"}).json()
+        ses = c.post("/sessions", json={"subject_id": subj["id"]}).json()
+        rid = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario}).json()["id"]
+        assert c.post(f"/runs/{rid}/arm").json()["state"] == "armed"
+        assert c.post(f"/runs/{rid}/start").json()["state"] == "running"
+        time.sleep(1.0)
+        workers = _children(svc.process.pid)
+        assert workers, "the service has an engine worker"
+        svc.process.send_signal(signal.SIGKILL)  # the service dies; nothing of it says goodbye
+        svc.process.wait(10)
+        c.close()
+        # its engine worker notices the missing heartbeat and ends on its own (torque off first)
+        end = time.monotonic() + 20.0
+        while any(_alive(p) for p in workers) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers), "an engine worker outlived its service"
+    with started_service(token, db_url=db_url) as svc:
+        c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
+        run = c.get(f"/runs/{rid}").json()
+        assert run["state"] == "failed" and run["reason"] == "service restarted while the run was running"
+        assert c.get("/health").json()["estop_latched"] == {"run_id": rid, "reason": run["reason"]}
+        r = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario})
+        assert r.status_code == 409 and "latched" in r.json()["detail"]
+        assert c.post(f"/runs/{rid}/clear-estop").status_code == 200
+        again = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario})
+        assert again.status_code == 201
+        c.post(f"/runs/{again.json()['id']}/stop")
+        c.close()
+    assert os.path.exists(tmp_path / "lab.db")

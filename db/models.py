@@ -376,6 +376,9 @@ class ProtocolCreate(SQLModel):
     session_id: int = Field(ge=1, le=MAX_ID)
     blocks: list[ProtocolBlockIn] = Field(min_length=1, max_length=40)
     rest_s: float = Field(default=10.0, ge=0.0, le=1800.0, description="rest between blocks (s), counted down")
+    start_prompt: str | None = Field(
+        default=None, max_length=500, description="shown to the operator before the first block runs, whatever the order"
+    )
     randomize: Randomize | None = Field(
         default=None, description="balanced order from this seed (permuted blocks, each condition once per round)"
     )

@@ -1,5 +1,6 @@
-"""An example scripted protocol over the REST API: a block design on one simulated subject —
-exoskeleton off, then passive and active suppression alternating — with a summary table.
+"""An example protocol over the REST API: a block design on one simulated subject — exoskeleton
+off, then passive and active suppression alternating — with a summary table. The service runs
+it (``POST /protocols``, server.protocols); this script only creates, starts and watches it.
 
 Against a running service::
 
@@ -10,11 +11,12 @@ or self-contained (an in-process service on a free port with a temporary databas
     tawe experiment protocol-blocks [--quick]
 
 Each block is one run of the same scenario (examples/active_fixed.toml) with the controller of
-that block; the first 2 s after start (the ramp-in and transients) are left out of the metrics.
+that block; the first 2 s after start (the ramp-in and transients) are left out of the metrics,
+which the service computes (tawe_lab.protocols.block_metrics, the one metric function).
 
-A block that ends aborted (an E-STOP or a safety trip) latches the E-STOP, and the protocol stops
-there: a script never clears an E-STOP, an operator does. The result then has ``complete`` false
-and ``stopped_by`` naming the block and its reason, and the command exits 3.
+A block that ends aborted (an E-STOP or a safety trip) latches the E-STOP, and the protocol is
+aborted there: a script never clears an E-STOP, an operator does. The result then has
+``complete`` false and ``stopped_by`` naming the block and its reason, and the command exits 3.
 
 The self-contained command runs on whatever host it is given, often a shared or virtual one, so
 it records ``tawe_lab.protocols.SHARED_HOST_SAFETY`` as the new subject's safety-limits version
@@ -31,12 +33,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from server.client import LabClient
 from server.process import service_process
-from tawe_engine.signals import band_power
-from tawe_lab.protocols import BLOCKS, SETTLE_S, SHARED_HOST_SAFETY, block_kinds, block_scenario
+from tawe_lab.protocols import BLOCKS, SHARED_HOST_SAFETY, block_kinds, mean_power, reduction
 
 __all__ = ["BLOCKS", "run", "run_protocol"]
 
@@ -49,70 +48,64 @@ def run_protocol(
     safety: dict[str, Any] | None = None,
     progress: Any = None,
     blocks: tuple[str, ...] = BLOCKS,
+    rest_s: float = 2.0,
 ) -> dict[str, Any]:
-    """The block design on a new subject. ``safety`` (a limits document) becomes that subject's
-    first safety-limits version and every block runs with it; without it the service applies the
-    subject's latest version (none for a new subject: the scenario's [safety])."""
+    """The block design on a new subject, run by the service. ``safety`` (a limits document)
+    becomes that subject's first safety-limits version and every block runs with it; without it
+    the service applies the subject's latest version (none for a new subject: the scenario's)."""
     prog = progress or (lambda d, t: None)
     subj = lab.create_subject(subject_code or f"SIM-{int(time.time())}", notes="simulated subject, block design")
     limits = lab.create_safety_limits(subj["id"], safety) if safety else None
     ses = lab.create_session(subj["id"], notes="passive/active block design")
+    plan = [{"condition": k, "duration_s": block_s} for k in blocks]
+    proto = lab.create_protocol(ses["id"], plan, rest_s=rest_s, safety_limits_id=limits["id"] if limits else None)
+    lab.protocol_command(proto["id"], "start")
+    done = lab.wait_protocol_ended(
+        proto["id"], timeout_s=len(blocks) * (block_s + rest_s + 120.0), on_poll=lambda p: prog(p["next_block"], len(blocks))
+    )
+    off = mean_power([{"condition": b["condition"], "metrics": b["metrics"]} for b in done["blocks"]], "off")
     rows_out: list[dict[str, Any]] = []
-    stopped_by: dict[str, Any] | None = None
-    for i, kind in enumerate(blocks):
-        run = lab.create_run(ses["id"], block_scenario(kind, block_s), safety_limits_id=limits["id"] if limits else None)
-        rid = run["id"]
-        lab.marker(rid, f"block {i + 1}: {kind}")
-        if kind == "off":
-            time.sleep(block_s)
-            final = lab.stop(rid)
-        else:
-            lab.arm(rid)
-            lab.start(rid)
-            final = lab.wait_until_final(rid, timeout_s=block_s + 60)
-        data = lab.samples(rid)
-        cols = data["columns"]
-        a = np.array([[np.nan if v is None else v for v in r] for r in data["rows"]], dtype=float)
-        ci = {c: k for k, c in enumerate(cols)}
-        t = a[:, ci["t_s"]]
-        started = a[:, ci["engine_state"]] == 2.0
-        t0 = (t[started][0] if started.any() else t[0]) + SETTLE_S
-        seg = t >= t0
-        rho = a[seg][:, [ci["sim_rho_true_rad[0]"], ci["sim_rho_true_rad[1]"]]]
-        intended = a[seg][:, [ci["sim_rho_intended_rad[0]"], ci["sim_rho_intended_rad[1]"]]]
-        u = a[:, [ci["u_out_nm[0]"], ci["u_out_nm[1]"]]]
+    for b in done["blocks"]:
+        if b["run_id"] is None:
+            continue
+        run = lab.run(b["run_id"])
+        m = b["metrics"] or {}
+        power = m.get("tremor_band_power_rad2", [None, None])
         rows_out.append(
             {
-                "block": i + 1,
-                "kind": kind,
-                "run_id": rid,
-                "state": final["state"],
-                "reason": final.get("reason", ""),
-                "samples": int(final["sample_count"]),
-                "analysed_s": float(seg.sum() / 250.0),
-                "tremor_band_power_rad2": [band_power(rho[:, j], 250.0) for j in range(2)] if seg.sum() > 64 else [None, None],
-                "voluntary_tracking_rms_deg": [
-                    float(np.degrees(np.sqrt(np.mean((rho[:, j] - intended[:, j]) ** 2)))) for j in range(2)
-                ],
-                "max_abs_u_exo_nm": float(np.nanmax(np.abs(u))) if u.size else 0.0,
+                "block": b["index"] + 1,
+                "kind": b["condition"],
+                "run_id": b["run_id"],
+                "state": run["state"],
+                "reason": run.get("reason", ""),
+                "samples": int(run["sample_count"]),
+                "analysed_s": m.get("analysed_s", 0.0),
+                "tremor_band_power_rad2": power,
+                "reduction_vs_off": reduction(power, off),
+                "voluntary_tracking_rms_deg": m.get("voluntary_tracking_rms_deg") or [None, None],
+                "max_abs_u_exo_nm": m.get("max_abs_u_nm", 0.0),
             }
         )
-        prog(i + 1, len(blocks))
-        if final["state"] in ("aborted", "failed"):
-            stopped_by = {"block": i + 1, "run_id": rid, "state": final["state"], "reason": final.get("reason", "")}
-            break
-    off = rows_out[0]["tremor_band_power_rad2"]
-    for r in rows_out:
-        p = r["tremor_band_power_rad2"]
-        r["reduction_vs_off"] = [None if (p[j] is None or not off[j]) else 1.0 - p[j] / off[j] for j in range(2)]
+    stopped_by = None
+    if done["state"] != "complete":
+        last = rows_out[-1] if rows_out else None
+        stopped_by = {
+            "block": last["block"] if last else 0,
+            "run_id": last["run_id"] if last else None,
+            "state": last["state"] if last else done["state"],
+            "reason": last["reason"] if last and last["reason"] else done["reason"],
+        }
+    prog(len(blocks), len(blocks))
     return {
         "subject_id": subj["id"],
         "session_id": ses["id"],
+        "protocol_id": proto["id"],
         "safety_limits": None if limits is None else {k: limits[k] for k in ("id", "version", "limits")},
         "block_s": block_s,
         "complete": stopped_by is None,
         "stopped_by": stopped_by,
         "blocks": rows_out,
+        "reduction_by_condition": (done.get("summary") or {}).get("reduction_by_condition", {}),
         "table": _table(rows_out, stopped_by),
     }
 
@@ -120,6 +113,9 @@ def run_protocol(
 def _table(rows: list[dict[str, Any]], stopped_by: dict[str, Any] | None = None) -> str:
     def pct(v: float | None) -> str:
         return "—" if v is None else f"{100 * v:.1f} %"
+
+    def deg(v: float | None) -> str:
+        return "—" if v is None else f"{v:.2f}°"
 
     lines = [
         "| block | kind | state | reduction vs off (wfe / rud) | tracking RMS (wfe / rud) | max abs u_exo |",
@@ -130,7 +126,7 @@ def _table(rows: list[dict[str, Any]], stopped_by: dict[str, Any] | None = None)
         tr = r["voluntary_tracking_rms_deg"]
         state = r["state"] if r["state"] in ("completed", "stopped") else f"{r['state']} ({r['reason']})"
         lines.append(
-            f"| {r['block']} | {r['kind']} | {state} | {pct(red[0])} / {pct(red[1])} | {tr[0]:.2f}° / {tr[1]:.2f}° | {r['max_abs_u_exo_nm']:.2f} N·m |"
+            f"| {r['block']} | {r['kind']} | {state} | {pct(red[0])} / {pct(red[1])} | {deg(tr[0])} / {deg(tr[1])} | {r['max_abs_u_exo_nm']:.2f} N·m |"
         )
     if stopped_by is not None:
         lines.append("")

@@ -153,11 +153,70 @@ class LabClient:
         return self._wait_run(run_id, lambda r: r["state"] in states, timeout_s, poll_s)
 
     def _wait_run(self, run_id: int, done: Callable[[dict[str, Any]], bool], timeout_s: float, poll_s: float) -> dict[str, Any]:
+        return self._wait(lambda: self.run(run_id), done, timeout_s, poll_s, f"run {run_id}")
+
+    # protocols: the service runs them (server.protocols); a script creates, starts and watches
+    def create_protocol(
+        self,
+        session_id: int,
+        blocks: list[dict[str, Any]],
+        *,
+        rest_s: float = 10.0,
+        seed: int | None = None,
+        blind: bool = False,
+        example: str = "active_fixed",
+        safety_limits_id: int | None = None,
+        start_prompt: str | None = None,
+    ) -> dict[str, Any]:
+        """``blocks``: [{"condition": off|passive|active|sham, "duration_s", "prompt"?, "parameter_set_id"?}]."""
+        body = {
+            "session_id": session_id,
+            "blocks": blocks,
+            "rest_s": rest_s,
+            "randomize": None if seed is None else {"seed": seed},
+            "blind": blind,
+            "example": example,
+            "safety_limits_id": safety_limits_id,
+            "start_prompt": start_prompt,
+        }
+        return dict(self._call("POST", "/protocols", json=body))
+
+    def protocol(self, protocol_id: int) -> dict[str, Any]:
+        return dict(self._call("GET", f"/protocols/{protocol_id}"))
+
+    def protocol_command(self, protocol_id: int, command: str) -> dict[str, Any]:
+        """start | pause | resume | abort."""
+        return dict(self._call("POST", f"/protocols/{protocol_id}/{command}"))
+
+    def wait_protocol_ended(
+        self,
+        protocol_id: int,
+        timeout_s: float = 3600.0,
+        poll_s: float = 0.5,
+        on_poll: Callable[[dict[str, Any]], None] | None = None,
+    ) -> dict[str, Any]:
+        """The protocol once it is complete or aborted (``on_poll`` sees every poll: progress)."""
+
+        def done(p: dict[str, Any]) -> bool:
+            if on_poll is not None:
+                on_poll(p)
+            return p["state"] in ("complete", "aborted")
+
+        return self._wait(lambda: self.protocol(protocol_id), done, timeout_s, poll_s, f"protocol {protocol_id}")
+
+    def _wait(
+        self,
+        get: Callable[[], dict[str, Any]],
+        done: Callable[[dict[str, Any]], bool],
+        timeout_s: float,
+        poll_s: float,
+        what: str,
+    ) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
         while True:
-            r = self.run(run_id)
+            r = get()
             if done(r):
                 return r
             if time.monotonic() > deadline:
-                raise LabError(408, f"run {run_id} still {r['state']} after {timeout_s} s")
+                raise LabError(408, f"{what} still {r['state']} after {timeout_s} s")
             time.sleep(poll_s)

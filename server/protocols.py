@@ -27,7 +27,6 @@ Every block's metrics come from :func:`tawe_lab.protocols.block_metrics` and the
 
 from __future__ import annotations
 
-import functools
 import logging
 import threading
 import time
@@ -280,15 +279,21 @@ class ProtocolExecutor:
                 self._save(pid, lambda q: _end(q, "complete", ""))
                 return
             block = p.blocks[i]
-            if block.get("prompt") and not block.get("prompted"):
+            asks = [("prompted", block.get("prompt"))]
+            if i == 0:
+                asks.insert(0, ("start_prompted", p.plan.get("start_prompt")))
+            pending = [(flag, text) for flag, text in asks if text and not block.get(flag)]
+            if pending:
+                flag, text = pending[0]
                 with self._lock:  # not while a pause is being recorded
                     if live.pause or live.abort is not None:
                         continue
-                    live.prompt = str(block["prompt"])
+                    live.prompt = str(text)
                     self._save(pid, lambda q: _move(q, "prompt"))
                 self._wait(live, lambda: live.prompt is None or live.pause)
                 if live.abort is None and not live.pause:
-                    self._save(pid, functools.partial(_set_block, i=i, prompted=True))
+                    answered = {flag: True}
+                    self._save(pid, lambda q: _set_block(q, i, **answered))  # noqa: B023 (used at once)
                 continue
             rest = float(p.plan.get("rest_s", 0.0))
             if not first and rest > 0:

@@ -26,11 +26,12 @@ __all__ = [
     "SETTLE_S",
     "SHARED_HOST_SAFETY",
     "balanced_order",
-    "block_design",
     "block_kinds",
     "block_metrics",
     "block_scenario",
     "json_copy",
+    "mean_power",
+    "reduction",
     "reduction_by_condition",
 ]
 
@@ -79,21 +80,6 @@ def block_scenario(
             ctl.pop(k, None)
     sc.setdefault("safety", {}).update(safety or {})
     return sc
-
-
-def block_design(block_s: float = 20.0, safety: dict[str, Any] | None = None, pairs: int = 2) -> dict[str, Any]:
-    """``{"name", "description", "block_s", "settle_s", "blocks": [{"block", "kind", "scenario"}]}``
-    for :func:`block_kinds` (``pairs``); an "off" block is recorded without arming (stopped
-    after ``block_s``), the others are armed, started and end by their duration."""
-    return {
-        "name": "passive-active-blocks",
-        "description": "exoskeleton off, then passive and active suppression alternating (one run per block)",
-        "block_s": block_s,
-        "settle_s": SETTLE_S,
-        "blocks": [
-            {"block": i + 1, "kind": k, "scenario": block_scenario(k, block_s, safety)} for i, k in enumerate(block_kinds(pairs))
-        ],
-    }
 
 
 def json_copy(doc: dict[str, Any]) -> dict[str, Any]:
@@ -169,22 +155,31 @@ def block_metrics(
     }
 
 
+def mean_power(blocks: list[dict[str, Any]], condition: str) -> list[float] | None:
+    """The mean tremor-band power [wfe, rud] of ``condition``'s blocks that have metrics, or None."""
+    ps = [b["metrics"]["tremor_band_power_rad2"] for b in blocks if b["condition"] == condition and b.get("metrics")]
+    ps = [p for p in ps if None not in p]
+    return [float(np.mean([p[j] for p in ps])) for j in range(2)] if ps else None
+
+
+def reduction(power: list[float | None], off: list[float] | None) -> list[float | None]:
+    """1 − power / off, per DOF (None where either is missing or off is not positive)."""
+    if off is None:
+        return [None, None]
+    return [None if p is None or not o > 0.0 else 1.0 - p / o for p, o in zip(power, off, strict=True)]
+
+
 def reduction_by_condition(blocks: list[dict[str, Any]]) -> dict[str, Any]:
     """``{condition: {"wfe", "rud"}}``: 1 − (the condition's mean tremor-band power) / (the off
     blocks' mean), per DOF, over the blocks that have metrics; every condition but off. Empty
     without an off block with metrics. ``blocks``: [{"condition", "metrics"}]."""
-
-    def mean_power(cond: str) -> list[float] | None:
-        ps = [b["metrics"]["tremor_band_power_rad2"] for b in blocks if b["condition"] == cond and b.get("metrics")]
-        ps = [p for p in ps if None not in p]
-        return [float(np.mean([p[j] for p in ps])) for j in range(2)] if ps else None
-
-    off = mean_power("off")
+    off = mean_power(blocks, "off")
     if off is None or min(off) <= 0.0:
         return {}
     out: dict[str, Any] = {}
     for cond in CONDITIONS[1:]:
-        m = mean_power(cond)
+        m = mean_power(blocks, cond)
         if m is not None:
-            out[cond] = {"wfe": 1.0 - m[0] / off[0], "rud": 1.0 - m[1] / off[1]}
+            wfe, rud = reduction(list(m), off)
+            out[cond] = {"wfe": wfe, "rud": rud}
     return out

@@ -476,19 +476,28 @@ const views = {
         location.hash = `#/run/${run.id}`;
       } catch (e) { err.textContent = e.message; }
     };
-    // a scripted protocol instead of one run: its blocks come from the service (tawe_lab.protocols)
+    // a protocol instead of one run: a plan the service runs (server/protocols.py) — this page
+    // only creates and starts it; it goes on if the page is closed
     const blockS = h("input", { type: "number", min: 5, max: 600, step: 1, value: 20, testid: "protocol-block-s", size: 5 });
     const pairs = h("input", { type: "number", min: 1, max: 5, step: 1, value: 2, testid: "protocol-pairs", size: 3 });
+    const sham = h("input", { type: "checkbox", testid: "protocol-sham" });
+    const rest = h("input", { type: "number", min: 0, max: 600, step: 1, value: 10, testid: "protocol-rest-s", size: 4 });
+    const seed = h("input", { type: "number", min: 0, step: 1, placeholder: "none: as listed", testid: "protocol-seed", size: 8 });
+    const blind = h("input", { type: "checkbox", testid: "protocol-blind" });
+    const prompt = h("input", { testid: "protocol-prompt", size: 40, value: "Ask the subject to rest the arm and hold still" });
     const perr = h("div", { class: "error" });
     const startProtocol = async ev => {
       ev.preventDefault();
       perr.textContent = "";
-      if (S.protocol && !S.protocol.done) { perr.textContent = "a protocol is running already"; return; }
+      const kinds = ["off", ...Array(Number(pairs.value)).fill(["passive", "active"]).flat(), ...(sham.checked ? ["sham"] : [])];
+      const blocks = kinds.map(condition => ({ condition, duration_s: Number(blockS.value) }));
       try {
-        const [proto] = await api("GET", `/scenarios/protocols?block_s=${Number(blockS.value)}&pairs=${Number(pairs.value)}`);
-        const sid = await sessionId(proto.description);
-        runProtocol(proto, sid, setIds());
-        location.hash = "#/protocol";
+        const p = await api("POST", "/protocols", {
+          session_id: await sessionId("protocol"), blocks, rest_s: Number(rest.value), blind: blind.checked, start_prompt: prompt.value || null,
+          randomize: seed.value === "" ? null : { seed: Number(seed.value) }, safety_limits_id: limits.value ? Number(limits.value) : null,
+        });
+        await api("POST", `/protocols/${p.id}/start`);
+        location.hash = `#/protocol/${p.id}`;
       } catch (e) { perr.textContent = e.message; }
     };
     return h("section", {}, h("h2", {}, "New run"),
@@ -502,34 +511,63 @@ const views = {
         h("p", {}, h("button", { testid: "create-run", disabled: !canWrite() }, "Create run")), err),
       h("h3", {}, "Or run a protocol"),
       h("form", { onsubmit: startProtocol },
-        h("p", {}, "Block design: exoskeleton off, then passive and active suppression alternating, one run per block, ",
-          "for the subject, session, parameter set and safety limits chosen above; each block armed and started by this page ",
-          "(E-STOP ends the protocol)."),
+        h("p", {}, "Block design: exoskeleton off, then passive and active suppression, one run per block, for the subject, ",
+          "session and safety limits chosen above. The service runs it (closing this page does not stop it); an E-STOP or a ",
+          "trip ends it. With a seed the order is randomized (balanced); blinded, the conditions are hidden until the end."),
         h("label", {}, "Block length (s)"), blockS, " ", h("label", {}, "Passive-active pairs after the off block"), pairs, " ",
+        h("label", {}, sham, " and a sham block (powered, transparent)"), h("label", {}, "Rest between blocks (s)"), rest,
+        h("label", {}, "Randomize with seed"), seed, h("label", {}, blind, " blinded"),
+        h("label", {}, "Prompt before the first block"), prompt, " ",
         h("button", { testid: "start-protocol", disabled: !canWrite() }, "Start the protocol"), perr));
   },
 
-  protocol() {
-    // the protocol runner's progress and, at the end, its summary (reduction of tremor power
-    // against the "off" block, from each run's GET /runs/{id}/tremor)
-    const st = S.protocol;
-    if (!st) return h("section", {}, h("h2", {}, "Protocol"), h("p", {}, "No protocol has been started in this tab. ", h("a", { href: "#/new" }, "Start one")));
+  async protocol(params, id) {
+    // a protocol the service runs: this page only watches and commands it (reload or close it
+    // at will); conditions read "blinded" while they are hidden from this user
+    if (!id) {
+      const list = await api("GET", "/protocols");
+      return h("section", {}, h("h2", {}, "Protocols"), list.length ? h("ul", {}, list.slice().reverse().map(p => h("li", {},
+        h("a", { href: `#/protocol/${p.id}`, testid: `protocol-link-${p.id}` }, `protocol ${p.id}`), ` — ${p.state}, ${p.blocks.length} blocks`,
+        p.blind ? " (blinded)" : ""))) : h("p", {}, "No protocol yet. ", h("a", { href: "#/new" }, "Start one")));
+    }
     const pct = v => v == null ? "—" : `${(100 * v).toFixed(1)} %`;
-    const body = h("tbody");
+    const deg = v => v == null ? "—" : v.toFixed(3);
     const head = h("p", { testid: "protocol-state" });
-    const render = () => {
-      head.textContent = st.done ? (st.stopped ? `ended at block ${st.at}: ${st.stopped}` : "completed") : `block ${st.at} of ${st.rows.length} running`;
-      body.replaceChildren(...st.rows.map(r => h("tr", {}, h("td", {}, r.block), h("td", {}, r.kind),
-        h("td", {}, r.run ? h("a", { href: `#/run/${r.run}` }, `run ${r.run}`) : ""), h("td", { testid: `protocol-block-${r.block}` }, r.state),
-        h("td", {}, r.reduction ? `${pct(r.reduction[0])} / ${pct(r.reduction[1])}` : ""),
-        h("td", {}, r.power ? r.power.map(p => p == null ? "—" : (Math.sqrt(p) * 57.29578).toFixed(3)).join(" / ") : ""))));
+    const ask = h("div", { testid: "protocol-prompt-box", class: "prompt", hidden: true });
+    const body = h("tbody");
+    const summary = h("div", { testid: "protocol-reduction" });
+    const cmd = name => h("button", { testid: `protocol-${name}`, disabled: !canWrite(), onclick: async () => {
+      try { await api("POST", `/protocols/${id}/${name}`); await render(); } catch (e) { status(`${name}: ${e.message}`, true); }
+    } }, { pause: "Pause", resume: "Resume", abort: "Abort" }[name]);
+    const buttons = h("p", {}, cmd("pause"), " ", cmd("resume"), " ", cmd("abort"));
+    let timer = null;
+    const render = async () => {
+      const p = await api("GET", `/protocols/${id}`);
+      const ended = p.state === "complete" || p.state === "aborted";
+      const rest = p.rest_until_epoch ? Math.max(0, Math.ceil(p.rest_until_epoch - Date.now() / 1000)) : null;
+      head.textContent = `${p.state}${p.blinded ? " — conditions blinded" : ""}` + (p.state === "running" && p.next_block < p.blocks.length
+        ? ` — block ${p.next_block + 1} of ${p.blocks.length}${rest ? `, rest: ${rest} s` : ""}` : "") + (p.reason ? ` — ${p.reason}` : "");
+      ask.hidden = !p.prompt;
+      ask.replaceChildren(...(p.prompt ? [h("strong", {}, p.prompt), " ", h("button", { testid: "protocol-continue", disabled: !canWrite(),
+        onclick: async () => { await api("POST", `/protocols/${id}/resume`); await render(); } }, "Done: continue")] : []));
+      body.replaceChildren(...p.blocks.map(b => h("tr", {}, h("td", {}, b.index + 1), h("td", { testid: `protocol-condition-${b.index + 1}` }, b.condition),
+        h("td", {}, b.run_id ? h("a", { href: `#/run/${b.run_id}` }, `run ${b.run_id}`) : ""), h("td", { testid: `protocol-block-${b.index + 1}` }, b.state),
+        h("td", {}, b.metrics ? b.metrics.tremor_rms_deg.map(deg).join(" / ") : ""),
+        h("td", {}, b.metrics ? b.metrics.peak_hz.map(f => f == null ? "—" : f.toFixed(1)).join(" / ") : ""))));
+      const red = (p.summary || {}).reduction_by_condition;
+      summary.replaceChildren(...(red ? [h("table", { testid: "protocol-summary" },
+        h("thead", {}, h("tr", {}, ["condition", "tremor power reduction vs off (wfe / rud)"].map(c => h("th", {}, c)))),
+        h("tbody", {}, Object.entries(red).map(([c, r]) => h("tr", {}, h("td", {}, c), h("td", { testid: `reduction-${c}` }, `${pct(r.wfe)} / ${pct(r.rud)}`)))))]
+        : [h("p", {}, p.blinded ? "The summary is shown when the protocol ends." : "No block with metrics yet.")]));
+      buttons.hidden = ended;
+      if (ended && timer) { clearInterval(timer); timer = null; }
     };
-    st.onUpdate = render;
-    render();
-    S.view = () => { st.onUpdate = null; };
-    return h("section", {}, h("h2", {}, `Protocol: ${st.proto.description}`), head,
-      h("table", { testid: "protocol-summary" }, h("thead", {}, h("tr", {}, ["block", "kind", "run", "state", "tremor power reduction vs off (wfe / rud)",
-        `tremor RMS after ${st.proto.settle_s} s (deg, wfe / rud)`].map(c => h("th", {}, c)))), body));
+    await render();
+    timer = setInterval(() => render().catch(() => {}), 1000);
+    S.view = () => { if (timer) clearInterval(timer); };
+    return h("section", {}, h("h2", {}, `Protocol ${id}`), head, ask, buttons,
+      h("table", {}, h("thead", {}, h("tr", {}, ["block", "condition", "run", "state", "tremor RMS (deg, wfe / rud)", "peak (Hz)"].map(c => h("th", {}, c)))), body),
+      h("h3", {}, "Summary"), summary);
   },
 
   async run(params, id) {
@@ -789,66 +827,6 @@ const views = {
         h("td", {}, r.reason), h("td", {}, h("a", { href: `#/run/${r.id}` }, "open")))))));
   },
 };
-
-const sleep = ms => new Promise(r => setTimeout(r, ms));
-
-async function runProtocol(proto, sessionId, sets) {
-  const st = { proto, at: 0, done: false, stopped: "", onUpdate: null,
-    rows: proto.blocks.map(b => ({ block: b.block, kind: b.kind, run: null, state: "pending", power: null, reduction: null })) };
-  S.protocol = st;
-  const update = () => { if (st.onUpdate) st.onUpdate(); };
-  const waitFinal = async row => {
-    for (;;) {
-      const r = await api("GET", `/runs/${row.run}`);
-      row.state = r.state;
-      update();
-      if (r.final) return r;
-      await sleep(500);
-    }
-  };
-  try {
-    for (const [i, b] of proto.blocks.entries()) {
-      const row = st.rows[i];
-      st.at = b.block;
-      const run = await api("POST", "/runs", { session_id: sessionId, scenario: b.scenario, ...sets });
-      row.run = run.id;
-      row.state = run.state;
-      update();
-      await api("POST", `/runs/${run.id}/markers`, { label: `block ${b.block}: ${b.kind}` });
-      if (b.kind === "off") {  // recorded with the exoskeleton off: never armed
-        const end = performance.now() + proto.block_s * 1000;
-        while (performance.now() < end) {
-          const r = await api("GET", `/runs/${run.id}`);
-          if (r.final) break;
-          await sleep(500);
-        }
-        await api("POST", `/runs/${run.id}/stop`);
-      } else {
-        await api("POST", `/runs/${run.id}/arm`);
-        await api("POST", `/runs/${run.id}/start`);
-      }
-      const fin = await waitFinal(row);
-      if (fin.state === "aborted" || fin.state === "failed") { st.stopped = `${fin.state} (${fin.reason})`; break; }
-    }
-    // the summary: mean tremor-band power from settle_s after start (true angles in simulation)
-    for (const row of st.rows.filter(r => r.run)) {
-      const [tp, ev] = await Promise.all([api("GET", `/runs/${row.run}/tremor?window_s=2`), api("GET", `/runs/${row.run}/events`)]);
-      const start = ev.find(e => e.kind === "command" && e.cause === "start");
-      const t0 = (start ? start.t_s : (tp.t_s[0] ?? 0) - tp.window_s / 2) + proto.settle_s;
-      const series = tp.true_rad2 || tp.measured_rad2;
-      const keep = series.filter((_, k) => tp.t_s[k] - tp.window_s / 2 >= t0);
-      row.power = [0, 1].map(j => { const v = keep.map(p => p[j]).filter(x => x != null); return v.length ? v.reduce((a, b) => a + b, 0) / v.length : null; });
-    }
-    const off = st.rows.find(r => r.kind === "off" && r.power);
-    for (const row of st.rows) if (off && row.power) row.reduction = row.power.map((p, j) => p == null || !off.power[j] ? null : 1 - p / off.power[j]);
-  } catch (e) {
-    st.stopped = e.message;
-    status(`protocol: ${e.message}`, true);
-  } finally {
-    st.done = true;
-    update();
-  }
-}
 
 async function download(path, name) {  // with the Authorization header: the token never goes in a URL
   const r = await fetch(path, { headers: { "Authorization": `Bearer ${S.token}` } });

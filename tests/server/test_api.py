@@ -339,14 +339,7 @@ def test_me_examples_and_schema_for_the_dashboard(client: TestClient) -> None:
     assert ex["passive_position"]["scenario"]["controller"]["kind"] == "servo_position"
     schema = c.get("/scenarios/schema", headers=h()).json()
     assert "servo_position" in schema["$defs"]["ControllerSection"]["properties"]["kind"]["enum"]
-    # the dashboard's protocol: off, then the asked number of passive-active pairs
-    for pairs, kinds in ((1, ["off", "passive", "active"]), (2, ["off", "passive", "active", "passive", "active"])):
-        [proto] = c.get(f"/scenarios/protocols?block_s=6&pairs={pairs}", headers=h()).json()
-        assert [b["kind"] for b in proto["blocks"]] == kinds and [b["block"] for b in proto["blocks"]] == list(
-            range(1, len(kinds) + 1)
-        )
-        assert [b["scenario"]["controller"]["kind"] for b in proto["blocks"]] == ["off"] + ["iorac"] * 2 * pairs
-    for bad in ("pairs=0", "pairs=6", "pairs=1.5", "block_s=4"):
-        assert c.get(f"/scenarios/protocols?{bad}", headers=h()).status_code == 422, bad
+    # the dashboard's protocols are the service's own now (/protocols): this endpoint is gone
+    assert c.get("/scenarios/protocols", headers=h()).status_code == 404
     ui = c.get("/", follow_redirects=True)
     assert ui.status_code == 200 and 'data-testid="estop"' in ui.text and "cdn" not in ui.text.lower()

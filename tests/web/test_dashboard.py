@@ -283,47 +283,71 @@ def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(ba
     page.close()
 
 
-def test_a_protocol_from_the_browser_and_the_subject_page(base_url: str, browser: object) -> None:
-    def get(path: str) -> object:
-        return api(base_url, path)
+def test_a_blinded_randomized_protocol_outlives_its_page(base_url: str, browser: object, db_url: str) -> None:
+    """Issue #22's acceptance: an operator starts a blinded, randomized five-block protocol from
+    the dashboard, answers its prompt, closes the page during block 2 and opens it again: the
+    protocol is still running, its conditions hidden; after it ends the summary shows the
+    unblinded reduction per condition."""
+    from sqlmodel import create_engine
 
-    def post(path: str, body: dict[str, object]) -> object:
-        return api(base_url, path, body)
+    from server.auth import issue_token
 
-    page = signed_in_with_subject(browser, base_url, "P-WEB-3")
-    # limits for this VM's stalls (the forms are tested above): five runs back to back on two
-    # cores trip the 5-miss overrun limit now and then, which ends a protocol by design
-    subjects = get("/subjects")
+    admin = signed_in_with_subject(browser, base_url, "P-WEB-3")
+    admin.close()
+    subjects = api(base_url, "/subjects")
     assert isinstance(subjects, list)
     sid = next(x["id"] for x in subjects if x["code"] == "P-WEB-3")
-    post(
-        "/safety-limits",
-        {"subject_id": sid, "limits": dict(SHARED_HOST_SAFETY)},
-    )
+    # limits for this VM's stalls (the forms are tested above): five runs back to back on two
+    # cores trip the 5-miss overrun limit now and then, which ends a protocol by design
+    api(base_url, "/safety-limits", {"subject_id": sid, "limits": dict(SHARED_HOST_SAFETY)})
+    operator = issue_token(create_engine(db_url), "olivia", "operator")
+
+    def operator_page() -> Page:
+        page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
+        page.on("console", lambda m: CSP_VIOLATIONS.append(m.text) if "Content Security Policy" in m.text else None)
+        sign_in(page, base_url, operator)
+        return page
+
+    page = operator_page()
     page.goto(f"{base_url}/ui/#/new")
     page.get_by_test_id("run-subject").select_option(label="P-WEB-3")
     page.get_by_test_id("run-safety-limits").select_option(index=1)
     page.get_by_test_id("protocol-block-s").fill("5")
-    page.get_by_test_id("protocol-pairs").fill("1")  # off, passive, active (the default design has two pairs)
+    page.get_by_test_id("protocol-pairs").fill("2")  # off, then passive and active twice: five blocks
+    page.get_by_test_id("protocol-rest-s").fill("1")
+    page.get_by_test_id("protocol-seed").fill("3")
+    page.get_by_test_id("protocol-blind").check()
     page.get_by_test_id("start-protocol").click()
-    expect(page.get_by_test_id("protocol-state")).to_contain_text("block 1 of 3", timeout=30_000)
-    expect(page.get_by_test_id("protocol-state")).to_have_text("completed", timeout=240_000)
-    for b in range(1, 4):
-        expect(page.get_by_test_id(f"protocol-block-{b}")).to_have_text("stopped" if b == 1 else "completed")
-    rows = page.get_by_test_id("protocol-summary").locator("tbody tr")
-    expect(rows).to_have_count(3)
-    assert [rows.nth(b).locator("td").nth(1).inner_text() for b in range(3)] == ["off", "passive", "active"]
-    # the passive and active blocks reduce the tremor against the "off" block
-    for b in (2, 3):
-        red = rows.nth(b - 1).locator("td").nth(4).inner_text()
+    # the prompt before the first block: the operator answers it
+    expect(page.get_by_test_id("protocol-prompt-box")).to_contain_text("rest the arm", timeout=30_000)
+    page.get_by_test_id("protocol-continue").click()
+    expect(page.get_by_test_id("protocol-state")).to_contain_text("block 2 of 5", timeout=60_000)
+    pid = int(page.url.rsplit("/", 1)[1])
+    page.close()  # the browser goes; the protocol does not
+    page = operator_page()
+    page.goto(f"{base_url}/ui/#/protocol/{pid}")
+    expect(page.get_by_test_id("protocol-state")).to_contain_text("running — conditions blinded")
+    for b in range(1, 6):
+        expect(page.get_by_test_id(f"protocol-condition-{b}")).to_have_text("blinded")
+    expect(page.get_by_test_id("protocol-reduction")).to_contain_text("shown when the protocol ends")
+    page.screenshot(path=str(SHOTS / "protocol_blinded.png"))
+    expect(page.get_by_test_id("protocol-state")).to_contain_text("complete", timeout=240_000)
+    # unblinded at the end: the order drawn from the seed, each block's state, the summary
+    order = [page.get_by_test_id(f"protocol-condition-{b}").inner_text() for b in range(1, 6)]
+    assert sorted(order) == ["active", "active", "off", "passive", "passive"]
+    assert order[:3] != ["off", "passive", "active"] or order[3:] != ["passive", "active"]  # seed 3 reorders
+    for b in range(1, 6):
+        expect(page.get_by_test_id(f"protocol-block-{b}")).to_have_text("stopped" if order[b - 1] == "off" else "completed")
+    for cond in ("passive", "active"):
+        red = page.get_by_test_id(f"reduction-{cond}").inner_text()
         wfe = float(red.split("%")[0])
-        assert 50.0 < wfe < 100.0, (b, red)
+        assert 50.0 < wfe < 100.0, (cond, red)
     page.screenshot(path=str(SHOTS / "protocol.png"))
-    # the subject's page: one session holding the three runs
+    # the subject's page: one session holding the five runs
     page.goto(f"{base_url}/ui/#/subjects")
     page.get_by_test_id("subject-P-WEB-3").click()
     expect(page.locator(".session")).to_have_count(1)
-    expect(page.locator(".session tbody tr")).to_have_count(3)
+    expect(page.locator(".session tbody tr")).to_have_count(5)
     page.close()
 
 

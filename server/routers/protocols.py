@@ -5,16 +5,21 @@ an admin can unblind early (audited)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Request
-from sqlmodel import col, select
+import numpy as np
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi.responses import StreamingResponse
+from sqlmodel import Session, col, select
 
-from db.models import Protocol, ProtocolBlockPublic, ProtocolCreate, ProtocolPublic, ProtocolState
+from db.models import Protocol, ProtocolBlockPublic, ProtocolCreate, ProtocolPublic, ProtocolState, Run, RunPublic
 from server.auth import Principal, role_at_least
 from server.deps import Admin, DbSession, Operator, PathId, QueryId, Viewer
 from server.errors import errors
+from server.mat_export import write_protocol_mat
 from server.protocols import ProtocolError, ProtocolExecutor
+from server.streaming import file_blocks, streamed_chunks
 
 __all__ = ["blinded_for", "redact_run", "router"]
 
@@ -123,6 +128,43 @@ def command(
     except ProtocolError as err:
         raise HTTPException(409, str(err)) from None
     return _public(p, who, prompt, rest)
+
+
+@router.get(
+    "/{protocol_id}/export",
+    response_model=None,
+    responses={**errors(404, 409), 200: {"content": {"application/x-matlab-data": {}}, "description": "the protocol"}},
+)
+def export(
+    protocol_id: PathId,
+    request: Request,
+    ex: Executor,
+    who: Viewer,
+    format: Annotated[str, Query(pattern="^mat$", description="mat: a MATLAB MAT-file")] = "mat",
+) -> StreamingResponse:
+    """The protocol and every block's run as a MAT-file (server.mat_export): ``protocol``, one
+    ``block_N`` struct per block with its condition, metrics and channels, ``units``. Refused
+    (409) while the conditions are blinded for the caller."""
+    try:
+        p, _, _ = ex.status(protocol_id)
+    except LookupError:
+        raise HTTPException(404, f"no protocol {protocol_id}") from None
+    if blinded_for(p, who):
+        raise HTTPException(409, "the protocol is blinded until it ends: its export would show the conditions")
+    public = _public(p, who).model_dump(mode="json")
+    with Session(request.app.state.db) as s:
+        runs = {b["run_id"]: s.get(Run, b["run_id"]) for b in p.blocks if b.get("run_id") is not None}
+        rows = {k: RunPublic.model_validate(r).model_dump(mode="json") for k, r in runs.items() if r is not None}
+    db = request.app.state.db
+    blocks: list[tuple[dict[str, Any], dict[str, Any] | None, Iterable[np.ndarray]]] = [
+        (b, rows.get(b.get("run_id")), streamed_chunks(db, b["run_id"]) if b.get("run_id") in rows else iter(()))
+        for b in public["blocks"]
+    ]
+    return StreamingResponse(
+        file_blocks(lambda f: write_protocol_mat(f, public, blocks)),
+        media_type="application/x-matlab-data",
+        headers={"Content-Disposition": f'attachment; filename="protocol-{protocol_id}.mat"'},
+    )
 
 
 def redact_run(scenario: dict[str, Any]) -> dict[str, Any]:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from typing import Annotated, Any, TypeVar
@@ -23,8 +22,10 @@ from db.samples import iter_chunks
 from server.auth import Principal
 from server.deps import Admin, DbSession, Operator, OperatorOnLoop, PathId, QueryId, Viewer, get_supervisor
 from server.errors import errors
+from server.mat_export import write_run_mat
 from server.routers.protocols import blinded_for, redact_run
 from server.run_factory import new_run
+from server.streaming import file_blocks, streamed_chunks
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
 from tawe_engine.telemetry import TELEMETRY
@@ -214,13 +215,6 @@ def _chunks(db: DbSession, run_id: int) -> Iterator[np.ndarray]:
     return iter_chunks(db, run_id)
 
 
-def _streamed_chunks(request: Request, run_id: int) -> Iterator[np.ndarray]:
-    """The run's rows chunk by chunk on a session of their own, for a response body that is
-    sent after the request's session has closed: constant memory whatever the run's length."""
-    with Session(request.app.state.db) as s:
-        yield from iter_chunks(s, run_id)
-
-
 def _same_layout(run: Run) -> None:
     """Samples are decoded with this version's telemetry layout: refuse a run stored with another
     one rather than label its columns wrongly."""
@@ -253,7 +247,7 @@ def samples(
     def body() -> Iterator[str]:
         yield head[:-1] + ', "rows": ['
         k, first, offset = 0, True, start  # offset: the next sample index to keep
-        for rows in _streamed_chunks(request, run_id):
+        for rows in streamed_chunks(request.app.state.db, run_id):
             if k >= end:
                 break
             lo, hi = k, k + rows.shape[0]
@@ -326,27 +320,42 @@ def tremor(
     response_model=None,
     responses={
         **errors(404, 409),
-        200: {"content": {"text/csv": {}, "application/vnd.apache.parquet": {}}, "description": "every sample"},
+        200: {
+            "content": {"text/csv": {}, "application/vnd.apache.parquet": {}, "application/x-matlab-data": {}},
+            "description": "every sample",
+        },
     },
 )
 def export(
-    run_id: PathId, request: Request, db: DbSession, _: Viewer, format: Annotated[str, Query(pattern="^(csv|parquet)$")] = "csv"
+    run_id: PathId,
+    request: Request,
+    db: DbSession,
+    who: Viewer,
+    format: Annotated[str, Query(pattern="^(csv|parquet|mat)$")] = "csv",
 ) -> StreamingResponse:
-    """Every sample of the run: CSV (one header line, one line per sample) or Parquet (one
+    """Every sample of the run: CSV (one header line, one line per sample), Parquet (one
     float64 column per channel element, the same names; a row group per EXPORT_ROW_GROUP
-    samples), streamed in constant memory (Parquet through a temporary file: its footer comes
-    last)."""
-    _same_layout(run_row(db, run_id))
+    samples) or a MATLAB MAT-file (one variable per channel with ``units`` and ``run``;
+    server.mat_export), streamed in bounded memory (Parquet and MAT through a temporary file)."""
+    run = run_row(db, run_id)
+    _same_layout(run)
+    if format == "mat":
+        shown = RunPublic.model_validate(_as_shown(db, run, who)).model_dump(mode="json")
+        return StreamingResponse(
+            file_blocks(lambda f: write_run_mat(f, shown, streamed_chunks(request.app.state.db, run_id))),
+            media_type="application/x-matlab-data",
+            headers={"Content-Disposition": f'attachment; filename="run-{run_id}.mat"'},
+        )
     if format == "parquet":
         return StreamingResponse(
-            _parquet_blocks(request, run_id),
+            file_blocks(lambda f: _write_parquet(f, streamed_chunks(request.app.state.db, run_id))),
             media_type="application/vnd.apache.parquet",
             headers={"Content-Disposition": f'attachment; filename="run-{run_id}.parquet"'},
         )
 
     def lines() -> Iterator[str]:
         yield ",".join(TELEMETRY.column_names()) + "\n"
-        for rows in _streamed_chunks(request, run_id):
+        for rows in streamed_chunks(request.app.state.db, run_id):
             buf = io.StringIO()
             np.savetxt(buf, rows, delimiter=",", fmt="%.9g")
             yield buf.getvalue()
@@ -359,32 +368,28 @@ def export(
 EXPORT_ROW_GROUP = 10_000  # samples per Parquet row group (40 s at 250 Hz, 6 MB of float64)
 
 
-def _parquet_blocks(request: Request, run_id: int, block: int = 1 << 20) -> Iterator[bytes]:
-    """The run as Parquet: row groups written to a temporary file as the chunks arrive (memory
-    bounded by one row group), then the file sent in ``block``-byte pieces."""
+def _write_parquet(f: Any, chunks: Iterator[np.ndarray]) -> None:
+    """The run as Parquet into ``f``: a row group per EXPORT_ROW_GROUP samples as the chunks
+    arrive (memory bounded by one row group)."""
     import pyarrow as pa  # the Parquet export only
     import pyarrow.parquet as pq
 
     names = TELEMETRY.column_names()
     schema = pa.schema([(n, pa.float64()) for n in names])
-    with tempfile.TemporaryFile() as f:
-        with pq.ParquetWriter(f, schema, compression="zstd") as w:
-            pending: list[np.ndarray] = []
-            n = 0
+    with pq.ParquetWriter(f, schema, compression="zstd") as w:
+        pending: list[np.ndarray] = []
+        n = 0
 
-            def flush() -> None:
-                data = np.vstack(pending)
-                w.write_table(pa.table({name: data[:, k] for k, name in enumerate(names)}, schema=schema))
-                pending.clear()
+        def flush() -> None:
+            data = np.vstack(pending)
+            w.write_table(pa.table({name: data[:, k] for k, name in enumerate(names)}, schema=schema))
+            pending.clear()
 
-            for rows in _streamed_chunks(request, run_id):
-                pending.append(rows)
-                n += rows.shape[0]
-                if n >= EXPORT_ROW_GROUP:
-                    flush()
-                    n = 0
-            if pending:
-                flush()  # (a run without samples is a file with the schema and no row group)
-        f.seek(0)
-        while piece := f.read(block):
-            yield piece
+        for rows in chunks:
+            pending.append(rows)
+            n += rows.shape[0]
+            if n >= EXPORT_ROW_GROUP:
+                flush()
+                n = 0
+        if pending:
+            flush()  # (a run without samples is a file with the schema and no row group)

@@ -14,6 +14,7 @@ from fastapi.testclient import TestClient
 from db.records import new_run_row
 from db.samples import ChunkWriter
 from server.app import Settings, create_app
+from server.mat_export import mat_name
 from server.routers.runs import EXPORT_ROW_GROUP
 from tawe_engine.telemetry import TELEMETRY
 from tests.support.service import local_client
@@ -62,3 +63,22 @@ def test_sample_reads_page_across_chunks(stored: tuple[TestClient, int, np.ndarr
         want = rows[start : (stop or N) : every]
         got = np.array([[np.nan if v is None else v for v in r] for r in doc["rows"]]).reshape(-1, TELEMETRY.width)
         np.testing.assert_array_equal(got, want)
+
+
+def test_the_matlab_file_holds_every_channel_with_units_and_the_run(stored: tuple[TestClient, int, np.ndarray]) -> None:
+    import scipy.io
+
+    c, rid, rows = stored
+    r = c.get(f"/runs/{rid}/export?format=mat", headers=h())
+    assert r.status_code == 200 and r.headers["content-type"] == "application/x-matlab-data"
+    assert r.headers["content-disposition"] == f'attachment; filename="run-{rid}.mat"'
+    m = scipy.io.loadmat(io.BytesIO(r.content), squeeze_me=False)
+    for ch in TELEMETRY.channels:
+        got = m[mat_name(ch.name)]
+        assert got.shape == (N, ch.width), ch.name
+        np.testing.assert_array_equal(got, rows[:, TELEMETRY.slices[ch.name]])  # bit for bit, NaN kept
+        assert m["units"][mat_name(ch.name)][0, 0][0] == ch.unit
+    run = m["run"]
+    assert int(run["id"][0, 0][0, 0]) == rid and int(run["sample_count"][0, 0][0, 0]) == N
+    assert run["scenario_json"][0, 0][0] == "{}"
+    assert mat_name("rho_rad") == "rho_rad" and mat_name("2x-y") == "x2x_y" and len(mat_name("a" * 80)) == 63

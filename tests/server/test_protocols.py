@@ -4,11 +4,14 @@ aborts it and resume is refused while latched; a restart leaves it interrupted."
 
 from __future__ import annotations
 
+import io
 import time
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import pytest
+import scipy.io
 from fastapi.testclient import TestClient
 from sqlmodel import Session
 
@@ -100,6 +103,7 @@ def test_a_randomized_blinded_protocol_runs_to_its_summary(client: TestClient) -
     assert shown["scenario"]["controller"] == {"blinded": True} and shown["protocol_id"] == pid
     assert c.get(f"/runs/{run_id}", headers=h()).json()["scenario"]["controller"]["kind"] in ("off", "iorac", "transparent")
     assert c.get(f"/protocols/{pid}", headers=h(op)).json()["summary"] is None
+    assert c.get(f"/protocols/{pid}/export", headers=h(op)).status_code == 409  # it would show the conditions
     done = wait_for(c, pid, {"complete", "aborted"}, token=op)
     assert done["state"] == "complete", done["reason"]
     # after the end: unblinded for everyone, each block with its run and metrics, the summary
@@ -114,6 +118,13 @@ def test_a_randomized_blinded_protocol_runs_to_its_summary(client: TestClient) -
     assert [r["protocol_block"] for r in runs] == [0, 1, 2, 3]
     kinds = {"off": "off", "passive": "iorac", "active": "iorac", "sham": "transparent"}
     assert [r["scenario"]["controller"]["kind"] for r in runs] == [kinds[k] for k in order]
+    # the whole protocol as a MATLAB file: one struct per block with its condition and channels
+    mat = scipy.io.loadmat(io.BytesIO(c.get(f"/protocols/{pid}/export", headers=h(op)).content))
+    assert [str(np.asarray(x).ravel()[0]) for x in mat["protocol"]["order"][0, 0].ravel()] == order
+    for k, cond in enumerate(order, start=1):
+        blk = mat[f"block_{k}"]
+        assert blk["condition"][0, 0][0] == cond and int(blk["run_id"][0, 0][0, 0]) == runs[k - 1]["id"]
+        assert blk["t_s"][0, 0].shape == (runs[k - 1]["sample_count"], 1)
 
 
 @pytest.mark.realtime

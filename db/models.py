@@ -286,6 +286,7 @@ class Run(SQLModel, table=True):
     ended_at: datetime | None = None
     protocol_id: int | None = Field(default=None, foreign_key="protocol.id", index=True)  # a block of this protocol
     protocol_block: int | None = None  # its index in the protocol's order (0-based)
+    replay_of: int | None = Field(default=None, foreign_key="run.id", index=True)  # the run this one replays (tawe_lab.replay)
 
 
 class RunCreate(SQLModel):
@@ -318,6 +319,7 @@ class RunPublic(SQLModel):
     ended_at: datetime | None
     protocol_id: int | None = None
     protocol_block: int | None = None
+    replay_of: int | None = None
 
     @computed_field  # type: ignore[prop-decorator]
     @property

@@ -103,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.estop_relay = relay = _start_relay(settings, db, lambda: app.state.supervisor, lambda: app.state.principals)
         app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory, None if relay is None else relay.engine)
         app.state.protocols = ProtocolExecutor(db, sup, mode=settings.mode)  # after the supervisor's reconciliation
+        app.state.replays = []  # replay processes (server.replays); they end by themselves
         app.state.viewer = None
         app.state.viewer_tickets = Tickets(secrets.token_bytes(32), VIEWER_TICKET_TTL_S)
         app.state.viewer_sockets = 0
@@ -116,6 +117,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.viewer.stop()
             await asyncio.to_thread(app.state.protocols.shutdown)  # a protocol left running is interrupted at the next start
             await asyncio.to_thread(app.state.supervisor.shutdown)
+            for p in app.state.replays:  # a replay cut short is failed at the next start
+                if p.is_alive():
+                    p.terminate()
             if relay is not None:
                 relay.stop()
             db.dispose()

@@ -17,10 +17,10 @@ from tawe_engine.errors import ConfigError
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.scenario import ScenarioError, parse_scenario
 
-__all__ = ["new_run"]
+__all__ = ["code_version", "new_run"]
 
 
-def _code_version() -> str:
+def code_version() -> str:
     from importlib import metadata
 
     try:
@@ -83,7 +83,7 @@ def new_run(
         safety_limits_id=lim_row.id if lim_row is not None else None,
         snapshot={"parameters": json_safe(params), "mode": mode, "safety_limits": limits_used},
         created_by=created_by,
-        code_version=_code_version(),
+        code_version=code_version(),
         layout_signature=TELEMETRY.signature,
         mode=mode,
         protocol_id=None if protocol is None else protocol[0],

@@ -150,7 +150,7 @@ class RunSupervisor:
                 run.ended_at = run.ended_at or utcnow()
                 s.add(run)
                 last_t = max((e.t_s for e in s.exec(select(Event).where(Event.run_id == run.id)).all()), default=0.0)
-                if was in (RunState.ARMED, RunState.RUNNING):
+                if was in (RunState.ARMED, RunState.RUNNING) and run.mode != "replay":  # a replay moves nothing
                     s.add(Event(run_id=run.id, t_s=last_t, kind="latch", cause="service restarted", values={"was": was.value}))
                 out.append({"run_id": run.id, "was": was.value})
             s.commit()

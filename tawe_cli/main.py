@@ -27,7 +27,7 @@ from tawe_engine.errors import ConfigError, SimulationError, TaweError  # noqa: 
 
 __all__ = ["VERBS", "main"]
 
-VERBS = {verb: f"tawe_cli.{verb}" for verb in ("sim", "experiment", "bench", "serve", "devices")}
+VERBS = {verb: f"tawe_cli.{verb}" for verb in ("sim", "experiment", "bench", "serve", "devices", "replay")}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -40,6 +40,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", metavar="OUT.npz", help="write the per-cycle arrays")
     s.add_argument("--plot", metavar="OUT.png", help="write a figure: wrist angles on/off, torques, spectra")
     s.set_defaults(verb="sim")
+    rp = sub.add_parser("replay", help="a stored run's inputs through the pipeline again, into a new run")
+    rp.add_argument("run_id", type=int, metavar="RUN_ID")
+    rp.add_argument("--db", required=True, metavar="URL", help="the service's database (SQLAlchemy URL)")
+    rp.add_argument("--set", type=int, default=None, metavar="ID", help="replay with this parameter set (default: the run's own)")
+    rp.add_argument("--json", metavar="OUT", help="also write the JSON summary to OUT")
+    rp.set_defaults(verb="replay")
     e = sub.add_parser("experiment", help="a dissertation reproduction")
     e.add_argument("name")
     e.add_argument("--quick", action="store_true", help="reduced version (same JSON keys), well under a minute")

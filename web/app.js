@@ -244,7 +244,12 @@ const CHARTS = [
     ["period", "#c21818", () => 4000, [4, 4], 1]] },
 ];
 
-function runCharts(container, limit, keep) {
+// a replay's charts: its original's angles, estimate and torques overlaid (grey, dotted)
+const withOriginal = charts => charts.map(c => c.id === "angles" ? { ...c, series: [...c.series,
+  ["WFE original", "#9aa5b1", f => deg(at(f, "orig_rho_rad", 0)), [2, 3], 1], ["WFE vol. original", "#9aa5b1", f => deg(at(f, "orig_y_vol_rad", 0)), [8, 3], 1]] }
+  : c.id === "torque" ? { ...c, series: [...c.series, ["servo 1 original", "#9aa5b1", f => at(f, "orig_u_out_nm", 0), [2, 3], 1]] } : c);
+
+function runCharts(container, limit, keep, charts = CHARTS) {
   const width = Math.min(1100, document.body.clientWidth - 80);
   let marks = [];
   const markLines = u => {  // markers, trips, start/stop as vertical lines (finished runs)
@@ -259,7 +264,7 @@ function runCharts(container, limit, keep) {
       ctx.restore();
     }
   };
-  const plots = CHARTS.map(c => {
+  const plots = charts.map(c => {
     const el = h("div", { testid: `chart-${c.id}`, class: "chart" }, h("div", { class: "chart-title" }, c.title));
     container.append(el);
     const scales = { x: { time: false } };
@@ -611,6 +616,19 @@ const views = {
     const exportBtn = fmt => h("button", { testid: `export-${fmt}`, onclick: () => download(`/runs/${id}/export?format=${fmt}`, `run-${id}.${fmt}`) }, `Export ${fmt.toUpperCase()}`);
     const sets = [run.parameter_set_id ? `parameter set ${run.parameter_set_id}` : "no parameter set",
       run.safety_limits_id ? `safety limits ${run.safety_limits_id}` : "default safety limits"].join(" · ");
+    // replay: this run's recorded inputs through the pipeline again (with another parameter set,
+    // or its own), into a new run shown with this one overlaid (server/replays.py)
+    const replaySet = h("select", { testid: "replay-set" }, h("option", { value: "" }, "its own parameters"),
+      (await api("GET", "/parameter-sets")).slice().reverse().map(p => h("option", { value: p.id }, `${p.name} v${p.version}`)));
+    const replayBox = h("span", {},
+      run.replay_of ? h("span", { testid: "replay-of" }, "Replay of ", h("a", { href: `#/run/${run.replay_of}` }, `run ${run.replay_of}`),
+        run.timing && run.timing.max_abs_diff ? ` — largest difference from it: ${Math.max(...Object.values(run.timing.max_abs_diff)).toExponential(2)}` : "", " · ") : "",
+      h("span", { hidden: live }, replaySet, " ", h("button", { testid: "replay", disabled: !canWrite(), onclick: async () => {
+        try {
+          const r = await api("POST", `/runs/${id}/replay`, replaySet.value ? { parameter_set_id: Number(replaySet.value) } : {});
+          location.hash = `#/run/${r.id}`;
+        } catch (e) { status(`replay: ${e.message}`, true); }
+      } }, "Replay")));
     const root = h("div", {},
       h("section", { class: "controls" }, h("h2", {}, `Run ${id}`),
         btn("arm", "Arm"), btn("start", "Start"), btn("stop", "Stop"),
@@ -619,12 +637,13 @@ const views = {
           ev.preventDefault();
           try { await api("POST", `/runs/${id}/markers`, { label: marker.value || "marker" }); marker.value = ""; } catch (e) { status(e.message, true); }
         } }, marker, h("button", { disabled: !canWrite() }, "Mark")),
-        h("p", { class: "muted" }, sets, " · ", timing), exportBtn("csv"), " ", exportBtn("parquet"), clearBox),
+        h("p", { class: "muted" }, sets, " · ", timing), exportBtn("csv"), " ", exportBtn("parquet"), " ", exportBtn("mat"), clearBox,
+        replayBox),
       h("section", {}, h("h3", {}, live ? "Live (the last 10 s, 30 frames a second)" : "The whole run (recorded samples; markers and trips as vertical lines)"), charts),
       h("section", {}, h("h3", {}, "3D view: forearm, hand and the exoskeleton at the live state (viser)"), viewer),
       h("section", {}, h("h3", {}, "Events"), events));
 
-    const plots = runCharts(charts, tmax, live ? 300 : Infinity);
+    const plots = runCharts(charts, tmax, live ? 300 : Infinity, run.replay_of ? withOriginal(CHARTS) : CHARTS);
     let raf = 0;
     const draw = () => { plots.draw(); raf = requestAnimationFrame(draw); };
     raf = requestAnimationFrame(draw);
@@ -639,13 +658,23 @@ const views = {
       ws.onmessage = m => { const d = JSON.parse(m.data); if (d.frame) { plots.push(d.frame); showTiming(d.frame); } };
     } else {  // a finished run: all of it, decimated to ≤ 3000 points, with its tremor power and events
       const every = Math.max(1, Math.ceil(run.sample_count / 3000));
-      const [s, tp, ev] = await Promise.all([api("GET", `/runs/${id}/samples?every=${every}`),
-        api("GET", `/runs/${id}/tremor?window_s=2`), api("GET", `/runs/${id}/events`)]);
+      const [s, tp, ev, orig] = await Promise.all([api("GET", `/runs/${id}/samples?every=${every}`),
+        api("GET", `/runs/${id}/tremor?window_s=2`), api("GET", `/runs/${id}/events`),
+        run.replay_of ? api("GET", `/runs/${run.replay_of}/samples?every=${every}`) : null]);
       const idx = Object.fromEntries(s.columns.map((c, i) => [c, i]));
-      let w = 0;
-      for (const r of s.rows) {
+      const frameOf = (cols, r) => {
         const f = {};
-        for (const [c, i] of Object.entries(idx)) { const m = c.match(/^(.*)\[(\d)\]$/); if (m) (f[m[1]] = f[m[1]] || [])[+m[2]] = r[i]; else f[c] = r[i]; }
+        for (const [c, i] of Object.entries(cols)) { const m = c.match(/^(.*)\[(\d)\]$/); if (m) (f[m[1]] = f[m[1]] || [])[+m[2]] = r[i]; else f[c] = r[i]; }
+        return f;
+      };
+      const oidx = orig ? Object.fromEntries(orig.columns.map((c, i) => [c, i])) : null;
+      let w = 0;
+      for (const [n, r] of s.rows.entries()) {
+        const f = frameOf(idx, r);
+        if (orig && orig.rows[n]) {  // the same cycles, the same decimation: row n is the original's row n
+          const o = frameOf(oidx, orig.rows[n]);
+          Object.assign(f, { orig_rho_rad: o.rho_rad, orig_y_vol_rad: o.y_vol_rad, orig_u_out_nm: o.u_out_nm });
+        }
         while (w + 1 < tp.t_s.length && Math.abs(tp.t_s[w + 1] - f.t_s) < Math.abs(tp.t_s[w] - f.t_s)) w += 1;
         if (tp.t_s.length && Math.abs(tp.t_s[w] - f.t_s) <= tp.window_s / 2) {
           f.tremor_band_power_rad2 = tp.measured_rad2[w];
@@ -659,6 +688,7 @@ const views = {
     const poll = async () => {
       try {
         const r = await api("GET", `/runs/${id}`);
+        if (live && r.final && r.mode === "replay") { route(); return; }  // the replay is done: show it whole, overlaid
         showState(r.state);
         clearBox.hidden = !(S.latched && S.latched.run_id === Number(id));
         const ev = await api("GET", `/runs/${id}/events`);

@@ -17,14 +17,15 @@ from pydantic import BaseModel, Field
 from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session, col, select
 
-from db.models import Event, Protocol, Run, RunCreate, RunPublic, RunState
+from db.models import MAX_ID, Event, Protocol, Run, RunCreate, RunPublic, RunState
 from db.samples import iter_chunks
 from server.auth import Principal
 from server.deps import Admin, DbSession, Operator, OperatorOnLoop, PathId, QueryId, Viewer, get_supervisor
 from server.errors import errors
 from server.mat_export import write_run_mat
+from server.replays import ReplayError, new_replay_row, start_replay_process
 from server.routers.protocols import blinded_for, redact_run
-from server.run_factory import new_run
+from server.run_factory import code_version, new_run
 from server.streaming import file_blocks, streamed_chunks
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
@@ -36,6 +37,10 @@ Sup = Annotated[RunSupervisor, Depends(get_supervisor)]
 
 class Marker(BaseModel):
     label: str = Field(min_length=1, max_length=200)
+
+
+class ReplayBody(BaseModel):
+    parameter_set_id: int | None = Field(default=None, ge=1, le=MAX_ID, description="replay with these (default: the run's own)")
 
 
 class EstopBody(BaseModel):
@@ -97,6 +102,26 @@ def _command(run_id: int, db: Session, who: Principal, call: Callable[[], T], *,
         raise HTTPException(409, str(err)) from None
     db.expire_all()
     return run_row(db, run_id), out
+
+
+@router.post("/{run_id}/replay", response_model=RunPublic, status_code=201, responses=errors(404, 409))
+def replay_run(run_id: PathId, request: Request, db: DbSession, who: Operator, body: ReplayBody | None = None) -> Run:
+    """Feed the run's recorded inputs (sensor frames, periods, its state changes) through the
+    pipeline again, open loop, with ``parameter_set_id``'s values or the run's own, into a new run
+    (mode "replay", ``replay_of`` this one). It starts at once in a process of its own (no devices:
+    the E-STOP latch does not stop it) and answers with the new run, ``running``; poll it until
+    ``final``: its ``timing`` has ``max_abs_diff`` per channel against this run (0 with the run's
+    own parameters; tawe_lab.replay says what is and is not replayed)."""
+    ps_id = body.parameter_set_id if body is not None else None
+    try:
+        new_id, params = new_replay_row(request.app.state.db, run_id, ps_id, by=who.name, code_version=code_version())
+    except LookupError as err:
+        raise HTTPException(404, str(err)) from None
+    except ReplayError as err:
+        raise HTTPException(409, str(err)) from None
+    request.app.state.replays.append(start_replay_process(request.app.state.settings.db_url, run_id, new_id, params))
+    db.expire_all()
+    return run_row(db, new_id)
 
 
 @router.post("/{run_id}/arm", response_model=RunPublic, responses=errors(404, 409))

@@ -280,6 +280,13 @@ def test_parameter_sets_and_limits_forms_then_a_run_with_them_and_its_history(ba
     page.screenshot(path=str(SHOTS / "run_history.png"), full_page=True)
     if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
         page.screenshot(path=str(ROOT / "docs" / "img" / "run_history.png"), full_page=True)
+    # replay it with its own parameters: a new run, shown with the original overlaid, no difference
+    page.get_by_test_id("replay").click()
+    expect(page.get_by_test_id("replay-of")).to_contain_text(f"Replay of run {rid}", timeout=10_000)
+    expect(page.get_by_test_id("live-chart")).to_have_attribute("data-mode", "history", timeout=60_000)
+    expect(page.get_by_test_id("replay-of")).to_contain_text("largest difference from it: 0.00e+0")
+    expect(page.get_by_test_id("chart-angles")).to_contain_text("WFE original")
+    page.screenshot(path=str(SHOTS / "replay_overlay.png"), full_page=True)
     page.close()
 
 

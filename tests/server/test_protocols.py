@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import scipy.io
 from fastapi.testclient import TestClient
-from sqlmodel import Session
+from sqlmodel import Session, select
 
 from db.engine import make_engine
-from db.models import Protocol, ProtocolState
+from db.models import AuditLog, Protocol, ProtocolState
 from server.app import Settings, create_app
 from server.auth import issue_token
 from server.protocols import ProtocolExecutor
@@ -73,6 +73,18 @@ def test_a_plan_is_checked_before_anything_runs(client: TestClient) -> None:
         assert r.status_code == 422 and where in str(r.json()["detail"]), (bad, r.text)
     viewer = issue_token(c.app.state.db, "vic", "viewer")  # type: ignore[attr-defined]
     assert c.post("/protocols", json=ok, headers=h(viewer)).status_code == 403
+    # blinded: hidden from the operator until an admin unblinds it (audited)
+    op = issue_token(c.app.state.db, "otto", "operator")  # type: ignore[attr-defined]
+    blind = {**ok, "blocks": [{"condition": "active", "duration_s": 5}, {"condition": "off", "duration_s": 5}], "blind": True}
+    bp = c.post("/protocols", json=blind, headers=h(op)).json()
+    assert [b["condition"] for b in bp["blocks"]] == ["blinded", "blinded"] and bp["summary"] is None
+    assert c.post(f"/protocols/{bp['id']}/unblind", headers=h(op)).status_code == 403
+    assert c.post(f"/protocols/{bp['id']}/unblind", headers=h()).json()["unblinded_by"] == "admin"
+    seen = c.get(f"/protocols/{bp['id']}", headers=h(op)).json()
+    assert [b["condition"] for b in seen["blocks"]] == ["active", "off"] and seen["blinded"] is False
+    with Session(c.app.state.db) as s:  # type: ignore[attr-defined]
+        details = [a.detail for a in s.exec(select(AuditLog)).all()]
+    assert f"protocol {bp['id']} unblinded by 'admin'" in details
     p = c.post("/protocols", json=ok, headers=h()).json()
     assert p["state"] == "created" and p["blocks"][0]["state"] == "pending"
     assert c.post(f"/protocols/{p['id']}/resume", headers=h()).status_code == 409  # nothing to resume

@@ -91,6 +91,53 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.realtime  # the service, its engine worker and its relay
+def test_a_service_killed_during_a_protocol_leaves_it_interrupted_until_an_operator_resumes(tmp_path: Path) -> None:
+    """Issue #22's acceptance: SIGKILL during a protocol's block; after the restart the block's run
+    is failed, the latch set, the protocol interrupted; resuming needs the latch cleared and an
+    operator, and runs the cut block again."""
+    token = "restart-protocol-admin"
+    db_url = f"sqlite:///{tmp_path / 'lab.db'}"
+    auth = {"Authorization": f"Bearer {token}"}
+    with started_service(token, db_url=db_url) as svc:
+        c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
+        subj = c.post("/subjects", json={"code": "KILL-P"}).json()
+        c.post("/safety-limits", json={"subject_id": subj["id"], "limits": dict(SHARED_HOST_SAFETY)})
+        ses = c.post("/sessions", json={"subject_id": subj["id"]}).json()
+        blocks = [{"condition": "passive", "duration_s": 60.0}, {"condition": "off", "duration_s": 5.0}]
+        pid = c.post("/protocols", json={"session_id": ses["id"], "blocks": blocks, "rest_s": 0}).json()["id"]
+        c.post(f"/protocols/{pid}/start")
+        end = time.monotonic() + 30.0
+        while (rid := c.get(f"/protocols/{pid}").json()["blocks"][0]["run_id"]) is None or c.get(f"/runs/{rid}").json()[
+            "state"
+        ] != "running":
+            assert time.monotonic() < end
+            time.sleep(0.1)
+        svc.process.send_signal(signal.SIGKILL)
+        svc.process.wait(10)
+        c.close()
+    with started_service(token, db_url=db_url) as svc:
+        c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
+        assert c.get(f"/runs/{rid}").json()["state"] == "failed"
+        assert c.get("/health").json()["estop_latched"]["run_id"] == rid
+        p = c.get(f"/protocols/{pid}").json()
+        assert p["state"] == "interrupted" and p["blocks"][0]["state"] == "failed" and p["next_block"] == 0
+        r = c.post(f"/protocols/{pid}/resume")
+        assert r.status_code == 409 and "latched" in r.json()["detail"]  # never re-arms by itself, nor while latched
+        viewer = c.post("/users", json={"name": "v.iewer", "role": "viewer"}).json()
+        vtok = c.post("/tokens", json={"user_id": viewer["id"]}).json()["token"]
+        assert c.post(f"/protocols/{pid}/resume", headers={"Authorization": f"Bearer {vtok}"}).status_code == 403
+        assert c.post(f"/runs/{rid}/clear-estop").status_code == 200
+        assert c.post(f"/protocols/{pid}/resume").json()["state"] == "running"
+        end = time.monotonic() + 30.0
+        while (again := c.get(f"/protocols/{pid}").json()["blocks"][0]["run_id"]) in (None, rid):
+            assert time.monotonic() < end
+            time.sleep(0.1)
+        assert again != rid  # the cut block runs again, on a new run
+        c.post(f"/protocols/{pid}/abort")
+        c.close()
+
+
+@pytest.mark.realtime  # the service, its engine worker and its relay
 def test_a_service_killed_during_a_run_fails_it_and_latches_at_restart(tmp_path: Path) -> None:
     token = "restart-admin-token"
     db_url = f"sqlite:///{tmp_path / 'lab.db'}"

@@ -218,6 +218,7 @@ def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
         "steps_per_s": fast_rate,
         "us_per_step": 1e6 / fast_rate,
         "reference_dense_filterpy_steps_per_s": ref_rate,
+        "ratio_vs_reference_dense_filterpy": fast_rate / ref_rate,  # the same filter, exact Jacobians: the fair comparison
         "baseline": "filterpy ExtendedKalmanFilter with central-difference Jacobians of f and h",
         "baseline_steps_per_s": base_rate,
         "ratio_vs_baseline": fast_rate / base_rate,
@@ -232,9 +233,70 @@ def bench_wki(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     }
 
 
+class DirectSVR:
+    """The straightforward SVR-VME baseline: the same training pairs as :class:`SVRVME` (its
+    feature windows, low-pass targets, slots and staggering), the Gram matrix kept up to date one
+    kernel row per new pair, and the bordered system (eq. 5.14) solved with LAPACK at every
+    training update — no recursive inverse. One channel. Its estimates equal SVRVME's to round-off
+    (tests/benchmarks/test_components.py), so the speed-up compares two ways to the same numbers."""
+
+    def __init__(self, config: Any) -> None:
+        self.svr = SVRVME(config)  # its windows, targets and bookkeeping; its solver is not used
+        self.config = config
+        m = config.m_vol
+        self.A = np.zeros((m, m))
+        self.theta = np.zeros(m)
+        self.b = 0.0
+        self._c_k2 = config.c_k**2
+
+    def step(self, mu: float) -> float:
+        sv, cfg, ch = self.svr, self.config, self.svr._ch[0]
+        x = np.array([mu], dtype=np.float64)
+        r = sv._lpf.step(x)
+        ch.hist[1:] = ch.hist[:-1]
+        ch.hist[0] = x[0]
+        ch.valid_run += 1
+        if ch.valid_run >= cfg.m_lag + cfg.m_future + 1 and sv.k % cfg.update_every == 0:
+            feat = ch.hist[cfg.m_future : cfg.m_future + cfg.m_lag + 1]
+            slot = ch.next_slot
+            ch.active[slot] = False
+            kv = np.zeros(cfg.m_vol)
+            act = np.flatnonzero(ch.active)
+            if act.size:
+                kv[act] = np.exp(-np.sum((ch.feats[act] - feat) ** 2, axis=1) / self._c_k2)
+            self.A[:, slot] = kv
+            self.A[slot, :] = kv
+            self.A[slot, slot] = 1.0 + cfg.c_q
+            ch.feats[slot] = feat
+            ch.targ[slot] = float(r[0])
+            ch.active[slot] = True
+            ch.next_slot = (slot + 1) % cfg.m_vol
+            ch.updates += 1
+            idx = np.flatnonzero(ch.active)
+            n = idx.size
+            Pi = np.empty((n + 1, n + 1))
+            Pi[:n, :n] = self.A[np.ix_(idx, idx)]
+            Pi[:n, n] = 1.0
+            Pi[n, :n] = 1.0
+            Pi[n, n] = 0.0
+            sol = np.linalg.solve(Pi, np.concatenate([ch.targ[idx], [0.0]]))
+            self.theta[:] = 0.0
+            self.theta[idx] = sol[:n]
+            self.b = float(sol[n])
+        if ch.valid_run >= cfg.m_lag + 1 and ch.updates > 0:
+            act = np.flatnonzero(ch.active)
+            k = np.exp(-np.sum((ch.feats[act] - ch.hist[: cfg.m_lag + 1]) ** 2, axis=1) / self._c_k2)
+            est = float(self.b + self.theta[act] @ k)
+        else:
+            est = float(r[0])
+        sv.k += 1
+        return est
+
+
 def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     """Per-sample cost of the voluntary-movement estimators at 100 Hz on one channel, after
-    warm-up: SVR-VME (m_vol = 200, recursive), the same with a direct solve per training update,
+    warm-up: SVR-VME (m_vol = 200, recursive), the same estimates by a direct solve per training
+    update (:class:`DirectSVR`: the maintained Gram, LAPACK),
     KF-BMFLC (3-13 Hz at 0.1 Hz: 204 states) and the IIR."""
 
     core = pin_one_core()
@@ -255,27 +317,10 @@ def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     svr_us = per_sample_us(svr.step, mu[n_warm : n_warm + n])
     prog(1, 4)
 
-    class _Direct(SVRVME):
-        """Reference form: solve the bordered system directly at every training update."""
-
-        def _refresh_all(self) -> None:
-            for ch in self._ch:
-                if ch.active.any():
-                    th, b = self.direct_solution()
-                    ch.theta[:] = 0.0
-                    ch.theta[ch.active] = th
-                    ch.b = b
-
-        def step(self, m: Any) -> Any:  # type: ignore[override]
-            out = super().step(m)
-            if (self.k - 1) % self.config.update_every == 0:
-                self._refresh_all()
-            return out
-
-    direct = _Direct(DEFAULT_SVR)
+    direct = DirectSVR(DEFAULT_SVR)
     for m in mu[:n_warm]:
         direct.step(m)
-    n_d = 50 if quick else 200
+    n_d = 200 if quick else 1000
     direct_us = per_sample_us(direct.step, mu[n_warm : n_warm + n_d])
     prog(2, 4)
     bm = KFBMFLC(BMFLCConfig())
@@ -291,6 +336,8 @@ def bench_vme(*, quick: bool = False, progress: Any = None) -> dict[str, Any]:
         "svr_step_us": svr_us,
         "svr_direct_step_us": direct_us,
         "svr_speedup_vs_direct": direct_us / svr_us,
+        "direct_baseline": "the same training pairs and Gram matrix kept up to date (one kernel row per pair),"
+        " the bordered system (eq. 5.14) solved by LAPACK (numpy.linalg.solve) at every training update",
         "svr_m_vol": DEFAULT_SVR.m_vol,
         "svr_condition_number": svr.condition_number(),
         "bmflc_step_us": bm_us,

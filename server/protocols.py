@@ -393,7 +393,8 @@ class ProtocolExecutor:
     def _save(self, protocol_id: int, change: Any) -> None:
         with self._lock, Session(self.db) as s:
             p = s.get(Protocol, protocol_id)
-            assert p is not None
+            if p is None:
+                raise LookupError(f"no protocol {protocol_id}")
             p.blocks = [dict(b) for b in p.blocks]  # a new list: JSON columns see the change
             change(p)
             p.summary = _summary(p)

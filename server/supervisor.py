@@ -274,7 +274,9 @@ class RunSupervisor:
             return act.sm.state, act.safe_epoch
 
     def safe_epoch(self, run_id: int) -> float | None:
-        """When an e-stop found run ``run_id``'s engine safe (None: none did, or another run is active)."""
+        """When run ``run_id``'s engine was safe: the cycle an e-stop switched torque off, or, for a
+        run that ended otherwise (a failure, a stop), when its worker had stopped (None: not yet,
+        or another run is active)."""
         act = self.active
         return act.safe_epoch if act is not None and act.run_id == run_id else None
 
@@ -410,6 +412,8 @@ class RunSupervisor:
         any longer."""
         if act.sm.allowed("settle"):
             act.sm.fire("settle")
+        if act.safe_epoch is None:  # ended otherwise than by an e-stop: its worker is stopped (or dead) by now
+            act.safe_epoch = time.time()
         act.settled.set()
         if self.on_engine is not None and self.active is act:
             self.on_engine(None, None)

@@ -3,17 +3,30 @@
 * :func:`quasi_periodic` — sums of harmonics with random coefficients (the published
   ``genFreqTraj``, parameter sheet §C.4), seeded;
 * :func:`band_power` — power of a signal in a frequency band (tremor band 3-12 Hz by default),
-  from the one-sided periodogram of the mean-removed, Hann-windowed signal.
+  from the one-sided periodogram of the mean-removed, Hann-windowed signal;
+* :func:`welch_psd`, :func:`median_psd`, :func:`band_rms` — Welch's averaged periodogram and
+  what the control-quality keys of ``tawe sim`` read from it (docs/cli.md: the broadband floor
+  between tremor peaks, the actuation's high-frequency content).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import welch
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["TREMOR_BAND_HZ", "QuasiPeriodic", "band_power", "quasi_periodic", "windowed_band_power"]
+__all__ = [
+    "TREMOR_BAND_HZ",
+    "QuasiPeriodic",
+    "band_power",
+    "band_rms",
+    "median_psd",
+    "quasi_periodic",
+    "welch_psd",
+    "windowed_band_power",
+]
 
 Array = NDArray[np.float64]
 TREMOR_BAND_HZ = (3.0, 12.0)
@@ -96,6 +109,40 @@ def band_power(x: Array, fs: float, band: tuple[float, float] = TREMOR_BAND_HZ) 
     freqs = np.fft.rfftfreq(n, 1.0 / fs)
     sel = (freqs >= band[0]) & (freqs <= band[1])
     return float(np.sum(psd[sel]) * (fs / n))
+
+
+def welch_psd(x: Array, fs: float, segment_s: float = 4.0) -> tuple[Array, Array]:
+    """One-sided PSD of x (n,) by Welch's method: Hann segments of ``segment_s`` (at most the
+    signal's length), half overlapping, each mean-removed. Returns (f (m,) Hz, psd (m,) units²/Hz);
+    its integral over f is the signal's variance."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1 or x.size < 16:
+        raise ConfigError("need a 1-D signal of at least 16 samples", field="welch_psd")
+    nper = int(min(x.size, max(16, round(segment_s * fs))))
+    f, p = welch(x, fs=fs, window="hann", nperseg=nper, noverlap=nper // 2, detrend="constant", scaling="density")
+    return np.asarray(f, dtype=float), np.asarray(p, dtype=float)
+
+
+def median_psd(
+    x: Array, fs: float, band: tuple[float, float], exclude: list[tuple[float, float]] | None = None, segment_s: float = 4.0
+) -> float:
+    """The median of x's Welch PSD over ``band`` (Hz), leaving out the bins inside any of the
+    ``exclude`` ranges (Hz): a broadband floor that tremor peaks do not move. units²/Hz."""
+    f, p = welch_psd(x, fs, segment_s)
+    keep = (f >= band[0]) & (f <= band[1])
+    for lo, hi in exclude or []:
+        keep &= ~((f >= lo) & (f <= hi))
+    if not np.any(keep):
+        raise ConfigError("no frequency bin left in the band", field="median_psd")
+    return float(np.median(p[keep]))
+
+
+def band_rms(x: Array, fs: float, band: tuple[float, float], segment_s: float = 4.0) -> float:
+    """RMS of x's content in ``band`` (Hz): the square root of its Welch PSD integrated there."""
+    f, p = welch_psd(x, fs, segment_s)
+    keep = (f >= band[0]) & (f <= band[1])
+    df = float(f[1] - f[0]) if f.size > 1 else fs
+    return float(np.sqrt(np.sum(p[keep]) * df))
 
 
 def windowed_band_power(x: Array, fs: float, window_s: float, band: tuple[float, float] = TREMOR_BAND_HZ) -> tuple[Array, Array]:

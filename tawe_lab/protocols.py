@@ -72,7 +72,10 @@ def block_scenario(
     sc = load_example("active_fixed") if base is None else json_copy(base)
     sc.setdefault("run", {})
     ctl = sc.setdefault("controller", {})
-    sc["run"]["duration_s"] = max(seconds, float(ctl.get("exo_on_s", 2.0)) + 2.5)
+    # a block lasts what it says: the service starts the controller by command (exo_on_s only
+    # schedules `tawe sim`'s start), so exo_on_s only has to leave the scenario valid
+    sc["run"]["duration_s"] = seconds
+    ctl["exo_on_s"] = min(float(ctl.get("exo_on_s", 2.0)), max(0.0, seconds - 2.5))
     ctl["kind"] = _CONTROLLER[kind]
     ctl["active"] = kind == "active"
     if kind != "active":

@@ -29,7 +29,7 @@ from tawe_engine.params import TaweParams
 from tawe_engine.pipeline import DEFAULT_IORAC, Pipeline, PipelineConfig
 from tawe_engine.runtime.engine import Engine, HeadlessResult, run_headless
 from tawe_engine.safety import TAWE_SERVO_TORQUE_CONSTANTS_NM_A, SafetyLimits, effective_current_limit_a
-from tawe_engine.signals import TREMOR_BAND_HZ, band_power, quasi_periodic
+from tawe_engine.signals import TREMOR_BAND_HZ, band_power, band_rms, median_psd, quasi_periodic
 from tawe_engine.states import EngineState
 from tawe_lab.config_schema import engine_values
 from tawe_lab.scenario import Scenario, parse_scenario
@@ -54,6 +54,9 @@ DEFAULT_ACCEL_NOISE_MS2 = 0.05
 DEFAULT_CURRENT_NOISE_A = 2 * 2.69e-3  # two units of the XM430's Present Current
 DOFS = ("wfe", "rud")
 ANALYSIS_DELAY_S = 2.0
+FLOOR_BAND_HZ = (6.5, 20.0)  # broadband_floor_ratio: the band above the tremor peaks of the examples
+FLOOR_GUARD_HZ = 0.3  # ... leaving out each tremor component's range ± this
+U_HF_HZ = 15.0  # u_exo_hf_rms_nm: the servo torques' content above this
 
 
 @dataclass
@@ -386,9 +389,17 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
         "realtime_factor": (n / fs) / res.wall_s if res.wall_s > 0 else float("inf"),
         "wall_time_s": res.wall_s,
     }
+    # the actuation's high-frequency content: what a subject feels as vibration (issue #23)
+    summary["u_exo_hf_rms_nm"] = max(band_rms(u[seg, j], fs, (U_HF_HZ, fs / 2)) for j in range(u.shape[1]))
     if base is not None:
         rb = base.channels()["sim_rho_true_rad"]
         p_off = {d: band_power(rb[seg, j], fs) for j, d in enumerate(DOFS)}
+        # the broadband floor between the tremor peaks, exo on over exo off (issue #23)
+        peaks = [(tr.freq_hz - tr.sweep_hz - FLOOR_GUARD_HZ, tr.freq_hz + tr.sweep_hz + FLOOR_GUARD_HZ) for tr in sc.tremor]
+        summary["broadband_floor_ratio"] = {
+            d: _ratio(median_psd(rho[seg, j], fs, FLOOR_BAND_HZ, peaks), median_psd(rb[seg, j], fs, FLOOR_BAND_HZ, peaks))
+            for j, d in enumerate(DOFS)
+        }
         summary["baseline_tremor_band_power_rad2"] = p_off
         summary["tremor_power_reduction"] = {d: (1.0 - p_on[d] / p_off[d]) if p_off[d] > 0 else None for d in DOFS}
         summary["baseline_voluntary_tracking_rms_rad"] = {
@@ -396,6 +407,10 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
             for j, d in enumerate(DOFS)
         }
     return summary
+
+
+def _ratio(a: float, b: float) -> float | None:
+    return a / b if b > 0 else None
 
 
 def _state_name(v: float) -> str:

@@ -41,7 +41,19 @@ VENV = Path(sys.executable).parent
 PYTEST = [str(VENV / "pytest"), "-p", "no:cacheprovider"]
 NUMERIC_TESTS = ["tests/tawe_engine", "tests/devices/test_sim_plant.py", "tests/experiments"]
 POSTGRES = [sys.executable, "tools/with_postgres.py", "--"]
-PG_TESTS = ["tests/db", "tests/server", "--ignore=tests/server/test_openapi_fuzz.py"]
+# the database and service tests that use the fixture's database (tests/conftest.py: PostgreSQL
+# here); not the ones that start `tawe serve` on a SQLite file of their own (restart, probe,
+# responsive), nor the long protocol walks (their database work is the short tests' own)
+PG_TESTS = [
+    "tests/db",
+    "tests/server",
+    "--ignore=tests/server/test_openapi_fuzz.py",
+    "--ignore=tests/server/test_restart.py",
+    "--ignore=tests/server/test_probe_security.py",
+    "--ignore=tests/server/test_responsive.py",
+    "--deselect=tests/server/test_protocols.py::test_a_randomized_blinded_protocol_runs_to_its_summary",
+    "--deselect=tests/server/test_protocols.py::test_prompts_pause_resume_and_abort",
+]
 LOGS = ROOT / "results" / "test-logs"
 
 

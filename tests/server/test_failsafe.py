@@ -98,3 +98,28 @@ def test_the_estop_holds_when_the_database_fails(client: TestClient, monkeypatch
         time.sleep(0.1)
     run = c.get(f"/runs/{rid}", headers=h()).json()
     assert run["state"] == "aborted" and run["final"] is True and "database failed" in run["reason"]
+
+
+@pytest.mark.realtime  # an engine worker on the wall clock
+def test_an_estop_of_a_run_that_just_failed_answers_when_it_was_safe(client: TestClient, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The writer fails, so the run ends failed by itself (its worker stopped); the operator's
+    E-STOP, a moment later, finds it ended and still says since when the engine has been safe."""
+    c = client
+    rid = running(c)
+    sup: RunSupervisor = c.app.state.supervisor  # type: ignore[attr-defined]
+    act = sup.active
+    assert act is not None
+
+    def down(*_a: Any, **_k: Any) -> Any:
+        raise OperationalError("INSERT samplechunk", {}, Exception("disk I/O error"))
+
+    monkeypatch.setattr(RunRecorder, "drain", down)
+    end = time.monotonic() + 20.0
+    while not act.settled.is_set():
+        assert time.monotonic() < end
+        time.sleep(0.05)
+    monkeypatch.undo()
+    before = time.time() * 1e3
+    r = c.post(f"/runs/{rid}/estop", json={"reason": "late"}, headers=h())
+    assert r.status_code == 200 and r.json()["state"] == "failed"
+    assert float(r.headers["X-TAWE-Safe-At-Epoch-Ms"]) <= before  # safe before the e-stop was sent

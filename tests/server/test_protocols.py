@@ -97,7 +97,7 @@ def test_a_randomized_blinded_protocol_runs_to_its_summary(client: TestClient) -
     c = client
     sid = session(c, "PROTO-1")
     op = issue_token(c.app.state.db, "olga", "operator")  # type: ignore[attr-defined]
-    blocks = [{"condition": k, "duration_s": 6.0} for k in ("off", "passive", "active", "sham")]
+    blocks = [{"condition": k, "duration_s": 5.0} for k in ("off", "passive", "active", "sham")]
     body = {"session_id": sid, "blocks": blocks, "rest_s": 0.5, "randomize": {"seed": 11}, "blind": True}
     p = c.post("/protocols", json=body, headers=h(op)).json()
     pid = p["id"]
@@ -120,7 +120,7 @@ def test_a_randomized_blinded_protocol_runs_to_its_summary(client: TestClient) -
     assert done["state"] == "complete", done["reason"]
     # after the end: unblinded for everyone, each block with its run and metrics, the summary
     assert done["blinded"] is False and [b["condition"] for b in done["blocks"]] == order
-    assert all(b["state"] in ("completed", "stopped") and b["metrics"]["analysed_s"] > 1.5 for b in done["blocks"])
+    assert all(b["state"] in ("completed", "stopped") and b["metrics"]["analysed_s"] > 2.5 for b in done["blocks"])
     red = done["summary"]["reduction_by_condition"]
     assert set(red) == {"passive", "active", "sham"}
     # the controller suppresses tremor; the sham (transparent) does not do so as well
@@ -144,9 +144,9 @@ def test_prompts_pause_resume_and_abort(client: TestClient) -> None:
     c = client
     sid = session(c, "PROTO-2")
     blocks = [
-        {"condition": "passive", "duration_s": 6.0, "prompt": "ask the subject to relax the arm"},
-        {"condition": "off", "duration_s": 4.0},
-        {"condition": "off", "duration_s": 4.0},
+        {"condition": "passive", "duration_s": 5.0, "prompt": "ask the subject to relax the arm"},
+        {"condition": "off", "duration_s": 3.0},
+        {"condition": "off", "duration_s": 3.0},
     ]
     pid = c.post("/protocols", json={"session_id": sid, "blocks": blocks, "rest_s": 0.5}, headers=h()).json()["id"]
     c.post(f"/protocols/{pid}/start", headers=h())

@@ -1,11 +1,11 @@
 """What a crash of the service leaves (issue #22): at the next start, runs left live become
 failed (reason: service restarted); one left armed or running sets the E-STOP latch, and nothing
 moves until an admin clears it. Once in-process over a database holding such runs, once for real:
-`tawe serve` killed with SIGKILL during a run, then started again on the same database."""
+`tawe serve` killed with SIGKILL during a protocol's block, then started again on the same
+database."""
 
 from __future__ import annotations
 
-import os
 import signal
 import time
 from pathlib import Path
@@ -112,12 +112,20 @@ def test_a_service_killed_during_a_protocol_leaves_it_interrupted_until_an_opera
         ] != "running":
             assert time.monotonic() < end
             time.sleep(0.1)
-        svc.process.send_signal(signal.SIGKILL)
+        workers = _children(svc.process.pid)
+        assert workers, "the service has an engine worker"
+        svc.process.send_signal(signal.SIGKILL)  # the service dies; nothing of it says goodbye
         svc.process.wait(10)
         c.close()
+        # its engine worker notices the missing heartbeat and ends on its own (torque off first)
+        end = time.monotonic() + 20.0
+        while any(_alive(p) for p in workers) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers), "an engine worker outlived its service"
     with started_service(token, db_url=db_url) as svc:
         c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
-        assert c.get(f"/runs/{rid}").json()["state"] == "failed"
+        run = c.get(f"/runs/{rid}").json()
+        assert run["state"] == "failed" and run["reason"] == "service restarted while the run was running"
         assert c.get("/health").json()["estop_latched"]["run_id"] == rid
         p = c.get(f"/protocols/{pid}").json()
         assert p["state"] == "interrupted" and p["blocks"][0]["state"] == "failed" and p["next_block"] == 0
@@ -135,42 +143,3 @@ def test_a_service_killed_during_a_protocol_leaves_it_interrupted_until_an_opera
         assert again != rid  # the cut block runs again, on a new run
         c.post(f"/protocols/{pid}/abort")
         c.close()
-
-
-@pytest.mark.realtime  # the service, its engine worker and its relay
-def test_a_service_killed_during_a_run_fails_it_and_latches_at_restart(tmp_path: Path) -> None:
-    token = "restart-admin-token"
-    db_url = f"sqlite:///{tmp_path / 'lab.db'}"
-    auth = {"Authorization": f"Bearer {token}"}
-    scenario = {"run": {"duration_s": 120.0}, "controller": {"kind": "iorac"}, "safety": dict(SHARED_HOST_SAFETY)}
-    with started_service(token, db_url=db_url) as svc:
-        c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
-        subj = c.post("/subjects", json={"code": "KILL-1"}).json()
-        ses = c.post("/sessions", json={"subject_id": subj["id"]}).json()
-        rid = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario}).json()["id"]
-        assert c.post(f"/runs/{rid}/arm").json()["state"] == "armed"
-        assert c.post(f"/runs/{rid}/start").json()["state"] == "running"
-        time.sleep(1.0)
-        workers = _children(svc.process.pid)
-        assert workers, "the service has an engine worker"
-        svc.process.send_signal(signal.SIGKILL)  # the service dies; nothing of it says goodbye
-        svc.process.wait(10)
-        c.close()
-        # its engine worker notices the missing heartbeat and ends on its own (torque off first)
-        end = time.monotonic() + 20.0
-        while any(_alive(p) for p in workers) and time.monotonic() < end:
-            time.sleep(0.1)
-        assert not any(_alive(p) for p in workers), "an engine worker outlived its service"
-    with started_service(token, db_url=db_url) as svc:
-        c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
-        run = c.get(f"/runs/{rid}").json()
-        assert run["state"] == "failed" and run["reason"] == "service restarted while the run was running"
-        assert c.get("/health").json()["estop_latched"] == {"run_id": rid, "reason": run["reason"]}
-        r = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario})
-        assert r.status_code == 409 and "latched" in r.json()["detail"]
-        assert c.post(f"/runs/{rid}/clear-estop").status_code == 200
-        again = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario})
-        assert again.status_code == 201
-        c.post(f"/runs/{again.json()['id']}/stop")
-        c.close()
-    assert os.path.exists(tmp_path / "lab.db")

@@ -126,7 +126,7 @@ def test_the_catalogue_carries_each_declaration() -> None:
     assert cat["safety.overrun_limit"]["kind"] == "int" and cat["safety.overrun_limit"]["maximum"] == 50
     assert cat["safety.rom_hard_rad"]["shape"] == [2, 2]
     assert cat["controller.k_chi"]["live"] is True and cat["wki.r_sp"]["live"] is False
-    assert cat["controller.kind"]["choices"] == ["off", "pd", "smc", "iorac", "servo_position"]
+    assert cat["controller.kind"]["choices"] == ["off", "pd", "smc", "iorac", "transparent", "servo_position"]
     # every declared field is in the catalogue, and nothing undeclared is
     declared = {f"{sec}.{n}" for sec, cls in SECTIONS.items() for n in specs(cls)}
     assert set(cat) == declared | {"controller.kind", "vme.kind"}

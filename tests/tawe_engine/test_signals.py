@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tawe_engine.errors import ConfigError
-from tawe_engine.signals import band_power, quasi_periodic, windowed_band_power
+from tawe_engine.signals import band_power, band_rms, median_psd, quasi_periodic, welch_psd, windowed_band_power
 
 
 def test_band_power_of_a_sinusoid() -> None:
@@ -41,3 +41,19 @@ def test_windowed_band_power_follows_a_tremor_that_stops() -> None:
     floor = 0.05 * 0.02**2 / 2  # leakage only, after the tremor stopped and on the tremor-free DOF
     assert np.all(p[3:, 0] < floor) and np.all(p[:5, 1] < floor)
     assert np.isnan(p[5, 1])  # the window with a NaN sample
+
+
+def test_welch_psd_integrates_to_the_variance_and_the_floor_ignores_the_peaks() -> None:
+    fs, sigma = 250.0, 0.01
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 60.0, 1 / fs)
+    noise = sigma * rng.standard_normal(t.size)
+    f, p = welch_psd(noise, fs)
+    assert np.sum(p) * (f[1] - f[0]) == pytest.approx(sigma**2, rel=0.05)
+    white = 2 * sigma**2 / fs  # one-sided density of white noise
+    tremor = 0.2 * np.sin(2 * np.pi * 8.0 * t)  # a peak 400 times the floor's power, inside the band
+    assert median_psd(noise, fs, (6.5, 20.0)) == pytest.approx(white, rel=0.1)
+    assert median_psd(noise + tremor, fs, (6.5, 20.0), [(7.7, 8.3)]) == pytest.approx(white, rel=0.1)
+    # the RMS of what lies above 15 Hz: a 20 Hz sine counts, a 5 Hz one does not
+    assert band_rms(0.3 * np.sin(2 * np.pi * 20.0 * t), fs, (15.0, fs / 2)) == pytest.approx(0.3 / np.sqrt(2), rel=0.02)
+    assert band_rms(0.3 * np.sin(2 * np.pi * 5.0 * t), fs, (15.0, fs / 2)) < 1e-3

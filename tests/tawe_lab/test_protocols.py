@@ -23,6 +23,8 @@ def test_each_condition_is_a_valid_scenario_with_its_controller(cond: str) -> No
     want = {"off": ("off", False), "passive": ("iorac", False), "active": ("iorac", True), "sham": ("transparent", False)}
     assert (sc.controller.kind, sc.controller.active) == want[cond]
     assert sc.run.duration_s == 20.0
+    short = parse_scenario(block_scenario(cond, 3.0))  # the shortest block lasts what it says, still valid
+    assert short.run.duration_s == 3.0 and short.controller.exo_on_s <= 0.5
     with pytest.raises(ValueError, match="condition"):
         block_scenario("placebo", 20.0)
 

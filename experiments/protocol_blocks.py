@@ -143,9 +143,14 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
 
     safety = dict(SHARED_HOST_SAFETY)
     with service_process("protocol-blocks-admin") as url, LabClient(url, "protocol-blocks-admin") as lab:
-        # --quick: one block of each kind, 6 s each (a smoke run of the whole path)
+        # --quick: one block of each kind, 5 s each, no rest (a smoke run of the whole path)
         doc = run_protocol(
-            lab, block_s=6.0 if quick else 20.0, safety=safety, progress=progress, blocks=block_kinds(1 if quick else 2)
+            lab,
+            block_s=5.0 if quick else 20.0,
+            safety=safety,
+            progress=progress,
+            blocks=block_kinds(1 if quick else 2),
+            rest_s=0.0 if quick else 2.0,
         )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.md").write_text(doc["table"] + "\n", encoding="utf-8")

@@ -267,6 +267,8 @@ class ProtocolExecutor:
         first = True
         while True:
             p = self._load(pid)
+            if ProtocolState(p.state).ended:  # a block ended it (an E-STOP, a trip, a run that could not start)
+                return
             if live.abort is not None:
                 if live.abort:
                     self._save(pid, lambda q: _end(q, "abort", live.abort or ""))

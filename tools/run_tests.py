@@ -38,7 +38,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.executable).parent
-PYTEST = [str(VENV / "pytest"), "-p", "no:cacheprovider"]
+PYTEST = [str(VENV / "pytest"), "-p", "no:cacheprovider", "--durations=15"]  # the slowest tests in each log: the budget
 NUMERIC_TESTS = ["tests/tawe_engine", "tests/devices/test_sim_plant.py", "tests/experiments"]
 POSTGRES = [sys.executable, "tools/with_postgres.py", "--"]
 # the database and service tests that use the fixture's database (tests/conftest.py: PostgreSQL
@@ -53,6 +53,7 @@ PG_TESTS = [
     "--ignore=tests/server/test_responsive.py",
     "--deselect=tests/server/test_protocols.py::test_a_randomized_blinded_protocol_runs_to_its_summary",
     "--deselect=tests/server/test_protocols.py::test_prompts_pause_resume_and_abort",
+    "--ignore=tests/server/test_replay.py",  # its chunk reads and writes are test_exports' on PostgreSQL
 ]
 LOGS = ROOT / "results" / "test-logs"
 

@@ -50,8 +50,13 @@ def test_a_hardware_run_through_the_service(rig_and_client: tuple[Rig, TestClien
     while c.post(f"/runs/{rid}/arm", headers=H).status_code != 200:  # the worker warms up first
         assert time.monotonic() < deadline
         time.sleep(0.5)
-    started = c.post(f"/runs/{rid}/start", headers=H).json()
-    assert started["state"] == "running"
+    # start needs the first wrist estimate: on a loaded machine the emulated board's first frames
+    # may still be on their way when arming succeeds (409 "no wrist estimate yet"): ask again
+    while (r := c.post(f"/runs/{rid}/start", headers=H)).status_code == 409 and "no wrist estimate" in r.text:
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    started = r.json()
+    assert started.get("state") == "running", started
     # 500 more stored samples (2 s of running), however long this VM takes: counts, not a clock
     while c.get(f"/runs/{rid}", headers=H).json()["sample_count"] < started["sample_count"] + 500:
         assert time.monotonic() < deadline + 60

@@ -97,14 +97,14 @@ def test_a_randomized_blinded_protocol_runs_to_its_summary(client: TestClient) -
     c = client
     sid = session(c, "PROTO-1")
     op = issue_token(c.app.state.db, "olga", "operator")  # type: ignore[attr-defined]
-    blocks = [{"condition": k, "duration_s": 5.0} for k in ("off", "passive", "active", "sham")]
-    body = {"session_id": sid, "blocks": blocks, "rest_s": 0.5, "randomize": {"seed": 11}, "blind": True}
+    blocks = [{"condition": k, "duration_s": 4.0} for k in ("off", "passive", "sham")]  # active: the browser test's
+    body = {"session_id": sid, "blocks": blocks, "rest_s": 0.2, "randomize": {"seed": 11}, "blind": True}
     p = c.post("/protocols", json=body, headers=h(op)).json()
     pid = p["id"]
     assert p["seed"] == 11 and p["blinded"] is True and {b["condition"] for b in p["blocks"]} == {"blinded"}
     admin_view = c.get(f"/protocols/{pid}", headers=h()).json()
     order = [b["condition"] for b in admin_view["blocks"]]
-    assert sorted(order) == sorted(["off", "passive", "active", "sham"]) and admin_view["blinded"] is False
+    assert sorted(order) == sorted(["off", "passive", "sham"]) and admin_view["blinded"] is False
     assert c.post(f"/protocols/{pid}/start", headers=h(op)).json()["state"] == "running"
     # while it runs, the operator sees no condition: not in the protocol, not in its runs
     end = time.monotonic() + 30.0
@@ -120,14 +120,14 @@ def test_a_randomized_blinded_protocol_runs_to_its_summary(client: TestClient) -
     assert done["state"] == "complete", done["reason"]
     # after the end: unblinded for everyone, each block with its run and metrics, the summary
     assert done["blinded"] is False and [b["condition"] for b in done["blocks"]] == order
-    assert all(b["state"] in ("completed", "stopped") and b["metrics"]["analysed_s"] > 2.5 for b in done["blocks"])
+    assert all(b["state"] in ("completed", "stopped") and b["metrics"]["analysed_s"] > 1.5 for b in done["blocks"])
     red = done["summary"]["reduction_by_condition"]
-    assert set(red) == {"passive", "active", "sham"}
+    assert set(red) == {"passive", "sham"}
     # the controller suppresses tremor; the sham (transparent) does not do so as well
-    assert red["passive"]["wfe"] > 0.5 and red["active"]["wfe"] > 0.5
+    assert red["passive"]["wfe"] > 0.5
     assert red["sham"]["wfe"] < red["passive"]["wfe"] - 0.2
     runs = [c.get(f"/runs/{b['run_id']}", headers=h(op)).json() for b in done["blocks"]]
-    assert [r["protocol_block"] for r in runs] == [0, 1, 2, 3]
+    assert [r["protocol_block"] for r in runs] == [0, 1, 2]
     kinds = {"off": "off", "passive": "iorac", "active": "iorac", "sham": "transparent"}
     assert [r["scenario"]["controller"]["kind"] for r in runs] == [kinds[k] for k in order]
     # the whole protocol as a MATLAB file: one struct per block with its condition and channels
@@ -144,7 +144,7 @@ def test_prompts_pause_resume_and_abort(client: TestClient) -> None:
     c = client
     sid = session(c, "PROTO-2")
     blocks = [
-        {"condition": "passive", "duration_s": 5.0, "prompt": "ask the subject to relax the arm"},
+        {"condition": "passive", "duration_s": 4.0, "prompt": "ask the subject to relax the arm"},
         {"condition": "off", "duration_s": 3.0},
         {"condition": "off", "duration_s": 3.0},
     ]
@@ -210,6 +210,8 @@ def test_an_estop_aborts_the_protocol_and_resume_needs_the_latch_cleared(client:
     p = wait_for(c, pid, {"aborted"}, 20.0)
     assert p["reason"].startswith(f"block 1: run {rid} aborted") and p["blocks"][0]["state"] == "aborted"
     assert c.get("/health").json()["estop_latched"]["run_id"] == rid  # the protocol never clears it
+    time.sleep(1.0)  # ... and, aborted, tries no further block (no run refused for the latch)
+    assert [r["id"] for r in c.get(f"/runs?session_id={sid}", headers=h()).json()] == [rid]
     # another protocol cannot start while latched
     other = c.post("/protocols", json={"session_id": sid, "blocks": blocks[1:], "rest_s": 0}, headers=h()).json()["id"]
     r = c.post(f"/protocols/{other}/start", headers=h())

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.realtime  # an engine worker records the run
 ADMIN = "replay-admin-token"
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO: dict[str, Any] = {
-    "run": {"duration_s": 5.0, "seed": 4},
+    "run": {"duration_s": 3.0, "seed": 4},
     "tremor": [{"dof": "wfe", "freq_hz": 5.0, "amplitude_nm": 0.1}],
     "controller": {"kind": "iorac", "active": True, "exo_on_s": 0.5},
     "safety": dict(SHARED_HOST_SAFETY),
@@ -57,7 +57,7 @@ def test_a_recorded_run_replays_exactly_and_a_changed_vme_differs(client: TestCl
     c.post(f"/runs/{rid}/arm", headers=h())
     c.post(f"/runs/{rid}/start", headers=h())
     orig = final(c, rid)
-    assert orig["state"] == "completed" and orig["sample_count"] > 1000
+    assert orig["state"] == "completed" and orig["sample_count"] > 500
     assert c.post("/runs/99999/replay", headers=h()).status_code == 404
     # the run's own parameters: its outputs again
     r = c.post(f"/runs/{rid}/replay", headers=h())

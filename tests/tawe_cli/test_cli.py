@@ -237,7 +237,7 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
     assert doc["blocks"][0]["state"] == "stopped" and doc["blocks"][0]["max_abs_u_exo_nm"] == 0.0
     for b in doc["blocks"][1:]:
         assert b["state"] == "completed" and b["samples"] > 0
-        # 4 s analysed per quick block: passive ~0.90, active ~0.72-0.85 (BMFLC still converging)
+        # about 3 s analysed per quick block: passive ~0.9, active lower (the BMFLC still converging)
         assert min(b["reduction_vs_off"]) > (0.8 if b["kind"] == "passive" else 0.5)
     assert (tmp_path / "summary.md").read_text().startswith("| block | kind |")
 

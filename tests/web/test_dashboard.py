@@ -319,9 +319,9 @@ def test_a_blinded_randomized_protocol_outlives_its_page(base_url: str, browser:
     page.goto(f"{base_url}/ui/#/new")
     page.get_by_test_id("run-subject").select_option(label="P-WEB-3")
     page.get_by_test_id("run-safety-limits").select_option(index=1)
-    page.get_by_test_id("protocol-block-s").fill("5")
+    page.get_by_test_id("protocol-block-s").fill("5")  # the form's least
     page.get_by_test_id("protocol-pairs").fill("2")  # off, then passive and active twice: five blocks
-    page.get_by_test_id("protocol-rest-s").fill("1")
+    page.get_by_test_id("protocol-rest-s").fill("0")
     page.get_by_test_id("protocol-seed").fill("3")
     page.get_by_test_id("protocol-blind").check()
     page.get_by_test_id("start-protocol").click()

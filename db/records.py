@@ -13,8 +13,17 @@ from sqlmodel import Session
 from db.models import Run, Subject
 from db.models import Session as LabSession
 from db.samples import iter_chunks
+from tawe_engine.telemetry import TELEMETRY
 
-__all__ = ["new_run_row", "stored_summary"]
+__all__ = ["layout_mismatch", "new_run_row", "stored_summary"]
+
+
+def layout_mismatch(run: Run) -> str | None:
+    """Why this version cannot decode the run's samples (they were stored with another telemetry
+    layout), or None when it can."""
+    if run.layout_signature and run.layout_signature != TELEMETRY.signature:
+        return f"run {run.id} was recorded with telemetry layout {run.layout_signature}; this version reads {TELEMETRY.signature}"
+    return None
 
 
 def new_run_row(db: Engine, scenario: dict[str, Any], subject_code: str = "bench") -> int:

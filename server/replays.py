@@ -21,6 +21,7 @@ from sqlmodel import Session, select
 
 from db.engine import make_engine
 from db.models import Event, ParameterSet, Run, RunState, json_safe, utcnow
+from db.records import layout_mismatch
 from db.samples import ChunkWriter
 from server.streaming import streamed_chunks
 from tawe_engine.runtime.processes import process_context
@@ -49,8 +50,9 @@ def new_replay_row(
             raise LookupError(f"no run {run_id}")
         if not RunState(orig.state).final:
             raise ReplayError(f"run {run_id} is {RunState(orig.state).value}: replay it once it has ended")
-        if orig.layout_signature and orig.layout_signature != TELEMETRY.signature:
-            raise ReplayError(f"run {run_id} was recorded with another telemetry layout ({orig.layout_signature})")
+        why = layout_mismatch(orig)
+        if why is not None:
+            raise ReplayError(why)
         if orig.sample_count == 0:
             raise ReplayError(f"run {run_id} recorded no samples: there is nothing to replay")
         if parameter_set_id is not None:

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import SQLAlchemyError
-from sqlmodel import Session
+from sqlmodel import Session, col, func, or_, select
 
 from db.models import Event, Run, RunState, utcnow
 from server.live_view import LIVE_BAND_S, LiveView
@@ -137,8 +137,6 @@ class RunSupervisor:
         that died (SIGKILL, power): it becomes failed (reason: service restarted). One left armed
         or running had torque on: it also sets the E-STOP latch (a ``latch`` event), so nothing
         moves until an admin has looked. Returns ``[{"run_id", "was"}]``."""
-        from sqlmodel import col, select
-
         out: list[dict[str, Any]] = []
         with Session(self.db) as s:
             live = [r.value for r in _LIVE]
@@ -149,9 +147,9 @@ class RunSupervisor:
                 run.reason = f"service restarted while the run was {was.value}"
                 run.ended_at = run.ended_at or utcnow()
                 s.add(run)
-                last_t = max((e.t_s for e in s.exec(select(Event).where(Event.run_id == run.id)).all()), default=0.0)
                 if was in (RunState.ARMED, RunState.RUNNING) and run.mode != "replay":  # a replay moves nothing
-                    s.add(Event(run_id=run.id, t_s=last_t, kind="latch", cause="service restarted", values={"was": was.value}))
+                    t = _last_event_t(s, run.id)
+                    s.add(Event(run_id=run.id, t_s=t, kind="latch", cause="service restarted", values={"was": was.value}))
                 out.append({"run_id": run.id, "was": was.value})
             s.commit()
         for r in out:
@@ -164,8 +162,6 @@ class RunSupervisor:
         clears it. The latch is the newest run that ended aborted, or that a restart found armed
         or running (a ``latch`` event), without a ``clear_estop`` event, so it survives a restart
         of the service."""
-        from sqlmodel import col, or_, select
-
         with Session(self.db) as s:
             latching = or_(
                 Run.state == RunState.ABORTED.value,
@@ -187,11 +183,9 @@ class RunSupervisor:
                 return
             if self.latched["run_id"] != run_id:
                 raise SupervisorError(f"the E-STOP is latched by run {self.latched['run_id']}, not run {run_id}")
-            from sqlmodel import func, select
-
             with Session(self.db) as s:  # after the run's last event in engine time
-                t_last = s.exec(select(func.max(Event.t_s)).where(Event.run_id == run_id)).one()
-                s.add(Event(run_id=run_id, t_s=float(t_last or 0.0), kind="command", cause="clear_estop", values={"by": by}))
+                t = _last_event_t(s, run_id)
+                s.add(Event(run_id=run_id, t_s=t, kind="command", cause="clear_estop", values={"by": by}))
                 s.commit()
             self.latched = None
 
@@ -532,6 +526,11 @@ class RunSupervisor:
                     setattr(run, k, v)
             s.add(run)
             s.commit()
+
+
+def _last_event_t(s: Session, run_id: int) -> float:
+    """The engine time of the run's last event (0 without one): where an event the service adds goes."""
+    return float(s.exec(select(func.max(Event.t_s)).where(Event.run_id == run_id)).one() or 0.0)
 
 
 def _settled_state(act: _Active) -> str:

@@ -11,6 +11,7 @@ the controller transparent: only the device's own gravity and friction compensat
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -29,7 +30,6 @@ __all__ = [
     "block_kinds",
     "block_metrics",
     "block_scenario",
-    "json_copy",
     "mean_power",
     "reduction",
     "reduction_by_condition",
@@ -69,7 +69,7 @@ def block_scenario(
     ``base`` (default ``examples/active_fixed.toml``) with that condition's controller."""
     if kind not in CONDITIONS:
         raise ValueError(f"block condition must be one of {', '.join(CONDITIONS)}, not {kind!r}")
-    sc = load_example("active_fixed") if base is None else json_copy(base)
+    sc = load_example("active_fixed") if base is None else copy.deepcopy(base)
     sc.setdefault("run", {})
     ctl = sc.setdefault("controller", {})
     # a block lasts what it says: the service starts the controller by command (exo_on_s only
@@ -83,13 +83,6 @@ def block_scenario(
             ctl.pop(k, None)
     sc.setdefault("safety", {}).update(safety or {})
     return sc
-
-
-def json_copy(doc: dict[str, Any]) -> dict[str, Any]:
-    """A deep copy of a JSON-like scenario (dicts, lists, scalars)."""
-    import copy
-
-    return copy.deepcopy(doc)
 
 
 def balanced_order(conditions: list[str], seed: int) -> list[int]:

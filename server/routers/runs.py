@@ -18,6 +18,7 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session, col, select
 
 from db.models import MAX_ID, Event, Protocol, Run, RunCreate, RunPublic, RunState
+from db.records import layout_mismatch
 from db.samples import iter_chunks
 from server.auth import Principal
 from server.deps import Admin, DbSession, Operator, OperatorOnLoop, PathId, QueryId, Viewer, get_supervisor
@@ -243,12 +244,9 @@ def _chunks(db: DbSession, run_id: int) -> Iterator[np.ndarray]:
 def _same_layout(run: Run) -> None:
     """Samples are decoded with this version's telemetry layout: refuse a run stored with another
     one rather than label its columns wrongly."""
-    if run.layout_signature and run.layout_signature != TELEMETRY.signature:
-        raise HTTPException(
-            409,
-            f"run {run.id} was recorded with telemetry layout {run.layout_signature}; this version reads"
-            f" {TELEMETRY.signature} (export it with the version that recorded it)",
-        )
+    why = layout_mismatch(run)
+    if why is not None:
+        raise HTTPException(409, f"{why} (export it with the version that recorded it)")
 
 
 @router.get("/{run_id}/samples", responses={**errors(404, 409), 200: {"content": {"application/json": {}}}})

@@ -66,16 +66,22 @@ def api(base_url: str, path: str, body: dict[str, object] | None = None) -> obje
     return json.loads(urllib.request.urlopen(req).read())
 
 
+def signed_in_page(browser: object, base_url: str, token: str) -> Page:
+    """A new page signed in with ``token``, its console watched for CSP violations."""
+    page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
+    # the service's Content-Security-Policy (server.guard) must not block anything the page uses
+    page.on("console", lambda m: CSP_VIOLATIONS.append(m.text) if "Content Security Policy" in m.text else None)
+    sign_in(page, base_url, token)
+    return page
+
+
 def signed_in_with_subject(browser: object, base_url: str, code: str) -> Page:
     """A new page, signed in as the admin, on the subjects page with subject ``code`` added (an
     E-STOP latched by an earlier test is cleared first: no run could be created otherwise)."""
     health = api(base_url, "/health")
     if isinstance(health, dict) and health.get("estop_latched"):
         api(base_url, f"/runs/{health['estop_latched']['run_id']}/clear-estop", {})
-    page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
-    # the service's Content-Security-Policy (server.guard) must not block anything the page uses
-    page.on("console", lambda m: CSP_VIOLATIONS.append(m.text) if "Content Security Policy" in m.text else None)
-    sign_in(page, base_url, TOKEN)
+    page = signed_in_page(browser, base_url, TOKEN)
     page.get_by_test_id("subject-code").fill(code)
     page.get_by_test_id("add-subject").click()
     expect(page.locator("tbody")).to_contain_text(code)
@@ -309,13 +315,7 @@ def test_a_blinded_randomized_protocol_outlives_its_page(base_url: str, browser:
     api(base_url, "/safety-limits", {"subject_id": sid, "limits": dict(SHARED_HOST_SAFETY)})
     operator = issue_token(create_engine(db_url), "olivia", "operator")
 
-    def operator_page() -> Page:
-        page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
-        page.on("console", lambda m: CSP_VIOLATIONS.append(m.text) if "Content Security Policy" in m.text else None)
-        sign_in(page, base_url, operator)
-        return page
-
-    page = operator_page()
+    page = signed_in_page(browser, base_url, operator)
     page.goto(f"{base_url}/ui/#/new")
     page.get_by_test_id("run-subject").select_option(label="P-WEB-3")
     page.get_by_test_id("run-safety-limits").select_option(index=1)
@@ -331,7 +331,7 @@ def test_a_blinded_randomized_protocol_outlives_its_page(base_url: str, browser:
     expect(page.get_by_test_id("protocol-state")).to_contain_text("block 2 of 5", timeout=60_000)
     pid = int(page.url.rsplit("/", 1)[1])
     page.close()  # the browser goes; the protocol does not
-    page = operator_page()
+    page = signed_in_page(browser, base_url, operator)
     page.goto(f"{base_url}/ui/#/protocol/{pid}")
     expect(page.get_by_test_id("protocol-state")).to_contain_text("running — conditions blinded")
     for b in range(1, 6):
@@ -356,6 +356,12 @@ def test_a_blinded_randomized_protocol_outlives_its_page(base_url: str, browser:
     expect(page.locator(".session")).to_have_count(1)
     expect(page.locator(".session tbody tr")).to_have_count(5)
     page.close()
+
+
+def sign_in_with_password(page: Page, name: str, password: str) -> None:
+    page.get_by_test_id("user-name").fill(name)
+    page.get_by_test_id("password").fill(password)
+    page.get_by_test_id("sign-in").click()
 
 
 def test_a_clinician_signs_in_with_a_password(base_url: str, browser: object) -> None:
@@ -383,27 +389,24 @@ def test_a_clinician_signs_in_with_a_password(base_url: str, browser: object) ->
     page.get_by_test_id("sign-out").click()
     expect(page.get_by_test_id("sign-in")).to_be_visible()
     # the clinician: a wrong password first
-    page.get_by_test_id("user-name").fill("nurse.c")
-    page.get_by_test_id("password").fill("seven loud lanterns")
-    page.get_by_test_id("sign-in").click()
+    sign_in_with_password(page, "nurse.c", "seven loud lanterns")
     expect(page.get_by_test_id("sign-in-error")).to_contain_text("wrong user name or password")
-    page.get_by_test_id("password").fill("seven quiet lanterns")
-    page.get_by_test_id("sign-in").click()
+    sign_in_with_password(page, "nurse.c", "seven quiet lanterns")
     expect(page.locator("#who")).to_contain_text("nurse.c (operator)")
     page.get_by_test_id("account").click()
+
+    def change_password(new: str) -> None:
+        page.get_by_test_id("new-password").fill(new)
+        page.get_by_test_id("new-password2").fill(new)
+        page.get_by_test_id("change-password").click()
+
     page.get_by_test_id("current-password").fill("seven quiet lanterns")
-    page.get_by_test_id("new-password").fill("Password2026!")
-    page.get_by_test_id("new-password2").fill("Password2026!")
-    page.get_by_test_id("change-password").click()
+    change_password("Password2026!")
     expect(page.get_by_test_id("password-result")).to_contain_text("common")  # the policy, in words
-    page.get_by_test_id("new-password").fill("amber tide pools")
-    page.get_by_test_id("new-password2").fill("amber tide pools")
-    page.get_by_test_id("change-password").click()
+    change_password("amber tide pools")
     expect(page.get_by_test_id("password-result")).to_contain_text("Password changed")
     page.get_by_test_id("sign-out").click()
-    page.get_by_test_id("user-name").fill("nurse.c")
-    page.get_by_test_id("password").fill("amber tide pools")
-    page.get_by_test_id("sign-in").click()
+    sign_in_with_password(page, "nurse.c", "amber tide pools")
     expect(page.locator("#who")).to_contain_text("nurse.c (operator)")
     page.close()
 

@@ -36,18 +36,24 @@ browser:
 	  echo "make: installing chromium (Debian) for the browser tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
-# The suite (tools/run_tests.py, docs/architecture.md "Tests"): the numerical tests over both
-# cores (pytest-xdist); the tests on the wall clock (marker `realtime`: engine workers, emulators,
-# the rig, the service, the browser) one after another; the numerical tests again with numba
-# compiling for a generic x86-64 CPU (no AVX), so a result that holds only on this machine's
-# instruction set fails here; the database and service tests on PostgreSQL (Debian's, installed
-# with apt when missing; a throwaway server on a unix socket, a fresh database per test; the
-# schemathesis pass is not repeated there: it fuzzes validation, not the database). Where the
-# engine's worker gets SCHED_FIFO, the CPU-bound passes run beside the wall-clock ones at
-# niceness 19; elsewhere every pass runs alone. `pytest -m "not slow and not realtime"` is the
+# The suite (tools/run_tests.py, docs/architecture.md "Tests"): ruff and mypy beside the kernels'
+# first compile; the numerical tests over both cores (pytest-xdist); the tests on the wall clock
+# (marker `realtime`: engine workers, emulators, the rig, the service, the browser) one after
+# another; the numerical tests again with numba compiling for a generic x86-64 CPU (no AVX), so a
+# result that holds only on this machine's instruction set fails here; the database and service
+# tests on PostgreSQL (Debian's, installed with apt when missing; a throwaway server on a unix
+# socket, a fresh database per test; the schemathesis pass is not repeated there: it fuzzes
+# validation, not the database). Where the engine's worker gets SCHED_FIFO, the CPU-bound passes
+# run beside the wall-clock ones at niceness 19; elsewhere every pass runs alone.
+# `make unit` is the same without ruff and mypy; `pytest -m "not slow and not realtime"` is the
 # inner loop.
-unit: $(STAMP) browser postgres
+TEST_PASSES := warm-kernels numerics generic-cpu realtime postgres-numerics postgres-realtime
+
+test: $(STAMP) browser postgres
 	$(PY) tools/run_tests.py
+
+unit: $(STAMP) browser postgres
+	$(PY) tools/run_tests.py --only $(TEST_PASSES)
 
 postgres:
 	@ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || { \
@@ -57,7 +63,6 @@ postgres:
 test-postgres: $(STAMP) postgres
 	$(PY) tools/run_tests.py --only postgres-numerics postgres-realtime
 
-test: lint typecheck unit
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache .numba-generic

@@ -17,7 +17,7 @@ from tawe_engine.dynamics.plant import Excitation, TawePlant
 from tawe_engine.dynamics.workspace import ENVELOPE_RUD_RAD, ENVELOPE_WFE_RAD, in_circumduction_envelope
 from tawe_engine.estimation.wki import WKIConfig, WristKinematicsIdentifier
 from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics
-from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement_two_imus
+from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_jacobian, wkmt_measurement_two_imus
 from tawe_engine.kinematics.wrist import WristModel, ellipsoid_d
 from tawe_engine.params import TaweParams
 from tawe_engine.signals import quasi_periodic
@@ -554,22 +554,16 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
 
 
 def _wkmt_ik(R: Array, p: Array, guess: Array) -> Array:
-    """WKMT joint angles ρ (6,) with forward kinematics (R, p), Newton from ``guess``."""
+    """WKMT joint angles ρ (6,) with forward kinematics (R, p), Newton from ``guess`` on the
+    geometric Jacobian (errors in Frame A1: position, and the rotation vector ½ vee(Ω Rᵀ − R Ωᵀ),
+    whose rate is J_ω ρ̇ near the solution)."""
     rho = guess.copy()
     for _ in range(200):
-        Rc, pc = wkmt_forward(rho)
-        E = Rc.T @ R
+        Rc, pc, J = wkmt_jacobian(rho)
+        E = Rc @ R.T
         err = np.concatenate([pc - p, 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])])
         if np.max(np.abs(err)) < 1e-12:
             break
-        J = np.zeros((6, 6))
-        for i in range(6):
-            e = np.zeros(6)
-            e[i] = 1e-7
-            Rp, pp = wkmt_forward(rho + e)
-            Ep = Rp.T @ R
-            ep = np.concatenate([pp - p, 0.5 * np.array([Ep[2, 1] - Ep[1, 2], Ep[0, 2] - Ep[2, 0], Ep[1, 0] - Ep[0, 1]])])
-            J[:, i] = (ep - err) / 1e-7
         step = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), err)  # damped least squares
         big = np.max(np.abs(step))
         if big > 0.2:

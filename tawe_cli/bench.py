@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from benchmarks import BENCHES
+from benchmarks import BENCHES, bench_function
 from tawe_cli.output import EXIT_INPUT, EXIT_OK, emit, load_ok
 from tawe_lab.progress import progress_bar
 
@@ -38,6 +38,6 @@ def run(args: argparse.Namespace) -> int:
             return EXIT_INPUT
         kw["relay"] = False
     with progress_bar(f"bench {args.name}", 1.0) as update:
-        doc = BENCHES[args.name](quick=args.quick, progress=update, **kw)
+        doc = bench_function(args.name)(quick=args.quick, progress=update, **kw)
     emit(doc, args.json)
     return EXIT_OK

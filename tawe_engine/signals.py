@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import welch
 
 from tawe_engine.errors import ConfigError
 
@@ -119,6 +118,8 @@ def welch_psd(x: Array, fs: float, segment_s: float = 4.0) -> tuple[Array, Array
     if x.ndim != 1 or x.size < 16:
         raise ConfigError("need a 1-D signal of at least 16 samples", field="welch_psd")
     nper = int(min(x.size, max(16, round(segment_s * fs))))
+    from scipy.signal import welch  # here: scipy.signal takes ~2 s to import on the 2-core VM
+
     f, p = welch(x, fs=fs, window="hann", nperseg=nper, noverlap=nper // 2, detrend="constant", scaling="density")
     return np.asarray(f, dtype=float), np.asarray(p, dtype=float)
 

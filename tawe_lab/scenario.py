@@ -144,7 +144,9 @@ class _ControllerChoices(_Strict):
     bmflc_step_hz: Annotated[float, Field(ge=0.05, le=2.0)] = 0.25
     phase_compensation: bool = True
     wrist_model: Literal["frtw", "fwtr", "wrwr", "ellipsoidal"] | None = Field(
-        default=None, description="kinematics the controller's model assumes; default: the subject's (known kinematics)"
+        default=None,
+        description="the wrist model the controller's model assumes; default: the nominal frtw (the subject's own only"
+        " with estimation.kinematics = known)",
     )
     reference: Literal["vme", "intended"] = Field(
         default="vme",

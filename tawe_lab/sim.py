@@ -80,6 +80,19 @@ def _noise_level(v: bool | float, default: float) -> float:
     return float(v)
 
 
+# the wrist model the engine assumes when the scenario names none (the WKI's nominal start,
+# c_ξ = 1, is this model): the subject's own is the plant's secret, like its straps and hand
+NOMINAL_WRIST_MODEL = "frtw"
+
+
+def engine_wrist_model(sc: Scenario) -> str:
+    """The wrist model of the controller's model: ``controller.wrist_model`` if given, else the
+    subject's with known kinematics (sec. 4.4.2), else :data:`NOMINAL_WRIST_MODEL`."""
+    if sc.controller.wrist_model is not None:
+        return sc.controller.wrist_model
+    return sc.subject.wrist_model if sc.estimation.kinematics == "known" else NOMINAL_WRIST_MODEL
+
+
 def device_params(sc: Scenario) -> TaweParams:
     """What the engine may know: the published subject on the exoskeleton as built (its
     Euler-joint offsets); the subject's own kinematics and hand are the plant's secret."""
@@ -183,7 +196,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         n = math.floor((hi - lo) / c.bmflc_step_hz + 1e-9) + 1
         freqs = tuple(float(lo + k * c.bmflc_step_hz) for k in range(n))
         if c.phase_compensation:
-            phase = _nominal_wrist_inertia(p, c.wrist_model or sc.subject.wrist_model)
+            phase = _nominal_wrist_inertia(p, engine_wrist_model(sc))
     law: Literal["pd", "smc", "iorac", "transparent"] = c.kind if c.kind in ("pd", "smc", "transparent") else "iorac"  # type: ignore[assignment]
     control = replace(
         DEFAULT_IORAC,
@@ -201,7 +214,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
             xi_a1_0=tuple(float(v) for v in euler_zyx_to_quat(p.rf1Dev)),  # type: ignore[arg-type]
             d_a1_0=tuple(float(v) for v in p.l11),  # type: ignore[arg-type]
             d_a2_0=tuple(float(v) for v in p.l12),  # type: ignore[arg-type]
-            c_xi_0=1.0 if (c.wrist_model or "frtw") == "frtw" else 0.0,
+            c_xi_0=1.0 if engine_wrist_model(sc) == "frtw" else 0.0,
         )
     trajectory = None
     if c.reference == "intended":
@@ -215,7 +228,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         controller_kind=c.kind,
         control=control,
         params=p,
-        wrist_model=c.wrist_model or sc.subject.wrist_model,
+        wrist_model=engine_wrist_model(sc),
         wki=wki,
         vme=e.vme,
         reference=ReferenceConfig(rate_hz=fs),

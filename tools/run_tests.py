@@ -3,6 +3,7 @@ allows while keeping every wall-clock test honest.
 
 Passes:
 
+- ``lint``, ``typecheck``: ruff (check and format) and mypy, beside ``warm-kernels`` at the start;
 - ``numerics``: everything not marked ``realtime``, over both cores (pytest-xdist);
 - ``generic-cpu``: the numerical tests again with numba compiling for a generic x86-64 CPU (no
   AVX), so a result that holds only on this machine's instruction set fails here;
@@ -19,8 +20,9 @@ the CPU idle). No two wall-clock passes ever overlap: they would share the worke
 SCHED_FIFO is not granted, every pass runs alone, one after another, as load would otherwise
 delay the worker's deadlines under the default scheduler (docs/engine.md).
 
-Each pass's output goes to ``results/test-logs/<pass>.log``; a failing pass prints its log.
-Exit status: 0 when every pass passed.
+Each pass's output goes to ``results/test-logs/<pass>.log``; a failing pass prints its log. Each
+pass reports its wall time and the CPU time of its processes (user + system, from ``wait4``), so
+the budget is read from what each pass costs, not guessed. Exit status: 0 when every pass passed.
 
     python tools/run_tests.py [--serial] [--only PASS ...]
 """
@@ -64,12 +66,16 @@ class Pass:
     argv: list[str]
     env: dict[str, str] = field(default_factory=dict)
     seconds: float = 0.0
+    cpu_seconds: float = 0.0  # user + system of the pass's process tree (what it waited for)
     returncode: int | None = None
 
 
 def passes() -> dict[str, Pass]:
     generic = {"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(ROOT / ".numba-generic")}
+    ruff, mypy = str(VENV / "ruff"), str(VENV / "mypy")
     all_ = [
+        Pass("lint", ["sh", "-c", f"{ruff} check . && {ruff} format --check ."]),
+        Pass("typecheck", [mypy]),
         # the kernels the workers load, compiled once before the first worker needs them (a
         # worker compiling cold on a loaded machine would take most of its start-up timeout)
         Pass("warm-kernels", [str(VENV / "tawe"), "sim", "examples/active_fixed.toml", "--duration", "8"]),
@@ -96,15 +102,27 @@ def run_chain(chain: list[Pass], *, background: bool, lock: threading.Lock) -> N
         t0 = time.monotonic()
         with log.open("w", encoding="utf-8") as out:
             argv = ["nice", "-n", "19", *p.argv] if background else p.argv
-            p.returncode = subprocess.call(argv, cwd=ROOT, env={**os.environ, **p.env}, stdout=out, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(argv, cwd=ROOT, env={**os.environ, **p.env}, stdout=out, stderr=subprocess.STDOUT)
+            # wait4: this child's own resource use, with every descendant it waited for (the
+            # pytest workers, the services and engines they started), not the other chain's
+            _, status, usage = os.wait4(proc.pid, 0)
+            proc.returncode = p.returncode = os.waitstatus_to_exitcode(status)
         p.seconds = time.monotonic() - t0
+        p.cpu_seconds = usage.ru_utime + usage.ru_stime
         text = log.read_text(encoding="utf-8", errors="replace")
         tally = next((ln.strip("= ") for ln in reversed(text.splitlines()) if " passed" in ln or " failed" in ln), "")
         with lock:
             verdict = "passed" if p.returncode == 0 else f"FAILED (exit {p.returncode})"
-            print(f"[tests] {p.name}: {verdict} in {p.seconds:.0f} s" + (f": {tally}" if tally else ""), flush=True)
+            cpu = f" (CPU {p.cpu_seconds:.0f} s)"
+            print(f"[tests] {p.name}: {verdict} in {p.seconds:.0f} s{cpu}" + (f": {tally}" if tally else ""), flush=True)
             if p.returncode != 0:
                 print(f"----- {log.relative_to(ROOT)} -----\n{text}----- end of {p.name} -----", flush=True)
+
+
+def _start(chain: list[Pass], background: bool, lock: threading.Lock) -> threading.Thread:
+    t = threading.Thread(target=run_chain, args=(chain,), kwargs={"background": background, "lock": lock})
+    t.start()
+    return t
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -124,24 +142,32 @@ def main(argv: list[str] | None = None) -> int:
     parallel = rt and not args.serial
     how = "wall-clock passes beside the CPU-bound ones" if parallel else "one pass after another"
     print(f"[tests] SCHED_FIFO {'granted' if rt else 'not granted'}: {how}", flush=True)
-    # (postgres-numerics is short and CPU-light: it ends the wall-clock chain, which is the
-    # shorter one, rather than the background's)
-    wall = [table[n] for n in ("warm-kernels", "realtime", "postgres-realtime", "postgres-numerics") if n in chosen]
-    # numerics first (tried the other order: a cold generic-CPU compile beside the wall-clock
-    # chain took 418 s instead of 110-143 s after the numerics, and the whole suite got slower)
-    cpu = [table[n] for n in ("numerics", "generic-cpu") if n in chosen]
+
+    def picked(*names: str) -> list[Pass]:
+        return [table[n] for n in names if n in chosen]
+
     if parallel:
-        bg = threading.Thread(target=run_chain, args=(cpu,), kwargs={"background": True, "lock": lock})
-        bg.start()
-        run_chain(wall, background=False, lock=lock)
+        # Phase 1: the workers' kernels compiled, with ruff and mypy on the other core; the
+        # numerics start at once, at niceness 19, and take what these leave. (numerics before
+        # generic-cpu: the other order was slower, a cold generic-CPU compile beside the
+        # wall-clock chain took 418 s.)
+        bg = _start(picked("numerics", "generic-cpu"), True, lock)
+        checks = _start(picked("lint", "typecheck"), False, lock)
+        run_chain(picked("warm-kernels"), background=False, lock=lock)
+        checks.join()  # mypy at niceness 0 must not run beside the wall-clock tests
+        # Phase 2: the wall-clock passes one after another; postgres-numerics (no wall clock)
+        # beside postgres-realtime at niceness 19, like the numerics beside realtime
+        run_chain(picked("realtime"), background=False, lock=lock)
+        pg = _start(picked("postgres-numerics"), True, lock)
+        run_chain(picked("postgres-realtime"), background=False, lock=lock)
+        pg.join()
         bg.join()
     else:  # the numerics first: they also compile the kernels the workers load
-        names = ("numerics", "realtime", "generic-cpu", "postgres-numerics", "postgres-realtime")
-        order = [table[n] for n in names if n in chosen]
-        run_chain(order, background=False, lock=lock)
+        names = ("lint", "typecheck", "numerics", "realtime", "generic-cpu", "postgres-numerics", "postgres-realtime")
+        run_chain(picked(*names), background=False, lock=lock)
     done = [table[n] for n in chosen if table[n].returncode is not None]
     failed = [p.name for p in done if p.returncode != 0]
-    summary = ", ".join(f"{p.name} {p.seconds:.0f} s" for p in done if p.returncode is not None)
+    summary = ", ".join(f"{p.name} {p.seconds:.0f} s / CPU {p.cpu_seconds:.0f} s" for p in done)
     print(f"[tests] {'FAILED: ' + ', '.join(failed) if failed else 'all passed'} in {time.monotonic() - t0:.0f} s ({summary})")
     return 1 if failed else 0
 

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from tawe_engine.control.controllers import ModelTerms
 from tawe_engine.dynamics.arm4d import ARM4D_NQ, build_arm4d_tree
+from tawe_engine.geometry import skew
 from tawe_engine.kinematics.tree import TreeData, tree_kinematics
 from tawe_engine.params import Arm4DParams, inertia_matrix
 
@@ -88,7 +89,7 @@ class Arm4DControlModel:
             Jv, Jw, Jvd, Jwd, R, w = self._jac(i)
             Iw = R @ Phi @ R.T
             known = known + m * Jv.T @ (Jv @ zeta_dot + Jvd @ zeta)  # eq. B.4-B.5
-            known = known + Jw.T @ (Iw @ (Jw @ zeta_dot + Jwd @ zeta) + np.cross(w, Iw @ (Jw @ zeta)))
+            known = known + Jw.T @ (Iw @ (Jw @ zeta_dot + Jwd @ zeta) + skew(w) @ (Iw @ (Jw @ zeta)))
             known = known + g * m * Jv[2]  # generalized gravity load (as +g in M q̈ = −C q̇ − g + u)
         J_p = np.zeros((self.n_p, ARM4D_NQ))
         for b, link in enumerate(self.uncertain):
@@ -98,10 +99,10 @@ class Arm4DControlModel:
             J_p[row] = Jv.T @ (Jv @ zeta_dot + Jvd @ zeta) + g * v4  # p_ma (with p_g,4 = p_ma − Σ)
             a_lin = Jw @ zeta_dot + Jwd @ zeta
             Jz = Jw @ zeta
+            Sw = skew(w)
             for ax in range(3):
-                r = R[:, ax]
-                Ia = np.outer(r, r)  # world inertia of a unit moment about the link's axis ax
-                J_p[row + 1 + ax] = Jw.T @ (Ia @ a_lin + np.cross(w, Ia @ Jz))
+                r = R[:, ax]  # a unit moment about the link's axis ax: world inertia r rᵀ
+                J_p[row + 1 + ax] = Jw.T @ (r * (r @ a_lin) + Sw @ (r * (r @ Jz)))
             for k in range(3):
                 vk = self._d0.Jv[self.tree.index[f"link{link}_mpt{k + 1}"]][2]
                 J_p[row + 4 + k] = g * (vk - v4)

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import butter, filtfilt, lfilter_zi
 
 from tawe_engine.errors import ConfigError
 
@@ -37,6 +36,8 @@ class LowPassConfig:
             raise ConfigError("order must be 1..8", field="lowpass.order")
 
     def coefficients(self) -> tuple[Array, Array]:
+        from scipy.signal import butter  # imported where used: scipy.signal takes ~2 s to load on the VM
+
         b, a = butter(self.order, self.cutoff_hz / (self.fs / 2.0))
         return np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
 
@@ -47,6 +48,8 @@ class CausalLowPass:
     def __init__(self, config: LowPassConfig | None = None, n_channels: int = 1) -> None:
         self.config = config or LowPassConfig()
         self.b, self.a = self.config.coefficients()
+        from scipy.signal import lfilter_zi
+
         self._zi_unit = np.asarray(lfilter_zi(self.b, self.a), dtype=np.float64)
         self.n_channels = n_channels
         self.z = np.zeros((n_channels, self.config.order))
@@ -83,4 +86,6 @@ def zero_phase_lowpass(x: Array, config: LowPassConfig | None = None) -> Array:
     """Forward-backward Butterworth filtering of a record x (n,) or (n, channels) (lpf₀, eq. 5.7)."""
     cfg = config or LowPassConfig()
     b, a = cfg.coefficients()
+    from scipy.signal import filtfilt
+
     return np.asarray(filtfilt(b, a, np.asarray(x, dtype=np.float64), axis=0), dtype=np.float64)

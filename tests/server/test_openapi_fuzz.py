@@ -1,6 +1,9 @@
 """Schemathesis against the service's own OpenAPI: every operation, generated valid and invalid
 requests, with an admin token, on one fresh database (SQLite, and PostgreSQL under
-``make test-postgres``) and the real engine worker.
+``make test-postgres``) and the real engine worker. The worker runs under the default scheduler
+(``WorkerConfig(rt_priority=None)``): the fuzzer judges the answers, not the engine's deadlines,
+so this module is not a wall-clock test and runs with the numerics, where a SCHED_FIFO worker
+would take the core of the wall-clock tests' own.
 
 Checks: no server error; responses (status codes, content types, headers, bodies) conform to the
 schema; schema-invalid requests are rejected (4xx); a request without a token is refused (the
@@ -10,6 +13,7 @@ by design (docs/server.md)."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from typing import Any
 
@@ -27,10 +31,11 @@ from schemathesis.specs.openapi.checks import (
 )
 
 from server.app import Settings, create_app
+from tawe_engine.runtime.config import WorkerConfig
+from tawe_engine.runtime.worker import EngineWorker
+from tawe_lab.sim import engine_for_scenario
 from tests.conftest import fresh_database
 from tests.support.service import local_client
-
-pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
 ADMIN = "admin-token-for-the-fuzzer"
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
@@ -42,6 +47,12 @@ CHECKS = [
     response_schema_conformance,
     negative_data_rejection,
 ]
+
+
+def default_scheduler_worker(scenario: dict[str, Any]) -> EngineWorker:
+    return EngineWorker(functools.partial(engine_for_scenario, scenario), WorkerConfig(rt_priority=None))
+
+
 SENT = ("method", "url", "params", "headers", "cookies", "json", "content", "data", "files")
 
 
@@ -50,7 +61,11 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     with (
         fresh_database(tmp_path_factory.mktemp("fuzz")) as db,
         # the fuzzer's forged tokens are not the guessing the throttle is for (tests/server/test_guard.py)
-        local_client(create_app(Settings(db_url=db, admin_token=ADMIN, auth_failures_allowed=10**9))) as c,
+        local_client(
+            create_app(
+                Settings(db_url=db, admin_token=ADMIN, auth_failures_allowed=10**9, worker_factory=default_scheduler_worker)
+            )
+        ) as c,
     ):
         # some data to find: a subject, a session, a parameter set
         subj = c.post("/subjects", json={"code": "F-1"}, headers=AUTH).json()

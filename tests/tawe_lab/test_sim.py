@@ -1,4 +1,5 @@
-"""tawe_lab.sim: the engine built from a scenario runs at the scenario's control rate."""
+"""tawe_lab.sim: the engine built from a scenario runs at the scenario's control rate and knows only
+the published device, whatever the simulated subject is."""
 
 from __future__ import annotations
 
@@ -7,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from tawe_engine.params import TaweParams
 from tawe_lab.scenario import parse_scenario
-from tawe_lab.sim import pipeline_config
+from tawe_lab.sim import NOMINAL_WRIST_MODEL, build_simulation, pipeline_config
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
@@ -25,3 +27,43 @@ def test_every_stage_runs_at_the_control_rate(example: str, rate_hz: float) -> N
     for sub in (cfg.wki, cfg.reference, cfg.servo_reference, cfg.tilt):
         assert sub.rate_hz == rate_hz
     assert cfg.control.dt == pytest.approx(1.0 / rate_hz)
+
+
+MISMATCH = {
+    "d_a1_m": [0.009, 0.082, -0.035],  # the straps about a centimetre off
+    "d_a2_m": [0.0, 0.075, 0.012],
+    "hand_mass_kg": 0.92,
+    "hand_inertia_kgm2": [0.0021, 0.0, 0.0, 0.0017, 0.0, 0.0011],
+    "wrist_damping_nms": 0.3,
+}
+
+
+@pytest.mark.parametrize("wrist", ["fwtr", "ellipsoidal"])
+def test_subject_overrides_change_the_plant_only(wrist: str) -> None:
+    """docs/scenario.md: the engine starts from the published device and the nominal hand and
+    wrist model whatever the [subject] says; the simulated plant is the subject."""
+    data = tomllib.loads((EXAMPLES / "active_fixed.toml").read_text(encoding="utf-8"))
+    nominal = parse_scenario(data)
+    data["subject"].update(MISMATCH, wrist_model=wrist)
+    if wrist == "ellipsoidal":
+        data["subject"]["ellipsoid_radii_m"] = [0.035, 0.018, 0.03]
+    other = parse_scenario(data)
+    assert pipeline_config(build_simulation(other)) == pipeline_config(build_simulation(nominal))
+    cfg = pipeline_config(build_simulation(other))
+    assert cfg.wrist_model == NOMINAL_WRIST_MODEL == "frtw" and cfg.wki.c_xi_0 == 1.0
+    assert cfg.params.l11 == TaweParams().l11 and cfg.params.l12 == TaweParams().l12
+    assert cfg.params.bodies == TaweParams().bodies  # the nominal hand among them
+    # ... while the plant is the subject's
+    plant = build_simulation(other).plant
+    assert plant.params.l11 == tuple(MISMATCH["d_a1_m"]) and plant.params.l12 == tuple(MISMATCH["d_a2_m"])
+    hand = next(b for b in plant.params.bodies if b.name == "hand")
+    assert hand.mass == MISMATCH["hand_mass_kg"] and hand.inertia == tuple(MISMATCH["hand_inertia_kgm2"])
+    assert plant.wrist.kind == wrist
+    # known kinematics (sec. 4.4.2) is the one exception: the subject's geometry and wrist model
+    data["estimation"] = {"kinematics": "known"}
+    known = pipeline_config(build_simulation(parse_scenario(data)))
+    assert known.wrist_model == wrist and known.params.l11 == tuple(MISMATCH["d_a1_m"]) and not known.wki_adapt
+    # a wrist model named for the controller is the controller's
+    data["estimation"] = {}
+    data["controller"]["wrist_model"] = "fwtr"
+    assert pipeline_config(parse_scenario(data)).wrist_model == "fwtr"

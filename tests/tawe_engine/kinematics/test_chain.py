@@ -10,7 +10,13 @@ from tawe_engine.errors import ClosureError
 from tawe_engine.kinematics.closure import ChainClosure
 from tawe_engine.kinematics.tawe_chain import build_tawe_tree
 from tawe_engine.kinematics.tree import TreeData, tree_kinematics
-from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_measurement, wkmt_measurement_two_imus, wkmt_unmeasured_angles
+from tawe_engine.kinematics.wkmt import (
+    wkmt_forward,
+    wkmt_jacobian,
+    wkmt_measurement,
+    wkmt_measurement_two_imus,
+    wkmt_unmeasured_angles,
+)
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 
@@ -109,3 +115,26 @@ def test_wkmt_recovers_unmeasured_joints_and_translation() -> None:
         np.testing.assert_allclose(geo.quat_to_matrix(xi3), R, atol=1e-12)
     # Table 3.1 at zero: [1, 4, 3.5] + [−0.3, 0, 0] + [0, 0, 12] + [0, 12, 0] + [0, 0, −2] cm
     np.testing.assert_allclose(wkmt_forward(np.zeros(6))[1], [0.007, 0.16, 0.135], atol=1e-15)
+
+
+def test_wkmt_jacobian_is_the_derivative_of_the_chain() -> None:
+    """Each column of J = [J_v; J_ω] against a central difference of wkmt_forward: the position's
+    change, and the rotation's (Ω(ρ + h e_k) Ω(ρ − h e_k)ᵀ ≈ I + 2h [J_ω e_k]×)."""
+    rng = np.random.default_rng(5)
+    h = 1e-6
+    for _ in range(5):
+        rho = rng.uniform(-1.5, 1.5, 6)
+        R, d, J = wkmt_jacobian(rho)
+        R0, d0 = wkmt_forward(rho)
+        np.testing.assert_array_equal(R, R0)
+        np.testing.assert_array_equal(d, d0)
+        for k in range(6):
+            e = np.zeros(6)
+            e[k] = h
+            Rp, dp = wkmt_forward(rho + e)
+            Rm, dm = wkmt_forward(rho - e)
+            np.testing.assert_allclose(J[:3, k], (dp - dm) / (2 * h), atol=1e-8)
+            W = Rp @ Rm.T
+            np.testing.assert_allclose(
+                J[3:, k], np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / (4 * h), atol=1e-8
+            )

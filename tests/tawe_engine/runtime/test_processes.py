@@ -12,7 +12,8 @@ from tawe_engine.runtime.processes import THREAD_ENV, one_thread_numerics, proce
 
 
 def _report(conn: Connection) -> None:
-    conn.send(({k: os.environ.get(k) for k in THREAD_ENV}, "numpy" in sys.modules, "tawe_engine.runtime.worker" in sys.modules))
+    preloaded = all(m in sys.modules for m in ("tawe_engine.runtime.worker", "scipy.signal"))
+    conn.send(({k: os.environ.get(k) for k in THREAD_ENV}, "numpy" in sys.modules, preloaded))
     conn.close()
 
 
@@ -30,7 +31,7 @@ def test_children_run_one_thread_numerics_and_the_engine_is_preloaded(monkeypatc
     p.join(5.0)
     assert p.exitcode == 0
     assert env == dict.fromkeys(THREAD_ENV, "1")
-    if ctx.get_start_method() == "forkserver":  # forked from a server that imported the engine
+    if ctx.get_start_method() == "forkserver":  # forked from a server that imported the engine and its filter design
         assert has_numpy and has_worker
 
 

@@ -290,8 +290,8 @@ def bench_rt(*, quick: bool = False, progress: Any = None, seconds: float | None
         for i, (mode, loaded, spin) in enumerate(plan):
             runs[f"{mode}_{'loaded' if loaded else 'unloaded'}"] = _one_rt(s, loaded, spin, prog, i * s, total)
         floor = {
-            "default": _noise_probe(s, cpus[-1], 0.003),
-            "fifo": _noise_probe(s, cpus[-1], 0.003, DEFAULT_RT_PRIORITY),
+            "default": _noise_probe(s, cpus[-1], WorkerConfig().spin_s),
+            "fifo": _noise_probe(s, cpus[-1], WorkerConfig().spin_s, DEFAULT_RT_PRIORITY),
         }
         prog(total, total)
     default = [runs["default_unloaded"], runs["default_loaded"]]

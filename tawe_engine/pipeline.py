@@ -55,8 +55,10 @@ from numpy.typing import NDArray
 from tawe_engine.control.controllers import ControllerConfig, TrackingController
 from tawe_engine.control.reference import PrescribedTrajectory, ReferenceConfig, ReferencePlanner, TrajectoryConfig
 from tawe_engine.control.tawe_model import N_HAND_PARAMS, TaweControlModel
+from tawe_engine.dynamics.reduced import neutral_inertia
 from tawe_engine.errors import ClosureError, ConfigError
 from tawe_engine.estimation.lowpass import CausalLowPass, LowPassConfig
+from tawe_engine.estimation.rho_observer import RhoObserver, RhoObserverConfig
 from tawe_engine.estimation.tilt import TiltConfig, TiltEstimator
 from tawe_engine.estimation.vme import make_vme
 from tawe_engine.estimation.wki import WKIConfig, WristKinematicsIdentifier
@@ -125,6 +127,15 @@ class PipelineConfig:
         2, unit="cycles", kind="int", lo=0, hi=25,
         doc="the controller pauses when the WKI or the VME is unhealthy for more than this many cycles (sec. 6.2.2)",
     )  # fmt: skip
+    rho_dot_estimator: str = param(
+        "difference", unit="", choices=("observer", "difference"),
+        doc="how ẏ (and the controller's y) are estimated: the extended-state observer with the applied torque, or the"
+        " filtered difference of y", eq="docs/control.md",
+    )  # fmt: skip
+    rho_observer_bandwidth_hz: float = param(
+        15.0, unit="Hz", lo=0.5, hi=60.0, live=True,
+        doc="bandwidth of the observer of y and ẏ: higher follows faster and passes more encoder noise",
+    )  # fmt: skip
     rho_dot_cutoff_hz: float = param(
         20.0, unit="Hz", lo=0.0, lo_open=True, hi=125.0, hi_open=True, doc="cut-off of the filtered difference that gives ẏ"
     )
@@ -160,6 +171,8 @@ class PipelineConfig:
             raise ConfigError("must be one cycle period", field="controller.dt")
         if not self.rho_dot_cutoff_hz < self.rate_hz / 2:
             raise ConfigError("must be below the Nyquist rate", field="pipeline.rho_dot_cutoff_hz")
+        if not self.rho_observer_bandwidth_hz < self.rate_hz / 4:
+            raise ConfigError("must be below a quarter of the cycle rate", field="pipeline.rho_observer_bandwidth_hz")
         if self.trajectory is not None:
             PrescribedTrajectory(self.trajectory, self.reference)  # validates it against the range of motion
 
@@ -186,6 +199,8 @@ class Pipeline:
         self.rho_dot = np.zeros(2)
         self._rho_prev = np.zeros(2)
         self.rho = self._rho_prev
+        self.y_ctl = self._rho_prev  # the controller's y: the observer's ŷ, or the measured y
+        self._u_y = np.zeros(2)  # the generalized torque J_uᵀ u_out applied since the last frame
         self._a_rd = 0.0
         self.cycle_index = 0
         self.t = 0.0
@@ -231,6 +246,12 @@ class Pipeline:
         c = self.config
         self._rd_filter = CausalLowPass(LowPassConfig(fs=c.rate_hz, cutoff_hz=c.rho_dot_cutoff_hz, order=2), 2)
         self._rd_raw = np.zeros(2)
+        self.observer: RhoObserver | None = None
+        self.y_ctl = self._rho_prev
+        if c.rho_dot_estimator == "observer":
+            inertia = neutral_inertia(c.params, WristModel(c.wrist_model))  # nominal hand, the engine's model
+            self.observer = RhoObserver(RhoObserverConfig(c.rate_hz, inertia, c.rho_observer_bandwidth_hz))
+            self.y_ctl = self.observer.y_hat
 
     @property
     def state(self) -> EngineState:
@@ -296,8 +317,12 @@ class Pipeline:
             self.planner.r[:], self.planner.r_dot[:], self.planner.r_ddot[:] = st
         if (new_cfg.wki, new_cfg.vme, new_cfg.wki_adapt, new_cfg.trajectory) != (old.wki, old.vme, old.wki_adapt, old.trajectory):
             self._build_estimators()
-        if new_cfg.rho_dot_cutoff_hz != old.rho_dot_cutoff_hz:
+        derivative = ("rho_dot_cutoff_hz", "rho_dot_estimator", "rho_observer_bandwidth_hz", "params", "wrist_model")
+        if any(getattr(new_cfg, k) != getattr(old, k) for k in derivative):
+            started = self.observer is not None and self.observer.started
             self._set_derivative_filter()
+            if started and self.observer is not None:  # a live change: the new observer starts where y is
+                self.observer.reset(self.rho)
         self.events.append(Event(self.t, "parameters", "update", {k: str(v) for k, v in changes.items()}))
 
     # ------------------------------------------------------------------ the cycle
@@ -347,6 +372,7 @@ class Pipeline:
                 self.trip("nonfinite", {"stage": "controller"})
                 row[sl["trip"]] = 1.0
         state = self.sm.state
+        np.dot(self._J_u.T, self.u_out, out=self._u_y)  # what the observer predicts with next cycle
         row[sl["engine_state"]] = state.value
         row[sl["frame_seq"]] = frame.seq
         row[sl["servo_current_a"]] = frame.servo_current_a
@@ -411,7 +437,10 @@ class Pipeline:
         row[sl["wki_ok"]] = 1.0 if self._wki_ok else 0.0
         # ẏ: difference over the measured period, 2nd-order Butterworth at rho_dot_cutoff_hz
         dt = period_s if period_s > 0.0 and math.isfinite(period_s) else self.dt
-        if self._have_rho:
+        if self.observer is not None:  # ŷ, ẏ from the torque applied and the measured y
+            self.observer.step(rho, self._u_y)
+            self.rho_dot[:] = self.observer.v_hat
+        elif self._have_rho:
             np.subtract(rho, self._rho_prev, out=self._rd_raw)
             self._rd_raw /= dt
             self.rho_dot[:] = self._rd_filter.step(self._rd_raw)
@@ -461,12 +490,12 @@ class Pipeline:
         assert self.model is not None and self.controller is not None
         if (self.cycle_index - 1) % self.config.model_divisor == 0:
             try:
-                self.model.update(self.rho, self.rho_dot)
+                self.model.update(self.y_ctl, self.rho_dot)
             except ClosureError as err:
                 return "model", {"error": str(err)}
             self._J_u = self.model.J_u
         p = self.planner if self.trajectory is None else self.trajectory
-        u = self.controller.step(self.t, self.rho, self.rho_dot, p.r, p.r_dot, p.r_ddot, self.model)
+        u = self.controller.step(self.t, self.y_ctl, self.rho_dot, p.r, p.r_dot, p.r_ddot, self.model)
         if not _finite(u):
             return "nonfinite", {"stage": "controller"}
         self.u_cmd[:] = u

@@ -171,7 +171,10 @@ if TYPE_CHECKING:
 else:
     ControllerSection = section_model(
         "ControllerSection",
-        [(ControllerConfig, CONTROLLER_GAINS), (PipelineConfig, ("model_divisor",))],
+        [
+            (ControllerConfig, CONTROLLER_GAINS),
+            (PipelineConfig, ("model_divisor", "rho_dot_estimator", "rho_observer_bandwidth_hz")),
+        ],
         base=_ControllerChoices,
         doc=_ControllerChoices.__doc__ or "",
         defaults={"gamma_inv_bmflc": 1.0},

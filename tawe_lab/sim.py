@@ -20,7 +20,7 @@ from devices.sim_plant import SimulatedTawe
 from tawe_engine.control.controllers import ControllerConfig
 from tawe_engine.control.reference import ReferenceConfig, TrajectoryConfig
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent, UserPIDGains
-from tawe_engine.dynamics.reduced import ControlTargetingModel
+from tawe_engine.dynamics.reduced import neutral_inertia
 from tawe_engine.errors import ConfigError
 from tawe_engine.estimation.wki import WKIConfig
 from tawe_engine.geometry import euler_zyx_to_quat
@@ -196,7 +196,7 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
         n = math.floor((hi - lo) / c.bmflc_step_hz + 1e-9) + 1
         freqs = tuple(float(lo + k * c.bmflc_step_hz) for k in range(n))
         if c.phase_compensation:
-            phase = _nominal_wrist_inertia(p, engine_wrist_model(sc))
+            phase = neutral_inertia(p, WristModel(engine_wrist_model(sc)))  # M_ct with the nominal hand
     law: Literal["pd", "smc", "iorac", "transparent"] = c.kind if c.kind in ("pd", "smc", "transparent") else "iorac"  # type: ignore[assignment]
     control = replace(
         DEFAULT_IORAC,
@@ -244,13 +244,6 @@ def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
 
 def _nested(a: Array) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in row) for row in np.asarray(a))
-
-
-def _nominal_wrist_inertia(p: TaweParams, wrist: str) -> tuple[float, ...]:
-    """Diagonal of M_ct at the neutral pose with the nominal hand (for the BMFLC phase)."""
-
-    T = ControlTargetingModel(p, WristModel(wrist)).evaluate(np.zeros(2))
-    return (float(T.M_ct[0, 0]), float(T.M_ct[1, 1]))
 
 
 def scenario_limits(sc: Scenario) -> SafetyLimits:

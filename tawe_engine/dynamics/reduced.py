@@ -30,7 +30,7 @@ from tawe_engine.kinematics.tree import TreeData, tree_kinematics
 from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams, inertia_matrix
 
-__all__ = ["ControlTargetingModel", "ReducedTerms"]
+__all__ = ["ControlTargetingModel", "ReducedTerms", "neutral_inertia"]
 
 Array = NDArray[np.float64]
 
@@ -136,3 +136,11 @@ class ControlTargetingModel:
         return ReducedTerms(
             M_ct=0.5 * (M_ct + M_ct.T), C_ct=C_ct, g_ct=g_ct, J_u_exo=J_u_exo, Lambda=L, Lambda_dot=L_dot, q=q, qd=qd
         )
+
+
+def neutral_inertia(params: TaweParams, wrist: WristModel) -> tuple[float, float]:
+    """The diagonal of M_ct (kg·m², [wfe, rud]) at the neutral pose ρ = 0: the inertia each DOF
+    shows to a torque, used where a per-DOF model suffices (the BMFLC's phase compensation, the
+    wrist-angle observer)."""
+    T = ControlTargetingModel(params, wrist).evaluate(np.zeros(2))
+    return (float(T.M_ct[0, 0]), float(T.M_ct[1, 1]))

@@ -2,7 +2,10 @@
 (DESIGN.md §2, §8; the whole picture in the docstring of tawe_engine.runtime.worker).
 
 Per cycle k with deadline t_k = t_0 + k·T (absolute, so errors do not accumulate): sleep with
-asyncio until ``spin_s`` before t_k (the event loop's timer is ~1 ms coarse), spin the rest;
+asyncio until ``spin_s`` before t_k, spin the rest. The loop is a selector loop on ``select()``
+(:func:`precise_event_loop`), whose timeout has microseconds: asyncio's default epoll selector
+rounds every timeout up to a whole millisecond, which made its sleeps end 0.5-1 ms late and
+the spin twice as long (docs/engine.md);
 apply every message that arrived (so an e-stop acts on the next cycle after it arrives, and is
 answered once that cycle's step has switched torque off, with its wall-clock instant); run
 :meth:`Engine.step` with the measured period, the heartbeat age and the run of missed deadlines;
@@ -17,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import os
+import selectors
 import signal
 import time
 import traceback
@@ -303,7 +307,8 @@ def worker_main(
         for text in sched.warnings:
             engine.pipeline.warning("scheduling", text)
         w = WorkerLoop(engine, conn, ring, cfg, hb_conn, sched, received, relayed)
-        asyncio.run(w.run())
+        with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+            runner.run(w.run())
         w._send(Stats(0, w.stats.summary()))
         w._flush_events()
         w._send(Stopped(w.stats.summary()))
@@ -318,6 +323,14 @@ def worker_main(
         if ring is not None:
             ring.close()  # the worker owns and unlinks the segment
         conn.close()
+
+
+def precise_event_loop() -> asyncio.AbstractEventLoop:
+    """An asyncio loop whose sleeps end when asked: the selector is ``select()`` (a timeout in
+    microseconds) instead of epoll (whole milliseconds, rounded up). The worker's loop watches one
+    or two descriptors, so select's limits (descriptors below FD_SETSIZE, a scan per call) do not
+    matter; under SCHED_FIFO the kernel adds no timer slack."""
+    return asyncio.SelectorEventLoop(selectors.SelectSelector())
 
 
 def warm_up_engine(setup: Callable[[], Engine], cfg: WorkerConfig) -> None:

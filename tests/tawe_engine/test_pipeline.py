@@ -13,6 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tawe_engine.errors import ConfigError, DeviceFault
+from tawe_engine.estimation.rho_observer import RhoObserver
 from tawe_engine.runtime.engine import Engine, run_headless
 from tawe_engine.states import EngineState, IllegalTransition
 from tawe_engine.telemetry import TELEMETRY
@@ -330,3 +331,33 @@ def test_the_stage_check_finds_every_nan_and_inf(vectors: list[list[float]]) -> 
     # every element within ±1e300 and at most 32 of them: the sum cannot overflow to ±Inf
     assert _finite(*arrays) == all(bool(np.all(np.isfinite(a))) for a in arrays)
     assert _finite(np.zeros((2, 2)), np.array([1.0, np.nan])) is False
+
+
+def test_the_observer_is_fed_the_measured_y_and_the_torque_applied_the_cycle_before() -> None:
+    """rho_dot_estimator = "observer": each cycle the observer gets that cycle's measured y and
+    J_uᵀ u_out of the cycle before (the torque applied since), and its v̂ is the ẏ the controller
+    and the telemetry get; the controller acts on it."""
+    eng = engine(False, rho_dot_estimator="observer", rho_observer_bandwidth_hz=20.0)
+    pipe = eng.pipeline
+    obs = pipe.observer
+    assert obs is not None
+    calls: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    step = obs.step
+
+    def spy(y: np.ndarray, u_y: np.ndarray) -> None:
+        calls.append((y.copy(), u_y.copy(), pipe._J_u.copy()))
+        step(y, u_y)
+
+    obs.step = spy  # type: ignore[method-assign]
+    res = run_headless(eng, 700, schedule={1: [("command", "arm")], 100: [("command", "start")]})
+    ch = res.channels()
+    assert len(calls) == ch["t_s"].size  # one step per cycle (every frame is new and valid here)
+    for k, (y, u_y, J_u) in enumerate(calls):
+        np.testing.assert_array_equal(y, ch["rho_rad"][k])
+        expected = J_u.T @ ch["u_out_nm"][k - 1] if k else np.zeros(2)
+        np.testing.assert_allclose(u_y, expected, rtol=0, atol=1e-12)
+    replay = RhoObserver(obs.config)
+    for k, (y, u_y, _) in enumerate(calls):
+        replay.step(y, u_y)
+        np.testing.assert_allclose(replay.v_hat, ch["rho_dot_rad_s"][k], rtol=0, atol=1e-12)
+    assert np.max(np.abs(ch["u_out_nm"])) > 0.05 and not any(e["kind"] == "trip" for e in res.events)

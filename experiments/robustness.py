@@ -1,0 +1,215 @@
+"""``tawe experiment robustness``: the shipped active controller on subjects the engine's model
+does not match (issue #23).
+
+The engine always starts from the published device and the nominal hand and wrist model
+(docs/scenario.md); each case changes only the simulated subject:
+
+- straps: d_a,1 and d_a,2 each offset by up to ±15 mm per axis (seeded uniform draws);
+- hand mass ×0.6 and ×1.4 (±40 %);
+- the wrist model: fwtr, wrwr, ellipsoidal (the controller assumes frtw);
+- all at once: a strap draw, the heavy hand and the ellipsoidal wrist;
+
+each under three tremor profiles: ``fixed`` (``examples/active_fixed.toml``: three components per
+DOF, 3.3-5.8 Hz), ``sweep`` (``examples/active_sweep.toml``: two of them sweeping ±0.3 Hz) and
+``high`` (the fixed profile moved to 7.5-12 Hz, outside the BMFLC band of 3-6.5 Hz, so only the
+feedback acts on it). Each case runs ``tawe sim``'s headless simulation with its exo-off baseline
+(same seed) and reports every key of ``tawe sim --json`` plus the divergence check of
+``tawe experiment tawe-control`` (no trip, finite, the last fifth's tracking RMS ≤ 1.5 × the
+second fifth's). Goals (issue #23): reduction ≥ 85 % on both DOFs, tracking ≤ 2°, |u| ≤ 2 N·m,
+no divergence over 300 s.
+
+300 s per case (20 s with ``--quick``, on a subset: nominal and all-at-once, fixed and high).
+Cases run two at a time in spawned processes.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.plotting import plt, save
+from tawe_engine.params import TaweParams
+from tawe_lab.example_scenarios import load_example
+from tawe_lab.scenario import parse_scenario
+from tawe_lab.sim import run_simulation
+
+__all__ = ["GOALS", "case_scenario", "cases", "run", "run_case"]
+
+DOFS = ("wfe", "rud")
+STRAP_MAX_M = 0.015
+HAND_FACTORS = (0.6, 1.4)
+WRISTS = ("fwtr", "wrwr", "ellipsoidal")
+HIGH_HZ = {"wfe": (8.0, 10.0, 12.0), "rud": (7.5, 9.5, 11.5)}
+WINDOWS = 5
+DRIFT_LIMIT = 1.5
+GOALS = {"reduction_min": 0.85, "tracking_max_deg": 2.0, "u_max_nm": 2.0}
+
+
+def _strap_draws(n: int, seed: int = 23) -> list[tuple[list[float], list[float]]]:
+    rng = np.random.default_rng(seed)
+    return [(list(rng.uniform(-STRAP_MAX_M, STRAP_MAX_M, 3)), list(rng.uniform(-STRAP_MAX_M, STRAP_MAX_M, 3))) for _ in range(n)]
+
+
+def cases(quick: bool) -> list[dict[str, Any]]:
+    """Every case: ``name``, ``mismatch`` (its group), ``tremor``, ``seed`` and ``subject`` (the
+    [subject] overrides)."""
+    p = TaweParams()
+    hand = next(b.mass for b in p.bodies if b.name == "hand")
+    straps = _strap_draws(1 if quick else 4)
+
+    def strap(k: int) -> dict[str, Any]:
+        d1, d2 = straps[k]
+        return {"d_a1_m": [a + b for a, b in zip(p.l11, d1)], "d_a2_m": [a + b for a, b in zip(p.l12, d2)]}
+
+    groups: list[tuple[str, str, dict[str, Any]]] = [("nominal", "nominal", {})]
+    if not quick:
+        groups += [(f"straps_{k + 1}", "straps", strap(k)) for k in range(len(straps))]
+        groups += [(f"hand_x{f:g}", "hand mass", {"hand_mass_kg": hand * f}) for f in HAND_FACTORS]
+        groups += [(f"wrist_{w}", "wrist model", {"wrist_model": w}) for w in WRISTS]
+    groups.append(("all_at_once", "all at once", {**strap(0), "hand_mass_kg": hand * 1.4, "wrist_model": "ellipsoidal"}))
+    profiles = ("fixed", "high") if quick else ("fixed", "sweep", "high")
+    seeds = (11,) if quick else (11, 12)
+    out = []
+    for name, group, subject in groups:
+        for tremor in profiles:
+            # a second seed for the nominal subject and the worst case: the spread of one configuration
+            for seed in seeds if name in ("nominal", "all_at_once") else seeds[:1]:
+                out.append(
+                    {"name": f"{name}/{tremor}/seed{seed}", "mismatch": group, "tremor": tremor, "seed": seed, "subject": subject}
+                )
+    return out
+
+
+def case_scenario(case: dict[str, Any], duration_s: float) -> dict[str, Any]:
+    """The scenario of one case: the shipped active example of its tremor profile with the
+    subject's overrides."""
+    sc = copy.deepcopy(load_example("active_sweep.toml" if case["tremor"] == "sweep" else "active_fixed.toml"))
+    sc["run"]["duration_s"] = duration_s
+    sc["run"]["seed"] = case["seed"]
+    sc["subject"] = {**sc.get("subject", {}), **case["subject"]}
+    if case["tremor"] == "high":
+        per_dof = {d: iter(HIGH_HZ[d]) for d in DOFS}
+        for comp in sc["tremor"]:
+            comp["freq_hz"] = next(per_dof[comp["dof"]])
+    return sc
+
+
+def run_case(case: dict[str, Any], duration_s: float) -> dict[str, Any]:
+    """Worker: one case with its exo-off baseline; the ``tawe sim`` summary and the divergence check."""
+    res = run_simulation(parse_scenario(case_scenario(case, duration_s)))
+    s = res.summary
+    ch = res.run.channels()
+    t = ch["t_s"]
+    err = ch["sim_rho_true_rad"] - ch["sim_rho_intended_rad"]
+    T = float(t[-1]) + float(t[1] - t[0])
+    ws = T / WINDOWS
+    win = [float(np.sqrt(np.mean(err[(t >= k * ws) & (t < (k + 1) * ws)] ** 2))) for k in range(WINDOWS)]
+    drift = win[-1] / win[1] if win[1] > 0 else math.inf
+    finite = bool(np.all(np.isfinite(err)) and np.all(np.isfinite(ch["u_out_nm"])))
+    trips = list(s.get("trips", []))  # type: ignore[call-overload]
+    return {
+        **case,
+        "summary": s,
+        "tracking_rms_per_window_rad": win,
+        "drift_ratio": drift,
+        "diverged": bool(trips) or not finite or not drift <= DRIFT_LIMIT,
+    }
+
+
+def _verdict(r: dict[str, Any]) -> dict[str, bool]:
+    s = r["summary"]
+    red = s["tremor_power_reduction"]
+    trk = s["voluntary_tracking_rms_rad"]
+    return {
+        "reduction": all(red[d] >= GOALS["reduction_min"] for d in DOFS),
+        "tracking": all(math.degrees(trk[d]) <= GOALS["tracking_max_deg"] for d in DOFS),
+        "torque": s["max_abs_u_exo_nm"] <= GOALS["u_max_nm"],
+        "no_divergence": not r["diverged"],
+    }
+
+
+def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+    prog = progress or (lambda d, t: None)
+    T = 20.0 if quick else 300.0
+    todo = cases(quick)
+    results: list[dict[str, Any]] = []
+    prog(0.0, float(len(todo)))
+    with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
+        futs = [pool.submit(run_case, c, T) for c in todo]
+        for f in as_completed(futs):
+            results.append(f.result())
+            prog(float(len(results)), float(len(todo)))
+    order = {c["name"]: k for k, c in enumerate(todo)}
+    results.sort(key=lambda r: order[r["name"]])
+    rows = []
+    for r in results:
+        s = r["summary"]
+        v = _verdict(r)
+        rows.append({
+            "name": r["name"], "mismatch": r["mismatch"], "tremor": r["tremor"], "seed": r["seed"], "subject": r["subject"],
+            "tremor_power_reduction": s["tremor_power_reduction"],
+            "voluntary_tracking_rms_deg": {d: math.degrees(s["voluntary_tracking_rms_rad"][d]) for d in DOFS},
+            "max_abs_u_exo_nm": s["max_abs_u_exo_nm"],
+            "u_exo_hf_rms_nm": s["u_exo_hf_rms_nm"],
+            "broadband_floor_ratio": s["broadband_floor_ratio"],
+            "drift_ratio": r["drift_ratio"],
+            "diverged": r["diverged"],
+            "trips": s["trips"],
+            "meets_goals": v,
+        })  # fmt: skip
+    plot = _plot(out_dir, rows, T)
+    worst = {d: min(r["tremor_power_reduction"][d] for r in rows) for d in DOFS}
+    return {
+        "experiment": "robustness",
+        "quick": quick,
+        "duration_s": T,
+        "goals": GOALS,
+        "cases": rows,
+        "n_cases": len(rows),
+        "n_meeting_all_goals": sum(all(r["meets_goals"].values()) for r in rows),
+        "worst_reduction": worst,
+        "worst_reduction_in_band": {d: min(r["tremor_power_reduction"][d] for r in rows if r["tremor"] != "high") for d in DOFS},
+        "max_tracking_rms_deg": max(max(r["voluntary_tracking_rms_deg"].values()) for r in rows),
+        "max_abs_u_exo_nm": max(r["max_abs_u_exo_nm"] for r in rows),
+        "any_diverged": any(r["diverged"] for r in rows),
+        "plots": [plot],
+    }
+
+
+def _plot(out_dir: Path, rows: list[dict[str, Any]], T: float) -> str:
+    """Suppression, tracking and torque per case, grouped by mismatch, one colour per tremor profile."""
+    labels = list(dict.fromkeys(r["name"].rsplit("/", 2)[0] + "/" + r["name"].rsplit("/", 1)[1] for r in rows))
+    x_of = {lab: k for k, lab in enumerate(labels)}
+    colors = {"fixed": "tab:blue", "sweep": "tab:green", "high": "tab:red"}
+    fig, ax = plt.subplots(3, 1, figsize=(max(9.0, 0.45 * len(labels) + 3), 10), sharex=True)
+    for tremor, col in colors.items():
+        sel = [r for r in rows if r["tremor"] == tremor]
+        if not sel:
+            continue
+        xs = np.array([x_of[r["name"].rsplit("/", 2)[0] + "/" + r["name"].rsplit("/", 1)[1]] for r in sel], dtype=float)
+        off = {"fixed": -0.2, "sweep": 0.0, "high": 0.2}[tremor]
+        for marker, d in (("o", "wfe"), ("s", "rud")):
+            ax[0].plot(xs + off, [100 * r["tremor_power_reduction"][d] for r in sel], marker, color=col, ls="none",
+                       label=f"{tremor} {d.upper()}", mfc=col if d == "wfe" else "none")  # fmt: skip
+            ax[1].plot(xs + off, [r["voluntary_tracking_rms_deg"][d] for r in sel], marker, color=col, ls="none",
+                       mfc=col if d == "wfe" else "none")  # fmt: skip
+        ax[2].plot(xs + off, [r["max_abs_u_exo_nm"] for r in sel], "^", color=col, ls="none", label=tremor)
+    ax[0].axhline(100 * GOALS["reduction_min"], color="k", ls="--", lw=0.8)
+    ax[0].set_ylabel("tremor power reduction (%)")
+    ax[0].legend(fontsize=7, ncol=3)
+    ax[1].axhline(GOALS["tracking_max_deg"], color="k", ls="--", lw=0.8)
+    ax[1].set_ylabel("tracking RMS (deg)")
+    ax[2].axhline(GOALS["u_max_nm"], color="k", ls="--", lw=0.8)
+    ax[2].set_ylabel("max |u_exo| (N·m)")
+    ax[2].legend(fontsize=7)
+    ax[2].set_xticks(range(len(labels)))
+    ax[2].set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
+    fig.suptitle(f"Robustness to the subject's model (engine: published device, nominal hand, frtw), {T:g} s per case")
+    fig.tight_layout()
+    return save(fig, out_dir / "robustness.png")

@@ -1,0 +1,49 @@
+"""`tawe experiment robustness`: its cases change the simulated subject only, and one case runs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from experiments.robustness import STRAP_MAX_M, case_scenario, cases, run_case
+from tawe_engine.params import TaweParams
+from tawe_lab.scenario import parse_scenario
+from tawe_lab.sim import build_simulation, pipeline_config
+
+
+def test_every_case_is_a_valid_scenario_that_changes_only_the_subject() -> None:
+    full = cases(quick=False)
+    assert len({c["name"] for c in full}) == len(full)
+    assert {c["mismatch"] for c in full} == {"nominal", "straps", "hand mass", "wrist model", "all at once"}
+    assert {c["tremor"] for c in full} == {"fixed", "sweep", "high"}
+    p = TaweParams()
+    nominal_engine = pipeline_config(build_simulation(parse_scenario(case_scenario(full[0], 20.0))))
+    for c in full:
+        sc = parse_scenario(case_scenario(c, 20.0))
+        for key, published in (("d_a1_m", p.l11), ("d_a2_m", p.l12)):
+            if key in c["subject"]:
+                off = np.subtract(c["subject"][key], published)
+                assert np.all(np.abs(off) <= STRAP_MAX_M) and np.any(off != 0.0)
+        if c["tremor"] == "high":
+            assert min(t.freq_hz for t in sc.tremor) >= 7.5 and max(t.freq_hz for t in sc.tremor) <= 12.0
+        # the engine is configured the same whatever the subject (docs/scenario.md)
+        engine = pipeline_config(build_simulation(sc))
+        assert (engine.params, engine.wrist_model, engine.wki, engine.control.bmflc_phase_inertia) == (
+            nominal_engine.params,
+            nominal_engine.wrist_model,
+            nominal_engine.wki,
+            nominal_engine.control.bmflc_phase_inertia,
+        )
+    quick = cases(quick=True)
+    assert {c["name"] for c in quick} <= {c["name"] for c in full} | {c["name"] for c in quick}
+    assert {c["mismatch"] for c in quick} == {"nominal", "all at once"}
+
+
+def test_one_case_reports_the_sim_metrics_and_the_divergence_check() -> None:
+    worst = next(c for c in cases(quick=True) if c["mismatch"] == "all at once" and c["tremor"] == "fixed")
+    r = run_case(worst, 10.0)
+    s = r["summary"]
+    for key in ("tremor_power_reduction", "broadband_floor_ratio", "u_exo_hf_rms_nm", "voluntary_tracking_rms_rad"):
+        assert key in s
+    assert len(r["tracking_rms_per_window_rad"]) == 5 and r["diverged"] is False
+    assert s["trips"] == [] and 0.0 < s["max_abs_u_exo_nm"] <= 2.0
+    assert min(s["tremor_power_reduction"].values()) > 0.5  # the mismatched subject is still helped

@@ -29,7 +29,10 @@ WKI: the EKF updates the kinematic parameters every ``wki_divisor`` cycles; the 
 y = [κ_1, κ_3] with κ = κ(ξ*_a,1 ⊗ ξ_a,end) (eq. 3.11) is computed every cycle from the
 measured rotation and the current ξ_a,1 (measured on the sim plant: as accurate as the filter's
 own κ state, docs/engine.md). ẏ is the difference of y over the measured period through a
-2nd-order Butterworth at ``rho_dot_cutoff_hz``.
+2nd-order Butterworth at ``rho_dot_cutoff_hz`` (``rho_dot_estimator="difference"``, default), or
+the extended-state observer's (``"observer"``, :mod:`tawe_engine.estimation.rho_observer`), fed
+each cycle the measured y and J_uᵀ u_out of the cycle before; the controller then also takes
+the observer's ŷ as its y (the VME, the supervisor and the telemetry keep the measured y).
 
 Known kinematics (``wki_adapt=False``, the ch. 4 study's first case): the EKF never updates and
 y = κ(ξ*_a,1 ⊗ ξ_a,end) uses the configured ξ_a,1 (the subject's true one in simulation).

@@ -402,10 +402,13 @@ def summarize(sc: Scenario, res: HeadlessResult, base: HeadlessResult | None) ->
         p_off = {d: band_power(rb[seg, j], fs) for j, d in enumerate(DOFS)}
         # the broadband floor between the tremor peaks, exo on over exo off (issue #23)
         peaks = [(tr.freq_hz - tr.sweep_hz - FLOOR_GUARD_HZ, tr.freq_hz + tr.sweep_hz + FLOOR_GUARD_HZ) for tr in sc.tremor]
-        summary["broadband_floor_ratio"] = {
-            d: _ratio(median_psd(rho[seg, j], fs, FLOOR_BAND_HZ, peaks), median_psd(rb[seg, j], fs, FLOOR_BAND_HZ, peaks))
-            for j, d in enumerate(DOFS)
-        }
+        floor_on = {d: median_psd(rho[seg, j], fs, FLOOR_BAND_HZ, peaks) for j, d in enumerate(DOFS)}
+        floor_off = {d: median_psd(rb[seg, j], fs, FLOOR_BAND_HZ, peaks) for j, d in enumerate(DOFS)}
+        summary["broadband_floor_ratio"] = {d: _ratio(floor_on[d], floor_off[d]) for d in DOFS}
+        # the two floors themselves: the exo-off one of the noise-free simulated subject is ~1e-13
+        # rad²/Hz, so the ratio mostly measures the exo-on floor (docs/control.md)
+        summary["broadband_floor_rad2_hz"] = floor_on
+        summary["baseline_broadband_floor_rad2_hz"] = floor_off
         summary["baseline_tremor_band_power_rad2"] = p_off
         summary["tremor_power_reduction"] = {d: (1.0 - p_on[d] / p_off[d]) if p_off[d] > 0 else None for d in DOFS}
         summary["baseline_voluntary_tracking_rms_rad"] = {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from experiments.robustness import STRAP_MAX_M, case_scenario, cases, run_case
 from tawe_engine.params import TaweParams
@@ -47,3 +48,7 @@ def test_one_case_reports_the_sim_metrics_and_the_divergence_check() -> None:
     assert len(r["tracking_rms_per_window_rad"]) == 5 and r["diverged"] is False
     assert s["trips"] == [] and 0.0 < s["max_abs_u_exo_nm"] <= 2.0
     assert min(s["tremor_power_reduction"].values()) > 0.5  # the mismatched subject is still helped
+    for d in ("wfe", "rud"):  # the floor ratio is the two floors' (docs/control.md: the exo-off one is tiny)
+        on, off = s["broadband_floor_rad2_hz"][d], s["baseline_broadband_floor_rad2_hz"][d]
+        assert s["broadband_floor_ratio"][d] == pytest.approx(on / off)
+        assert off < 1e-10 < on

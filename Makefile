@@ -12,9 +12,13 @@ $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (Python 3.11 is required)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	@# --no-compile: no bytecode for every file of every package up front (61 s -> 28 s here);
-	@# Python compiles the modules actually imported, once, at their first import
+	@# the bytecode of every installed module and ours, compiled on every core (pip's own pass is
+	@# serial: 61 s here, against 28 + 10 s); it must exist before the tests, since with
+	@# PYTHONDONTWRITEBYTECODE set (as on this VM) nothing else ever writes it, and every process
+	@# would compile each module it imports from source again
 	$(PY) -m pip install --quiet --no-compile -e ".[dev]"
+	$(PY) -m compileall -q -j 0 $$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])') \
+	  tawe_engine tawe_lab tawe_cli server devices db experiments benchmarks tools >/dev/null
 	@touch $(STAMP)
 
 install: $(STAMP)

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: run test lint typecheck unit install clean browser postgres test-postgres
+.PHONY: run test lint typecheck unit install clean browser postgres debs test-postgres
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "make: $(PYTHON) not found (Python 3.11 is required)"; exit 1; }
@@ -42,24 +42,35 @@ browser:
 	  echo "make: installing chromium (Debian) for the browser tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
-# The suite (tools/run_tests.py, docs/architecture.md "Tests"): ruff and mypy beside the kernels'
-# first compile; the numerical tests over both cores (pytest-xdist); the tests on the wall clock
+# The suite (tools/run_tests.py, docs/architecture.md "Tests"): Debian's chromium and postgresql
+# (`make debs`, when missing) and ruff and mypy beside the kernels' first compile; the numerical tests over both cores (pytest-xdist); the tests on the wall clock
 # (marker `realtime`: engine workers, emulators, the rig, the service, the browser) one after
-# another; the numerical tests again with numba compiling for a generic x86-64 CPU (no AVX), so a
+# another; the kernels' tests again with numba compiling for a generic x86-64 CPU (no AVX), so a
 # result that holds only on this machine's instruction set fails here; the database and service
-# tests on PostgreSQL (Debian's, installed with apt when missing; a throwaway server on a unix
+# tests on PostgreSQL (Debian's; a throwaway server on a unix
 # socket, a fresh database per test; the schemathesis pass is not repeated there: it fuzzes
 # validation, not the database). Where the engine's worker gets SCHED_FIFO, the CPU-bound passes
 # run beside the wall-clock ones at niceness 19; elsewhere every pass runs alone.
 # `make unit` is the same without ruff and mypy; `pytest -m "not slow and not realtime"` is the
 # inner loop.
-TEST_PASSES := warm-kernels numerics generic-cpu realtime postgres-numerics postgres-realtime
+TEST_PASSES := warm-kernels numerics generic-cpu realtime browser postgres-numerics postgres-realtime
 
-test: $(STAMP) browser postgres
+test: $(STAMP)
 	$(PY) tools/run_tests.py
 
-unit: $(STAMP) browser postgres
-	$(PY) tools/run_tests.py --only $(TEST_PASSES)
+unit: $(STAMP)
+	$(PY) tools/run_tests.py --only debian-packages $(TEST_PASSES)
+
+# Both at once, in one apt transaction (run_tests.py starts it beside the first passes: on a
+# new machine it takes over a minute, mostly Chromium's download and unpacking).
+debs:
+	@missing=""; \
+	command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
+	ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || missing="$$missing postgresql"; \
+	if [ -n "$$missing" ]; then \
+	  echo "make: installing$$missing (Debian) for the browser and PostgreSQL tests"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	else echo "make: chromium and postgresql are installed"; fi
 
 postgres:
 	@ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || { \

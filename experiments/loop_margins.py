@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import butter, cont2discrete, freqz
 
 from experiments.plotting import plt, save
 from tawe_engine.dynamics.reduced import ControlTargetingModel
@@ -81,6 +80,8 @@ def loop_model(dof: int) -> dict[str, float]:
 
 
 def _plant(m: dict[str, float], z: Array) -> Array:
+    from scipy.signal import cont2discrete  # scipy.signal costs ~2 s to import: only where used
+
     M = m["M"]
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-m["ki"] / M, -m["kp"] / M, -(m["b"] + m["kd"]) / M]])
     B = np.array([[0.0], [0.0], [1.0 / M]])
@@ -93,6 +94,8 @@ def _controller(m: dict[str, float], estimator: str, hz: float, f: NDArray[np.fl
     """C(z) with u = −C(z) y (the feedback part)."""
     h = 1.0 / FS
     if estimator == "difference":
+        from scipy.signal import butter, freqz
+
         b, a = butter(2, hz / (FS / 2))
         _, lp = freqz(b, a, worN=2 * np.pi * f * h)
         return np.asarray(m["D"] * ((1 - 1 / z) / h * lp + m["K_eps"]))

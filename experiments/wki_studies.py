@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import butter, lfilter, lfilter_zi
 
 from experiments.plotting import plt, save
 from experiments.wki_data import D_A1, D_A2, RADII, XI_A1, ReferenceModel, make_motion, synthesize
@@ -590,6 +589,8 @@ def run_wkmt(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
     t = np.arange(n) / fs
     drift = np.clip((t - warm) / slide, 0.0, 1.0)[:, None] * np.array([0.0, 0.01, 0.0])  # 1 cm distal
     enc_noise = 2 * np.pi / 4096
+    from scipy.signal import butter, lfilter, lfilter_zi  # ~2 s to import: only here
+
     b, a = butter(2, 10.0 / (fs / 2))
     xi_true = np.zeros((n, 4))
     d_true = np.zeros((n, 3))

@@ -3,12 +3,14 @@ allows while keeping every wall-clock test honest.
 
 Passes:
 
+- ``debian-packages``: Debian's chromium and postgresql when missing (``make debs``), beside the
+  first passes; the wall-clock and PostgreSQL passes start once it is done;
 - ``lint``, ``typecheck``: ruff (check and format) and mypy, beside ``warm-kernels`` at the start;
 - ``numerics``: everything not marked ``realtime``, over both cores (pytest-xdist);
 - ``generic-cpu``: the numerical tests again with numba compiling for a generic x86-64 CPU (no
   AVX), so a result that holds only on this machine's instruction set fails here;
-- ``realtime``: the tests on the wall clock (engine workers, emulators, the rig, the service,
-  the browser), one after another;
+- ``realtime``: the tests on the wall clock (engine workers, emulators, the rig, the service),
+  one after another; ``browser``: the wall-clock tests that drive Chromium, after them;
 - ``postgres-*``: the database and service tests on a throwaway PostgreSQL server (without the
   schemathesis pass, which fuzzes validation, not the database).
 
@@ -41,7 +43,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.executable).parent
 PYTEST = [str(VENV / "pytest"), "-p", "no:cacheprovider", "--durations=15"]  # the slowest tests in each log: the budget
-NUMERIC_TESTS = ["tests/tawe_engine", "tests/devices/test_sim_plant.py", "tests/experiments"]
+# the tests of the numba kernels themselves (each fast form against its reference, the plant, the
+# closed loop): what the generic-CPU pass repeats; the studies (tests/experiments) run natively only
+NUMERIC_TESTS = ["tests/tawe_engine", "tests/devices/test_sim_plant.py"]
 POSTGRES = [sys.executable, "tools/with_postgres.py", "--"]
 # the database and service tests that use the fixture's database (tests/conftest.py: PostgreSQL
 # here); not the ones that start `tawe serve` on a SQLite file of their own (restart, probe,
@@ -74,6 +78,9 @@ def passes() -> dict[str, Pass]:
     generic = {"NUMBA_CPU_NAME": "generic", "NUMBA_CACHE_DIR": str(ROOT / ".numba-generic")}
     ruff, mypy = str(VENV / "ruff"), str(VENV / "mypy")
     all_ = [
+        # Debian's chromium and postgresql when missing (the Makefile's `debs`): the browser and
+        # PostgreSQL passes wait for it, the rest runs meanwhile
+        Pass("debian-packages", ["make", "--no-print-directory", "debs"]),
         Pass("lint", ["sh", "-c", f"{ruff} check . && {ruff} format --check ."]),
         Pass("typecheck", [mypy]),
         # the kernels the workers load, compiled once before the first worker needs them (a
@@ -81,7 +88,8 @@ def passes() -> dict[str, Pass]:
         Pass("warm-kernels", [str(VENV / "tawe"), "sim", "examples/active_fixed.toml", "--duration", "8"]),
         Pass("numerics", [*PYTEST, "-n", "2", "--dist", "loadgroup", "-m", "not realtime"]),
         Pass("generic-cpu", [*PYTEST, "-n", "2", "-m", "not realtime", *NUMERIC_TESTS], generic),
-        Pass("realtime", [*PYTEST, "-m", "realtime"]),
+        Pass("realtime", [*PYTEST, "-m", "realtime and not browser"]),
+        Pass("browser", [*PYTEST, "-m", "browser"]),  # wall-clock too (marked realtime), after the apt install
         Pass("postgres-numerics", [*POSTGRES, *PYTEST, "-m", "not realtime", *PG_TESTS]),
         Pass("postgres-realtime", [*POSTGRES, *PYTEST, "-m", "realtime", *PG_TESTS]),
     ]
@@ -94,6 +102,14 @@ def realtime_permitted() -> bool:
     return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
+def child_env(p: Pass) -> dict[str, str]:
+    """The environment of a pass: ours, with the pass's own variables, and bytecode writing on
+    (PYTHONDONTWRITEBYTECODE, where the machine sets it, would make every pytest process parse
+    and assertion-rewrite each test module and plugin again: ~6 of its ~14 s of collection)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {**env, **p.env}
+
+
 def run_chain(chain: list[Pass], *, background: bool, lock: threading.Lock) -> None:
     for p in chain:
         log = LOGS / f"{p.name}.log"
@@ -102,7 +118,7 @@ def run_chain(chain: list[Pass], *, background: bool, lock: threading.Lock) -> N
         t0 = time.monotonic()
         with log.open("w", encoding="utf-8") as out:
             argv = ["nice", "-n", "19", *p.argv] if background else p.argv
-            proc = subprocess.Popen(argv, cwd=ROOT, env={**os.environ, **p.env}, stdout=out, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(argv, cwd=ROOT, env=child_env(p), stdout=out, stderr=subprocess.STDOUT)
             # wait4: this child's own resource use, with every descendant it waited for (the
             # pytest workers, the services and engines they started), not the other chain's
             _, status, usage = os.wait4(proc.pid, 0)
@@ -151,19 +167,33 @@ def main(argv: list[str] | None = None) -> int:
         # numerics start at once, at niceness 19, and take what these leave. (numerics before
         # generic-cpu: the other order was slower, a cold generic-CPU compile beside the
         # wall-clock chain took 418 s.)
+        debs = _start(picked("debian-packages"), False, lock)
         bg = _start(picked("numerics", "generic-cpu"), True, lock)
         checks = _start(picked("lint", "typecheck"), False, lock)
         run_chain(picked("warm-kernels"), background=False, lock=lock)
         checks.join()  # mypy at niceness 0 must not run beside the wall-clock tests
-        # Phase 2: the wall-clock passes one after another; postgres-numerics (no wall clock)
-        # beside postgres-realtime at niceness 19, like the numerics beside realtime
+        # Phase 2: the wall-clock passes one after another (the browser's once Chromium is
+        # installed); postgres-numerics (no wall clock) beside postgres-realtime at niceness 19,
+        # like the numerics beside realtime
         run_chain(picked("realtime"), background=False, lock=lock)
+        debs.join()
+        run_chain(picked("browser"), background=False, lock=lock)
         pg = _start(picked("postgres-numerics"), True, lock)
         run_chain(picked("postgres-realtime"), background=False, lock=lock)
         pg.join()
         bg.join()
     else:  # the numerics first: they also compile the kernels the workers load
-        names = ("lint", "typecheck", "numerics", "realtime", "generic-cpu", "postgres-numerics", "postgres-realtime")
+        names = (
+            "debian-packages",
+            "lint",
+            "typecheck",
+            "numerics",
+            "realtime",
+            "browser",
+            "generic-cpu",
+            "postgres-numerics",
+            "postgres-realtime",
+        )
         run_chain(picked(*names), background=False, lock=lock)
     done = [table[n] for n in chosen if table[n].returncode is not None]
     failed = [p.name for p in done if p.returncode != 0]

@@ -61,10 +61,16 @@ class Arm4DControlModel:
         self.n_p = N_PER_BODY * len(uncertain)
         self.eps = eps
         self._d0, self._dp, self._dm = TreeData(self.tree), TreeData(self.tree), TreeData(self.tree)
-        self._known = [
-            (self.tree.index[f"link{k + 1}_com"], self.params.masses[k], inertia_matrix(self.params.inertias[k]))
-            for k in range(4)
+        # the known bodies, stacked: frame indices (4,), masses (4,), body-frame inertias (4, 3, 3)
+        self._k_idx = np.array([self.tree.index[f"link{k + 1}_com"] for k in range(4)])
+        self._k_m = np.array(self.params.masses[:4], dtype=float)
+        self._k_Phi = np.stack([inertia_matrix(self.params.inertias[k]) for k in range(4)])
+        # per uncertain body: its frame and its load tetrahedron's vertex frames (mpt1..mpt4)
+        self._u_idx = [
+            (self.tree.index[f"link{link}"], [self.tree.index[f"link{link}_mpt{v}"] for v in range(1, 5)])
+            for link in self.uncertain
         ]
+        self._eye = np.eye(ARM4D_NQ)
         self.q = np.array(p.q0, dtype=float)
         self.qd = np.zeros(ARM4D_NQ)
 
@@ -77,34 +83,43 @@ class Arm4DControlModel:
         tree_kinematics(*self.tree.arrays(), self.q + e * self.qd, z, *self._dp.arrays())
         tree_kinematics(*self.tree.arrays(), self.q - e * self.qd, z, *self._dm.arrays())
 
-    def _jac(self, i: int) -> tuple[Array, Array, Array, Array, Array, Array]:
-        """Jv, Jw (3, n), J̇v, J̇w (3, n), R (3, 3), ω (3,) of frame i at the current state."""
+    def _jac(self, i: Array | int) -> tuple[Array, Array, Array, Array, Array, Array]:
+        """Jv, Jw (…, 3, n), J̇v, J̇w (…, 3, n), R (…, 3, 3), ω (…, 3) of frame(s) i at the
+        current state (an index array stacks them)."""
         d0, dp, dm, e = self._d0, self._dp, self._dm, self.eps
         return (d0.Jv[i], d0.Jw[i], (dp.Jv[i] - dm.Jv[i]) / (2 * e), (dp.Jw[i] - dm.Jw[i]) / (2 * e), d0.R[i], d0.w[i])
 
     def terms(self, t: float, zeta: Array, zeta_dot: Array) -> ModelTerms:
+        """The known bodies' terms of eq. B.4-B.5 summed over the stacked bodies (the direct
+        per-body form is the multibody kernel, tests/tawe_engine/control/test_arm4d_model.py)."""
         g = self.params.g
-        known = self.params.c_joint * self.qd
-        for i, m, Phi in self._known:
-            Jv, Jw, Jvd, Jwd, R, w = self._jac(i)
-            Iw = R @ Phi @ R.T
-            known = known + m * Jv.T @ (Jv @ zeta_dot + Jvd @ zeta)  # eq. B.4-B.5
-            known = known + Jw.T @ (Iw @ (Jw @ zeta_dot + Jwd @ zeta) + skew(w) @ (Iw @ (Jw @ zeta)))
-            known = known + g * m * Jv[2]  # generalized gravity load (as +g in M q̈ = −C q̇ − g + u)
+        Jv, Jw, Jvd, Jwd, R, w = self._jac(self._k_idx)  # (4, 3, n) … (4, 3)
+        Iw = R @ self._k_Phi @ R.transpose(0, 2, 1)  # world inertias (4, 3, 3)
+        a_v = Jv @ zeta_dot + Jvd @ zeta  # (4, 3)
+        a_w = Jw @ zeta_dot + Jwd @ zeta
+        L = np.einsum("kij,kj->ki", Iw, Jw @ zeta)  # angular momenta (4, 3)
+        h = np.einsum("kij,kj->ki", Iw, a_w) + _cross(w, L)
+        known = self.params.c_joint * self.qd + np.einsum("k,kij,ki->j", self._k_m, Jv, a_v)
+        known += np.einsum("kij,ki->j", Jw, h) + g * (self._k_m @ Jv[:, 2, :])  # + generalized gravity
         J_p = np.zeros((self.n_p, ARM4D_NQ))
-        for b, link in enumerate(self.uncertain):
-            Jv, Jw, Jvd, Jwd, R, w = self._jac(self.tree.index[f"link{link}"])
-            v4 = self._d0.Jv[self.tree.index[f"link{link}_mpt4"]][2]
+        Jv0 = self._d0.Jv
+        for b, (frame, mpt) in enumerate(self._u_idx):
+            Jv, Jw, Jvd, Jwd, R, w = self._jac(frame)
+            v4 = Jv0[mpt[3]][2]
             row = N_PER_BODY * b
             J_p[row] = Jv.T @ (Jv @ zeta_dot + Jvd @ zeta) + g * v4  # p_ma (with p_g,4 = p_ma − Σ)
-            a_lin = Jw @ zeta_dot + Jwd @ zeta
-            Jz = Jw @ zeta
-            Sw = skew(w)
-            for ax in range(3):
-                r = R[:, ax]  # a unit moment about the link's axis ax: world inertia r rᵀ
-                J_p[row + 1 + ax] = Jw.T @ (r * (r @ a_lin) + Sw @ (r * (r @ Jz)))
+            # a unit moment about each link axis r = R[:, ax]: world inertia r rᵀ (columns of R)
+            s_a = R.T @ (Jw @ zeta_dot + Jwd @ zeta)
+            s_z = R.T @ (Jw @ zeta)
+            J_p[row + 1 : row + 4] = (Jw.T @ (R * s_a + skew(w) @ (R * s_z))).T
             for k in range(3):
-                vk = self._d0.Jv[self.tree.index[f"link{link}_mpt{k + 1}"]][2]
-                J_p[row + 4 + k] = g * (vk - v4)
-        eye = np.eye(ARM4D_NQ)
-        return ModelTerms(known=known, J_p=J_p, J_u=eye, J_w=eye)
+                J_p[row + 4 + k] = g * (Jv0[mpt[k]][2] - v4)
+        return ModelTerms(known=known, J_p=J_p, J_u=self._eye, J_w=self._eye)
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """Row-wise a × b of (k, 3) arrays (np.cross costs more on small stacks)."""
+    return np.stack(
+        (a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]),
+        axis=1,
+    )

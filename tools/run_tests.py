@@ -164,11 +164,12 @@ def main(argv: list[str] | None = None) -> int:
 
     if parallel:
         # Phase 1: the workers' kernels compiled, with ruff and mypy on the other core; the
-        # numerics start at once, at niceness 19, and take what these leave. (numerics before
-        # generic-cpu: the other order was slower, a cold generic-CPU compile beside the
-        # wall-clock chain took 418 s.)
+        # numerics and the generic-CPU pass start at once, side by side at niceness 19, and take
+        # what these leave (one after the other, they left CPU idle: the numerics alone do not
+        # keep two cores busy beside the wall-clock chain).
         debs = _start(picked("debian-packages"), False, lock)
-        bg = _start(picked("numerics", "generic-cpu"), True, lock)
+        bg = _start(picked("numerics"), True, lock)
+        generic = _start(picked("generic-cpu"), True, lock)
         checks = _start(picked("lint", "typecheck"), False, lock)
         run_chain(picked("warm-kernels"), background=False, lock=lock)
         checks.join()  # mypy at niceness 0 must not run beside the wall-clock tests
@@ -182,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         run_chain(picked("postgres-realtime"), background=False, lock=lock)
         pg.join()
         bg.join()
+        generic.join()
     else:  # the numerics first: they also compile the kernels the workers load
         names = (
             "debian-packages",

@@ -526,7 +526,7 @@ const views = {
         h("button", { testid: "start-protocol", disabled: !canWrite() }, "Start the protocol"), perr));
   },
 
-  async protocol(params, id) {
+  async protocol(params, id, onLeave) {
     // a protocol the service runs: this page only watches and commands it (reload or close it
     // at will); conditions read "blinded" while they are hidden from this user
     if (!id) {
@@ -569,13 +569,13 @@ const views = {
     };
     await render();
     timer = setInterval(() => render().catch(() => {}), 1000);
-    S.view = () => { if (timer) clearInterval(timer); };
+    onLeave(() => { if (timer) clearInterval(timer); });
     return h("section", {}, h("h2", {}, `Protocol ${id}`), head, ask, buttons,
       h("table", {}, h("thead", {}, h("tr", {}, ["block", "condition", "run", "state", "tremor RMS (deg, wfe / rud)", "peak (Hz)"].map(c => h("th", {}, c)))), body),
       h("h3", {}, "Summary"), summary);
   },
 
-  async run(params, id) {
+  async run(params, id, onLeave) {
     const run = await api("GET", `/runs/${id}`);
     // the torque limit in force: the run's safety limits / parameter set, else its scenario's
     const tmax = ((run.snapshot || {}).parameters || {})["safety.torque_max_nm"] ?? ((run.scenario.safety || {}).torque_max_nm) ?? 2.0;
@@ -698,7 +698,7 @@ const views = {
     };
     await poll();
     const timer = setInterval(poll, 1000);
-    S.view = () => { clearInterval(timer); cancelAnimationFrame(raf); if (ws) ws.close(); };
+    onLeave(() => { clearInterval(timer); cancelAnimationFrame(raf); if (ws) ws.close(); });
     return root;
   },
 
@@ -866,7 +866,10 @@ async function download(path, name) {  // with the Authorization header: the tok
   URL.revokeObjectURL(a.href);
 }
 
+let routeSeq = 0;  // the newest route() owns the page: a slower, older view must not replace it
+
 async function route() {
+  const seq = ++routeSeq;
   if (S.view) { S.view(); S.view = null; }
   const [path, query] = location.hash.slice(1).split("?");
   const parts = (path || "/").split("/").filter(Boolean);
@@ -878,9 +881,16 @@ async function route() {
   $("#who").textContent = S.token ? `${S.name} (${S.role})${canWrite() ? "" : " — read only"}` : "";
   const name = parts[0] || "subjects";
   const view = views[name] || views.subjects;
+  // a view's teardown (timers, sockets) runs when the page leaves it, or at once if a newer
+  // route began while it was still loading (e.g. the landing page after sign-in, then a link)
+  const teardown = [];
+  const onLeave = f => { if (seq === routeSeq) teardown.push(f); else f(); };
   try {
-    $("#view").replaceChildren(await view(params, parts[1]));
-  } catch (e) { if (e.message !== "unauthorized") status(e.message, true); }
+    const node = await view(params, parts[1], onLeave);
+    if (seq !== routeSeq) { teardown.forEach(f => f()); return; }
+    S.view = () => teardown.forEach(f => f());
+    $("#view").replaceChildren(node);
+  } catch (e) { if (seq === routeSeq && e.message !== "unauthorized") status(e.message, true); }
 }
 window.addEventListener("hashchange", route);
 pollHealth();

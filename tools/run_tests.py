@@ -7,18 +7,18 @@ Passes:
   first passes; the wall-clock and PostgreSQL passes start once it is done;
 - ``lint``, ``typecheck``: ruff (check and format) and mypy, beside ``warm-kernels`` at the start;
 - ``numerics``: everything not marked ``realtime``, over both cores (pytest-xdist);
-- ``generic-cpu``: the numerical tests again with numba compiling for a generic x86-64 CPU (no
-  AVX), so a result that holds only on this machine's instruction set fails here;
+- ``generic-cpu``: the tests marked ``cross_cpu`` again with numba compiling for a generic x86-64
+  CPU (no AVX), so a result that holds only on this machine's instruction set fails here;
 - ``realtime``: the tests on the wall clock (engine workers, emulators, the rig, the service),
   one after another; ``browser``: the wall-clock tests that drive Chromium, after them;
 - ``postgres-*``: the database and service tests on a throwaway PostgreSQL server (without the
   schemathesis pass, which fuzzes validation, not the database).
 
 Where the engine's worker gets SCHED_FIFO (root, or an rtprio grant: probed in a child process
-first), the CPU-bound passes (numerics, then generic-cpu) run *beside* the wall-clock ones, at niceness 19: the worker, its
-heartbeat relay and the emulators run real-time above them, the service and the browser at
-niceness 0 come first, and the numerics take what is left (the wall-clock passes leave most of
-the CPU idle). No two wall-clock passes ever overlap: they would share the worker's core. Where
+first), the CPU-bound passes (generic-cpu from the start, numerics once warm-kernels is done)
+run *beside* the wall-clock ones, at niceness 19: the worker, its heartbeat relay and the
+emulators run real-time above them, the service and the browser at niceness 0 come first, and
+the CPU-bound passes take what is left (the wall-clock passes leave most of the CPU idle). No two wall-clock passes ever overlap: they would share the worker's core. Where
 SCHED_FIFO is not granted, every pass runs alone, one after another, as load would otherwise
 delay the worker's deadlines under the default scheduler (docs/engine.md).
 
@@ -43,8 +43,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.executable).parent
 PYTEST = [str(VENV / "pytest"), "-p", "no:cacheprovider", "--durations=15"]  # the slowest tests in each log: the budget
-# the tests of the numba kernels themselves (each fast form against its reference, the plant, the
-# closed loop): what the generic-CPU pass repeats; the studies (tests/experiments) run natively only
+# where the generic-CPU pass looks: the tests marked `cross_cpu` (each kernel against its reference
+# form or exact values, determinism, the closed-loop figures) among the engine's and the plant's
 NUMERIC_TESTS = ["tests/tawe_engine", "tests/devices/test_sim_plant.py"]
 POSTGRES = [sys.executable, "tools/with_postgres.py", "--"]
 # the database and service tests that use the fixture's database (tests/conftest.py: PostgreSQL
@@ -87,7 +87,7 @@ def passes() -> dict[str, Pass]:
         # worker compiling cold on a loaded machine would take most of its start-up timeout)
         Pass("warm-kernels", [str(VENV / "tawe"), "sim", "examples/active_fixed.toml", "--duration", "8"]),
         Pass("numerics", [*PYTEST, "-n", "2", "--dist", "loadgroup", "-m", "not realtime"]),
-        Pass("generic-cpu", [*PYTEST, "-n", "2", "-m", "not realtime", *NUMERIC_TESTS], generic),
+        Pass("generic-cpu", [*PYTEST, "-n", "2", "-m", "cross_cpu and not realtime", *NUMERIC_TESTS], generic),
         Pass("realtime", [*PYTEST, "-m", "realtime and not browser"]),
         Pass("browser", [*PYTEST, "-m", "browser"]),  # wall-clock too (marked realtime), after the apt install
         Pass("postgres-numerics", [*POSTGRES, *PYTEST, "-m", "not realtime", *PG_TESTS]),
@@ -163,15 +163,15 @@ def main(argv: list[str] | None = None) -> int:
         return [table[n] for n in names if n in chosen]
 
     if parallel:
-        # Phase 1: the workers' kernels compiled, with ruff and mypy on the other core; the
-        # numerics and the generic-CPU pass start at once, side by side at niceness 19, and take
-        # what these leave (one after the other, they left CPU idle: the numerics alone do not
-        # keep two cores busy beside the wall-clock chain).
+        # Phase 1: the workers' kernels compiled, with ruff, mypy and apt on the other core; the
+        # generic-CPU pass at once at niceness 19, taking what these leave.
         debs = _start(picked("debian-packages"), False, lock)
-        bg = _start(picked("numerics"), True, lock)
         generic = _start(picked("generic-cpu"), True, lock)
         checks = _start(picked("lint", "typecheck"), False, lock)
         run_chain(picked("warm-kernels"), background=False, lock=lock)
+        # the numerics once the kernels are in numba's cache: started beside warm-kernels, their
+        # two workers compiled the same kernels again (the generic pass has its own cache)
+        bg = _start(picked("numerics"), True, lock)
         checks.join()  # mypy at niceness 0 must not run beside the wall-clock tests
         # Phase 2: the wall-clock passes one after another (the browser's once Chromium is
         # installed); postgres-numerics (no wall clock) beside postgres-realtime at niceness 19,

@@ -40,6 +40,7 @@ def test_lifecycle_and_refused_writes() -> None:
     assert servos.state is DeviceState.UNCONFIGURED and sensors.state is DeviceState.UNCONFIGURED
 
 
+@pytest.mark.cross_cpu
 def test_encoders_are_quantized_and_the_imu_measures_gravity() -> None:
     sc = parse_scenario({"noise": {"encoder": True, "imu": True}})
     eng = build_engine(build_simulation(sc))
@@ -121,6 +122,7 @@ def _sim(mode: str) -> object:
     return _SIMS[mode]
 
 
+@pytest.mark.cross_cpu
 @settings(max_examples=60, deadline=None)
 @given(
     mode=st.sampled_from(["current", "position"]),

@@ -49,6 +49,7 @@ def running(eng: Engine, n_warm: int = 5) -> None:
     eng.pipeline.command("start")
 
 
+@pytest.mark.cross_cpu
 def test_determinism_same_seed_same_telemetry() -> None:
     sched = {1: [("command", "arm")], 100: [("command", "start")], 600: [("marker", "m")]}
     a = run_headless(engine(False, active=True), 900, schedule=sched)
@@ -228,6 +229,7 @@ def _tracking_engine(kinematics: str) -> Engine:
     return build_engine(build_simulation(parse_scenario(sc)))
 
 
+@pytest.mark.cross_cpu
 def test_known_kinematics_freezes_the_wki_and_the_prescribed_reference_is_tracked() -> None:
     eng = _tracking_engine("known")
     x0 = eng.pipeline.wki.x.copy()
@@ -277,6 +279,7 @@ def test_servo_position_mode_follows_the_joints_when_armed_and_tracks_the_vme_wh
     assert not [e for e in res.events if e["kind"] == "trip"]
 
 
+@pytest.mark.cross_cpu
 def test_passive_position_example_suppresses_tremor_against_exo_off() -> None:
     from tawe_lab.scenario import load_scenario
     from tawe_lab.sim import run_simulation

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tawe_engine.control.arm4d_model import N_PER_BODY, Arm4DControlModel
 from tawe_engine.dynamics.plant import Excitation, MultibodyPlant, PlantConfig, UserPIDGains
@@ -23,6 +24,7 @@ def _generalized(
     return np.asarray(M @ qdd + h - Qg)
 
 
+@pytest.mark.cross_cpu
 def test_uncertainty_regressor_matches_the_multibody_kernel() -> None:
     rng = np.random.default_rng(0)
     model = Arm4DControlModel(uncertain=(3, 4))
@@ -57,6 +59,7 @@ def test_uncertainty_regressor_matches_the_multibody_kernel() -> None:
         np.testing.assert_allclose(Jp.T @ p, inertial + grav, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.cross_cpu
 def test_known_part_matches_the_kernel() -> None:
     """(With every link known: the published estimate of link 4 copies the true off-diagonal
     inertia onto reduced diagonals and is not positive definite, so it cannot be a Body.)"""

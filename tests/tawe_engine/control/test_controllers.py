@@ -149,6 +149,7 @@ def test_bmflc_needs_the_phase_compensated_update() -> None:
     assert band_power(comp["err"][-2500:, 0], 250.0) < 0.1 * passive
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("kind", ["pd", "smc", "iorac"])
 @pytest.mark.parametrize("bmflc", ["none", "plain", "phase"])
 def test_fast_law_equals_the_reference_step_by_step(kind: str, bmflc: str) -> None:

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tawe_engine.control.tawe_model import TaweControlModel, _true_hand_params, hand_at_frame_origin
 from tawe_engine.dynamics.reduced import ControlTargetingModel
 
 
+@pytest.mark.cross_cpu
 def test_hand_regressor_reproduces_the_reduced_model() -> None:
     p = hand_at_frame_origin()  # the hand COM on its frame origin: exactly the uncertain-body structure
     full = ControlTargetingModel(p)
@@ -58,6 +60,7 @@ def test_iorac_tracks_on_the_constrained_plant() -> None:
     assert u_max < 2.0
 
 
+@pytest.mark.cross_cpu
 def test_fast_form_equals_the_reference_step_by_step() -> None:
     """The numba kernels (tawe_model_kernel) against the numpy reference along a tremorous
     trajectory: every term of every cycle to 1e-9 relative."""

@@ -18,6 +18,7 @@ KINDS = ["frtw", "fwtr", "wrwr", "ellipsoidal"]
 NO_PID = PlantConfig(user_pid=UserPIDGains(enabled=False))
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("kind", KINDS)
 def test_plant_and_reduced_model_agree_on_accelerations(kind: str) -> None:
     rng = np.random.default_rng(11)
@@ -67,6 +68,7 @@ def test_gravity_load_is_the_hand_weight_at_rest() -> None:
     assert 0.05 < abs(T.g_ct[0]) < 1.0
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("kind", KINDS)
 def test_energy_is_conserved_without_damping_and_inputs(kind: str) -> None:
     """Settle the hanging hand with damping, then swing it undamped: total energy stays put."""
@@ -111,6 +113,7 @@ def test_user_pid_holds_the_hand_and_tracks() -> None:
     assert np.max(e) < np.radians(3.0)
 
 
+@pytest.mark.cross_cpu
 def test_tremor_torque_and_determinism() -> None:
     exc = Excitation(tremor=(TremorComponent(0, 5.0, 0.2, sweep_hz=1.0, sweep_period_s=4.0),))
     runs = []
@@ -149,6 +152,7 @@ def _close(a: np.ndarray, b: np.ndarray) -> None:
     np.testing.assert_allclose(a, b, rtol=FOLD_RTOL, atol=FOLD_ATOL * scale)
 
 
+@pytest.mark.cross_cpu
 def test_the_evaluation_folded_into_the_step_equals_a_fresh_one() -> None:
     exc = Excitation(tremor=(TremorComponent(0, 5.0, 0.2),))
     folded, fresh = TawePlant(excitation=exc), TawePlant(excitation=exc)

@@ -38,6 +38,7 @@ def test_zero_offset_frtw_has_a_bad_region_that_fwtr_does_not() -> None:
     assert good.summary()["min_ratio_in_envelope"] > 0.5
 
 
+@pytest.mark.cross_cpu
 def test_arm4d_energy_and_tetrahedron() -> None:
     p = replace(Arm4DParams(), c_joint=0.0)
     plant = Arm4DPlant(p)

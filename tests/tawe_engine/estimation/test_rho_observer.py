@@ -43,6 +43,7 @@ def _plant(n: int, M: float, d_of_t, rng: np.random.Generator) -> tuple[np.ndarr
     return ys, vs, u
 
 
+@pytest.mark.cross_cpu
 def test_fast_and_reference_forms_agree_step_by_step() -> None:
     rng = np.random.default_rng(3)
     cfg = RhoObserverConfig(inertia_kgm2=(0.0064, 0.0072), bandwidth_hz=12.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from tawe_engine import geometry as geo
 from tawe_engine.estimation.tilt import TiltConfig, TiltEstimator
@@ -12,6 +13,7 @@ from tawe_engine.estimation.tilt import TiltConfig, TiltEstimator
 G = 9.81
 
 
+@pytest.mark.cross_cpu
 def test_static_tilt_is_recovered_and_noise_is_averaged() -> None:
     R = geo.rot_x(0.3) @ geo.rot_y(-0.2)  # IMU orientation in the world
     f_true = R.T @ np.array([0.0, 0.0, G])  # specific force at rest, IMU axes
@@ -25,6 +27,7 @@ def test_static_tilt_is_recovered_and_noise_is_averaged() -> None:
     assert np.isfinite(roll) and np.isfinite(pitch)
 
 
+@pytest.mark.cross_cpu
 def test_rotation_is_followed_by_the_gyro_while_the_accelerometer_is_gated() -> None:
     """The IMU rolls at 1 rad/s while the forearm accelerates (|f| far from g): the estimate
     must follow the gyro alone."""

@@ -19,6 +19,7 @@ def _signal(seed: int = 0, **kw: object) -> tuple[np.ndarray, np.ndarray]:
     return mu, vol
 
 
+@pytest.mark.cross_cpu
 def test_causal_lowpass_equals_scipy() -> None:
     mu, _ = _signal()
     f = CausalLowPass(LowPassConfig())
@@ -47,6 +48,7 @@ def _predictions(v: SVRVME, th: np.ndarray, b: float) -> float:
     return float(np.exp(-np.sum((F - x) ** 2, axis=1) / cfg.c_k**2) @ th + b)
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("c_q,c_k,check_theta", [(1e-5, 64.0, False), (1e-4, 2.0, False), (1e-2, 1.0, True), (1e3, 0.1, True)])
 def test_recursive_inverse_equals_direct_solve(c_q: float, c_k: float, check_theta: bool) -> None:
     """The estimate equals the direct solve to 1e-8 (relative) over partly filled, full and
@@ -67,6 +69,7 @@ def test_recursive_inverse_equals_direct_solve(c_q: float, c_k: float, check_the
     assert v.refreshes == 0
 
 
+@pytest.mark.cross_cpu
 def test_svr_estimate_is_the_model_prediction() -> None:
     mu, _ = _signal(2)
     v = SVRVME(SVRVMEConfig(c_q=1e-4, c_k=2.0))
@@ -92,6 +95,7 @@ def test_estimators_remove_tremor_and_are_scored() -> None:
     assert scores["default"]["delay_s"] < scores["iir"]["delay_s"]
 
 
+@pytest.mark.cross_cpu
 def test_bmflc_cancels_an_in_band_tremor() -> None:
     fs = 100.0
     t = np.arange(3000) / fs

@@ -29,6 +29,7 @@ def test_state_and_parameter_counts() -> None:
     assert (simple.n_parameters, simple.n_states) == (11, 17)
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("cfg", [WKIConfig(), SIMPLE, WKIConfig(flc_order=1)], ids=["full", "simplified", "order1"])
 def test_observation_jacobian_is_exact(cfg: WKIConfig) -> None:
     rng = np.random.default_rng(0)
@@ -47,6 +48,7 @@ def test_observation_jacobian_is_exact(cfg: WKIConfig) -> None:
         np.testing.assert_allclose(H[:, i], col, atol=2e-6 * max(1.0, np.max(np.abs(col))), err_msg=f"column {i}")
 
 
+@pytest.mark.cross_cpu
 def test_linearize_gives_the_model_queries_and_a_translation_jacobian_that_is_exact() -> None:
     """linearize() is what predict_d_a_end and constraint_residual read; eq. 3.15 is linear in
     d_a,1, d_a,2, D_lin and D_FLC, so its rows there predict any change of them exactly."""
@@ -67,6 +69,7 @@ def test_linearize_gives_the_model_queries_and_a_translation_jacobian_that_is_ex
     np.testing.assert_allclose(w.predict_d_a_end(q) - d, h[1:4] + H[1:4, L.i_da1 : L.n_params] @ dx, atol=1e-14)
 
 
+@pytest.mark.cross_cpu
 def test_prediction_jacobians_are_exact() -> None:
     rng = np.random.default_rng(1)
     for _ in range(10):
@@ -95,6 +98,7 @@ def test_prediction_jacobians_are_exact() -> None:
     np.testing.assert_allclose(k1, k2, atol=1e-14)
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize(
     "cfg,n",
     [

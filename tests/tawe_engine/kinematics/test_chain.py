@@ -41,6 +41,7 @@ def test_closed_at_zero_to_published_accuracy() -> None:
     np.testing.assert_allclose(d.p[a], np.add(p.l11, geo.euler_zyx_to_matrix(p.rf1Dev) @ np.asarray(p.l12)), atol=1e-15)
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("kind", ["frtw", "ellipsoidal", "wrwr"])
 def test_jacobians_and_bias_match_finite_differences(kind: str) -> None:
     tree = build_tawe_tree(wrist=WristModel(kind))
@@ -117,6 +118,7 @@ def test_wkmt_recovers_unmeasured_joints_and_translation() -> None:
     np.testing.assert_allclose(wkmt_forward(np.zeros(6))[1], [0.007, 0.16, 0.135], atol=1e-15)
 
 
+@pytest.mark.cross_cpu
 def test_wkmt_jacobian_is_the_derivative_of_the_chain() -> None:
     """Each column of J = [J_v; J_ω] against a central difference of wkmt_forward: the position's
     change, and the rotation's (Ω(ρ + h e_k) Ω(ρ − h e_k)ᵀ ≈ I + 2h [J_ω e_k]×)."""

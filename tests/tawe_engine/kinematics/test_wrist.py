@@ -76,6 +76,7 @@ def test_flc_vector_layout() -> None:
     np.testing.assert_allclose(flc_vector(rho), np.outer(col, row).ravel(order="F")[1:], atol=1e-15)
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("w", MODELS, ids=lambda w: w.kind)
 def test_local_jacobians_and_bias_terms_are_exact(w: WristModel) -> None:
     """Jw, Jd against central differences; aw, ad against d/dt along ρ(t) = ρ + ρ̇ t."""
@@ -98,6 +99,7 @@ def test_local_jacobians_and_bias_terms_are_exact(w: WristModel) -> None:
         np.testing.assert_allclose(geo.quat_to_matrix(L.quat), L.R, atol=1e-14)
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("radii", [(0.03, 0.02, 0.025), (0.02, 0.035, 0.015), (0.025, 0.025, 0.025)])
 def test_ellipsoid_translation_three_ways(radii: tuple[float, float, float]) -> None:
     """Compact form (ours) = closed form A.1-A.3 = numeric solve of eq. 3.7 + 3.9."""

@@ -166,7 +166,14 @@ def main(argv: list[str] | None = None) -> int:
         # Phase 1: the workers' kernels compiled, with ruff, mypy and apt on the other core; the
         # generic-CPU pass at once at niceness 19, taking what these leave.
         debs = _start(picked("debian-packages"), False, lock)
-        generic = _start(picked("generic-cpu"), True, lock)
+
+        def generic_then_postgres() -> None:  # postgres-numerics needs the server apt installs
+            run_chain(picked("generic-cpu"), background=True, lock=lock)
+            debs.join()
+            run_chain(picked("postgres-numerics"), background=True, lock=lock)
+
+        generic = threading.Thread(target=generic_then_postgres)
+        generic.start()
         checks = _start(picked("lint", "typecheck"), False, lock)
         run_chain(picked("warm-kernels"), background=False, lock=lock)
         # the numerics once the kernels are in numba's cache: started beside warm-kernels, their
@@ -174,14 +181,11 @@ def main(argv: list[str] | None = None) -> int:
         bg = _start(picked("numerics"), True, lock)
         checks.join()  # mypy at niceness 0 must not run beside the wall-clock tests
         # Phase 2: the wall-clock passes one after another (the browser's once Chromium is
-        # installed); postgres-numerics (no wall clock) beside postgres-realtime at niceness 19,
-        # like the numerics beside realtime
+        # installed); postgres-numerics (no wall clock) follows generic-cpu at niceness 19
+        # (started last, after the wall-clock chain, it ran alone at the end on a busy machine)
         run_chain(picked("realtime"), background=False, lock=lock)
         debs.join()
-        run_chain(picked("browser"), background=False, lock=lock)
-        pg = _start(picked("postgres-numerics"), True, lock)
-        run_chain(picked("postgres-realtime"), background=False, lock=lock)
-        pg.join()
+        run_chain(picked("browser", "postgres-realtime"), background=False, lock=lock)
         bg.join()
         generic.join()
     else:  # the numerics first: they also compile the kernels the workers load

@@ -244,8 +244,15 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
 
 @pytest.mark.realtime
 def test_devices_selftest_quick_against_the_emulators(tmp_path: Path) -> None:
+    """Every fault detected, the bus clean. A host stall of this VM (steal time up to 11 % was
+    seen during the suite) can time out a burst of the 1000 emulated bus cycles (25 once): a run
+    whose only problem is failed bus cycles is run once more, and must then be clean; any other
+    problem, or failed cycles twice, fails."""
     out = tmp_path / "st.json"
     r = tawe("devices", "selftest", "--emulate", "--quick", "--json", str(out))
+    problems = json.loads(out.read_text())["problems"] if out.exists() else None
+    if r.returncode != 0 and problems is not None and len(problems) == 1 and problems[0].endswith("servo bus cycles failed"):
+        r = tawe("devices", "selftest", "--emulate", "--quick", "--json", str(out))
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
     kinds = {f["kind"]: f["detected"] for f in doc["faults"]}

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
+import shutil
 import subprocess
 import sys
 import threading
@@ -102,6 +104,24 @@ def realtime_permitted() -> bool:
     return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
+# A background pass runs at niceness 19 and can never take real-time priority: the services its
+# tests start have E-STOP and heartbeat relays at SCHED_FIFO 70-75, above the emulators (60) of
+# the wall-clock test beside them (the likely cause of two emulated selftests that lost their
+# servo bus while the numerics ran: 25 cycles, then a write unanswered 6 times). As root the capability goes (setpriv);
+# otherwise RLIMIT_RTPRIO 0 (_no_realtime) takes away an rtprio grant. Where SCHED_FIFO is
+# refused, the engine falls back to the default scheduler and says so (docs/engine.md).
+BACKGROUND = [
+    "nice",
+    "-n",
+    "19",
+    *(["setpriv", "--bounding-set=-sys_nice"] if os.geteuid() == 0 and shutil.which("setpriv") else []),
+]
+
+
+def _no_realtime() -> None:
+    resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+
+
 def child_env(p: Pass) -> dict[str, str]:
     """The environment of a pass: ours, with the pass's own variables, and bytecode writing on
     (PYTHONDONTWRITEBYTECODE, where the machine sets it, would make every pytest process parse
@@ -117,8 +137,11 @@ def run_chain(chain: list[Pass], *, background: bool, lock: threading.Lock) -> N
             print(f"[tests] {p.name}: started{' (background, niceness 19)' if background else ''}", flush=True)
         t0 = time.monotonic()
         with log.open("w", encoding="utf-8") as out:
-            argv = ["nice", "-n", "19", *p.argv] if background else p.argv
-            proc = subprocess.Popen(argv, cwd=ROOT, env=child_env(p), stdout=out, stderr=subprocess.STDOUT)
+            argv = [*BACKGROUND, *p.argv] if background else p.argv
+            proc = subprocess.Popen(
+                argv, cwd=ROOT, env=child_env(p), stdout=out, stderr=subprocess.STDOUT,
+                preexec_fn=_no_realtime if background else None,
+            )  # fmt: skip
             # wait4: this child's own resource use, with every descendant it waited for (the
             # pytest workers, the services and engines they started), not the other chain's
             _, status, usage = os.wait4(proc.pid, 0)

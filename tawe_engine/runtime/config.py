@@ -25,7 +25,7 @@ class WorkerError(TaweError, RuntimeError):
 class WorkerConfig:
     rate_hz: float = 250.0
     mode: Literal["realtime", "headless"] = "realtime"
-    spin_s: float = 0.0015  # busy-wait this long before each deadline (asyncio sleeps the rest; docs/engine.md)
+    spin_s: float = 0.0005  # busy-wait this long before each deadline (asyncio sleeps the rest; docs/engine.md)
     ring_capacity: int = 250 * 60  # one minute of rows
     heartbeat_interval_s: float = 0.02
     hang_timeout_s: float = 1.0  # the relay stops the heartbeat when the parent has not pinged it this long

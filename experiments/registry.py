@@ -1,5 +1,6 @@
 """The registry of ``tawe experiment NAME``: ``EXPERIMENTS`` maps
-each name to its ``run(out_dir, *, quick, progress) -> dict``."""
+each name to its ``run(out_dir, *, quick, progress) -> dict``; ``VARIANTS_OF`` the experiments
+that take ``--variant`` (their ``run`` takes ``variant=``) to the names they accept."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from experiments import (
     workspace,
 )
 
-__all__ = ["EXPERIMENTS"]
+__all__ = ["EXPERIMENTS", "VARIANTS_OF"]
 
 EXPERIMENTS: dict[str, Callable[..., dict[str, Any]]] = {
     "workspace": workspace.run,
@@ -43,3 +44,5 @@ EXPERIMENTS: dict[str, Callable[..., dict[str, Any]]] = {
     "hardware-passive": hardware_passive.run,
     "protocol-blocks": protocol_blocks.run,
 }
+
+VARIANTS_OF: dict[str, tuple[str, ...]] = {"robustness": tuple(robustness.VARIANTS)}

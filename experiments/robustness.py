@@ -49,6 +49,15 @@ HIGH_HZ = {"wfe": (8.0, 10.0, 12.0), "rud": (7.5, 9.5, 11.5)}
 WINDOWS = 5
 DRIFT_LIMIT = 1.5
 GOALS = {"reduction_min": 0.85, "tracking_max_deg": 2.0, "u_max_nm": 2.0}
+# the controller under test: the shipped active configuration, or a variant of its [controller]
+VARIANTS: dict[str, dict[str, Any]] = {
+    "shipped": {},
+    # the BMFLC over the whole 3-12 Hz tremor band (essential tremor reaches 12 Hz), on a 0.5 Hz
+    # grid (19 frequencies per DOF, the shipped band has 15) and a lower adaptation gain: more
+    # regressors near each frequency adapt faster together (Γ⁻¹ = 1 on this band saturated the
+    # torque at 2 N·m in 20 s checks)
+    "wide_band": {"bmflc_band_hz": [3.0, 12.0], "bmflc_step_hz": 0.5, "gamma_inv_bmflc": 0.8},
+}
 
 
 def _strap_draws(n: int, seed: int = 23) -> list[tuple[list[float], list[float]]]:
@@ -86,10 +95,11 @@ def cases(quick: bool) -> list[dict[str, Any]]:
     return out
 
 
-def case_scenario(case: dict[str, Any], duration_s: float) -> dict[str, Any]:
+def case_scenario(case: dict[str, Any], duration_s: float, variant: str = "shipped") -> dict[str, Any]:
     """The scenario of one case: the shipped active example of its tremor profile with the
-    subject's overrides."""
+    subject's overrides (and the variant's [controller] keys)."""
     sc = copy.deepcopy(load_example("active_sweep.toml" if case["tremor"] == "sweep" else "active_fixed.toml"))
+    sc["controller"].update(VARIANTS[variant])
     sc["run"]["duration_s"] = duration_s
     sc["run"]["seed"] = case["seed"]
     sc["subject"] = {**sc.get("subject", {}), **case["subject"]}
@@ -100,9 +110,9 @@ def case_scenario(case: dict[str, Any], duration_s: float) -> dict[str, Any]:
     return sc
 
 
-def run_case(case: dict[str, Any], duration_s: float) -> dict[str, Any]:
+def run_case(case: dict[str, Any], duration_s: float, variant: str = "shipped") -> dict[str, Any]:
     """Worker: one case with its exo-off baseline; the ``tawe sim`` summary and the divergence check."""
-    res = run_simulation(parse_scenario(case_scenario(case, duration_s)))
+    res = run_simulation(parse_scenario(case_scenario(case, duration_s, variant)))
     s = res.summary
     ch = res.run.channels()
     t = ch["t_s"]
@@ -134,14 +144,16 @@ def _verdict(r: dict[str, Any]) -> dict[str, bool]:
     }
 
 
-def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+def run(out_dir: Path, *, quick: bool = False, progress: Any = None, variant: str = "shipped") -> dict[str, Any]:
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; the variants: {', '.join(VARIANTS)}")
     prog = progress or (lambda d, t: None)
     T = 20.0 if quick else 300.0
     todo = cases(quick)
     results: list[dict[str, Any]] = []
     prog(0.0, float(len(todo)))
     with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
-        futs = [pool.submit(run_case, c, T) for c in todo]
+        futs = [pool.submit(run_case, c, T, variant) for c in todo]
         for f in as_completed(futs):
             results.append(f.result())
             prog(float(len(results)), float(len(todo)))
@@ -163,11 +175,13 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
             "trips": s["trips"],
             "meets_goals": v,
         })  # fmt: skip
-    plot = _plot(out_dir, rows, T)
+    plot = _plot(out_dir, rows, T, variant)
     worst = {d: min(r["tremor_power_reduction"][d] for r in rows) for d in DOFS}
     return {
         "experiment": "robustness",
         "quick": quick,
+        "variant": variant,
+        "controller_overrides": VARIANTS[variant],
         "duration_s": T,
         "goals": GOALS,
         "cases": rows,
@@ -182,7 +196,7 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     }
 
 
-def _plot(out_dir: Path, rows: list[dict[str, Any]], T: float) -> str:
+def _plot(out_dir: Path, rows: list[dict[str, Any]], T: float, variant: str = "shipped") -> str:
     """Suppression, tracking and torque per case, grouped by mismatch, one colour per tremor profile."""
     labels = list(dict.fromkeys(r["name"].rsplit("/", 2)[0] + "/" + r["name"].rsplit("/", 1)[1] for r in rows))
     x_of = {lab: k for k, lab in enumerate(labels)}
@@ -210,6 +224,7 @@ def _plot(out_dir: Path, rows: list[dict[str, Any]], T: float) -> str:
     ax[2].legend(fontsize=7)
     ax[2].set_xticks(range(len(labels)))
     ax[2].set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
-    fig.suptitle(f"Robustness to the subject's model (engine: published device, nominal hand, frtw), {T:g} s per case")
+    what = "" if variant == "shipped" else f", controller variant {variant} {VARIANTS[variant]}"
+    fig.suptitle(f"Robustness to the subject's model (engine: published device, nominal hand, frtw{what}), {T:g} s per case")
     fig.tight_layout()
     return save(fig, out_dir / "robustness.png")

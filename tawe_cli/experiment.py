@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
-from experiments.registry import EXPERIMENTS
+from experiments.registry import EXPERIMENTS, VARIANTS_OF
 from tawe_cli.output import EXIT_INPUT, EXIT_OK, EXIT_SIM, emit
 from tawe_lab.progress import progress_bar
 
@@ -18,9 +19,22 @@ def run(args: argparse.Namespace) -> int:
         known = ", ".join(sorted(EXPERIMENTS))
         print(f"tawe experiment: unknown experiment {args.name!r}; available: {known}", file=sys.stderr)
         return EXIT_INPUT
+    variant = getattr(args, "variant", None)
+    extra: dict[str, Any] = {}
+    if variant is not None:
+        if args.name not in VARIANTS_OF:
+            print(f"tawe experiment: {args.name} has no --variant (only {', '.join(VARIANTS_OF)})", file=sys.stderr)
+            return EXIT_INPUT
+        if variant not in VARIANTS_OF[args.name]:
+            print(
+                f"tawe experiment {args.name}: unknown variant {variant!r}; available: {', '.join(VARIANTS_OF[args.name])}",
+                file=sys.stderr,
+            )
+            return EXIT_INPUT
+        extra["variant"] = variant
     out_dir = Path(args.out_dir or f"results/{args.name}")
     with progress_bar(f"experiment {args.name}", 1.0) as update:
-        doc = EXPERIMENTS[args.name](out_dir, quick=args.quick, progress=update)
+        doc = EXPERIMENTS[args.name](out_dir, quick=args.quick, progress=update, **extra)
     emit(doc, args.json)
     if doc.get("complete") is False:  # a study that could not finish (a protocol stopped by a trip)
         print(f"tawe experiment {args.name}: did not complete: {doc.get('stopped_by')}", file=sys.stderr)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -52,3 +54,20 @@ def test_one_case_reports_the_sim_metrics_and_the_divergence_check() -> None:
         on, off = s["broadband_floor_rad2_hz"][d], s["baseline_broadband_floor_rad2_hz"][d]
         assert s["broadband_floor_ratio"][d] == pytest.approx(on / off)
         assert off < 1e-10 < on
+
+
+def test_the_wide_band_variant_changes_only_the_bmflc_and_suppresses_high_tremor() -> None:
+    """`--variant wide_band`: the BMFLC over 3-12 Hz (docs/control.md). On the nominal subject with
+    the 7.5-12 Hz profile, 20 s, it removes over 90 % of the tremor power on both DOFs, where the
+    shipped 3-6.5 Hz band removed 47 / 36 % (measured, docs/control.md)."""
+    from experiments.robustness import VARIANTS, run
+
+    case = next(c for c in cases(quick=True) if c["mismatch"] == "nominal" and c["tremor"] == "high")
+    shipped, wide = (parse_scenario(case_scenario(case, 20.0, v)) for v in ("shipped", "wide_band"))
+    assert wide.controller.bmflc_band_hz == (3.0, 12.0) and wide.controller.bmflc_step_hz == 0.5
+    assert wide.model_copy(update={"controller": shipped.controller}) == shipped  # nothing else differs
+    assert set(VARIANTS["wide_band"]) == {"bmflc_band_hz", "bmflc_step_hz", "gamma_inv_bmflc"}
+    s = run_case(case, 20.0, "wide_band")["summary"]
+    assert min(s["tremor_power_reduction"].values()) > 0.9 and s["max_abs_u_exo_nm"] < 1.5 and s["trips"] == []
+    with pytest.raises(ValueError, match="unknown variant"):
+        run(Path("unused"), quick=True, variant="narrow")

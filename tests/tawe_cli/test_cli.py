@@ -90,7 +90,10 @@ def test_bad_input_gives_a_message_not_a_traceback(tmp_path: Path) -> None:
 
 
 def test_unavailable_commands_exit_non_zero() -> None:
-    for args in (("serve", "--hardware", "/dev/ttyUSB0"), ("devices", "scan"), ("experiment", "nope"), ("bench", "nope")):
+    for args in (
+        ("serve", "--hardware", "/dev/ttyUSB0"), ("devices", "scan"), ("experiment", "nope"), ("bench", "nope"),
+        ("experiment", "arm4d", "--variant", "wide_band"), ("experiment", "robustness", "--variant", "narrow"),
+    ):  # fmt: skip
         r = tawe(*args)
         assert r.returncode == 2, args
         assert r.stdout == ""

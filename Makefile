@@ -35,22 +35,16 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
-# The browser tests drive Debian's Chromium through Playwright (Playwright cannot download its
-# own browser here): install it with apt when it is missing.
-browser:
-	@command -v chromium >/dev/null 2>&1 || { \
-	  echo "make: installing chromium (Debian) for the browser tests"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
-
 # The suite (tools/run_tests.py, docs/architecture.md "Tests"): Debian's chromium and postgresql
-# (`make debs`, when missing) and ruff and mypy beside the kernels' first compile; the numerical tests over both cores (pytest-xdist); the tests on the wall clock
-# (marker `realtime`: engine workers, emulators, the rig, the service, the browser) one after
-# another; the kernels' tests again with numba compiling for a generic x86-64 CPU (no AVX), so a
-# result that holds only on this machine's instruction set fails here; the database and service
-# tests on PostgreSQL (Debian's; a throwaway server on a unix
-# socket, a fresh database per test; the schemathesis pass is not repeated there: it fuzzes
-# validation, not the database). Where the engine's worker gets SCHED_FIFO, the CPU-bound passes
-# run beside the wall-clock ones at niceness 19; elsewhere every pass runs alone.
+# (`make debs`, when missing) and ruff and mypy beside the kernels' first compile; the numerical
+# tests over both cores (pytest-xdist); the tests on the wall clock (marker `realtime`: engine
+# workers, emulators, the rig, the service, the browser) one after another; the kernels' tests
+# again with numba compiling for a generic x86-64 CPU (no AVX), so a result that holds only on
+# this machine's instruction set fails here; the database and service tests on PostgreSQL
+# (Debian's; a throwaway server on a unix socket, a fresh database per test; the schemathesis
+# pass is not repeated there: it fuzzes validation, not the database). Where the engine's worker
+# gets SCHED_FIFO, the CPU-bound passes run beside the wall-clock ones at niceness 19; elsewhere
+# every pass runs alone.
 # `make unit` is the same without ruff and mypy; `pytest -m "not slow and not realtime"` is the
 # inner loop.
 TEST_PASSES := warm-kernels numerics generic-cpu realtime browser postgres-numerics postgres-realtime
@@ -61,25 +55,31 @@ test: $(STAMP)
 unit: $(STAMP)
 	$(PY) tools/run_tests.py --only debian-packages $(TEST_PASSES)
 
-# Both at once, in one apt transaction (run_tests.py starts it beside the first passes: on a
-# new machine it takes over a minute, mostly Chromium's download and unpacking).
+# Debian's packages the tests need, installed with apt when missing, in one transaction: Chromium
+# for the browser tests (Playwright drives Debian's: it cannot download its own browser here) and
+# PostgreSQL for the database tests. `make debs` installs both (run_tests.py starts it beside the
+# first passes: on a new machine it takes about a minute, mostly Chromium's download and
+# unpacking); `make browser` and `make postgres` one each.
+DEBS ?= chromium postgresql
+
 debs:
-	@missing=""; \
-	command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
-	ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || missing="$$missing postgresql"; \
+	@missing=""; for pkg in $(DEBS); do case $$pkg in \
+	  chromium) command -v chromium >/dev/null 2>&1 || missing="$$missing chromium";; \
+	  postgresql) ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || missing="$$missing postgresql";; \
+	  *) echo "make: no check for Debian package $$pkg"; exit 1;; esac; done; \
 	if [ -n "$$missing" ]; then \
-	  echo "make: installing$$missing (Debian) for the browser and PostgreSQL tests"; \
+	  echo "make: installing$$missing (Debian) for the tests"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
-	else echo "make: chromium and postgresql are installed"; fi
+	else echo "make: $(DEBS) installed"; fi
+
+browser:
+	@$(MAKE) --no-print-directory debs DEBS=chromium
 
 postgres:
-	@ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || { \
-	  echo "make: installing postgresql (Debian) for the PostgreSQL tests"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null; }
+	@$(MAKE) --no-print-directory debs DEBS=postgresql
 
 test-postgres: $(STAMP) postgres
 	$(PY) tools/run_tests.py --only postgres-numerics postgres-realtime
-
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache .numba-generic

@@ -375,7 +375,8 @@ class Pipeline:
                 self.trip("nonfinite", {"stage": "controller"})
                 row[sl["trip"]] = 1.0
         state = self.sm.state
-        np.dot(self._J_u.T, self.u_out, out=self._u_y)  # what the observer predicts with next cycle
+        if self.observer is not None:  # what the observer predicts with next cycle
+            np.dot(self._J_u.T, self.u_out, out=self._u_y)
         row[sl["engine_state"]] = state.value
         row[sl["frame_seq"]] = frame.seq
         row[sl["servo_current_a"]] = frame.servo_current_a

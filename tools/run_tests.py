@@ -18,9 +18,11 @@ Where the engine's worker gets SCHED_FIFO (root, or an rtprio grant: probed in a
 first), the CPU-bound passes (generic-cpu from the start, numerics once warm-kernels is done)
 run *beside* the wall-clock ones, at niceness 19: the worker, its heartbeat relay and the
 emulators run real-time above them, the service and the browser at niceness 0 come first, and
-the CPU-bound passes take what is left (the wall-clock passes leave most of the CPU idle). No two wall-clock passes ever overlap: they would share the worker's core. Where
-SCHED_FIFO is not granted, every pass runs alone, one after another, as load would otherwise
-delay the worker's deadlines under the default scheduler (docs/engine.md).
+the CPU-bound passes take what is left (the wall-clock passes leave most of the CPU idle); they
+can never take real-time priority themselves (``BACKGROUND``). No two wall-clock passes ever
+overlap: they would share the worker's core. Where SCHED_FIFO is not granted, every pass runs
+alone, one after another, as load would otherwise delay the worker's deadlines under the default
+scheduler (docs/engine.md).
 
 Each pass's output goes to ``results/test-logs/<pass>.log``; a failing pass prints its log. Each
 pass reports its wall time and the CPU time of its processes (user + system, from ``wait4``), so
@@ -107,8 +109,9 @@ def realtime_permitted() -> bool:
 # A background pass runs at niceness 19 and can never take real-time priority: the services its
 # tests start have E-STOP and heartbeat relays at SCHED_FIFO 70-75, above the emulators (60) of
 # the wall-clock test beside them (suspected in two emulated selftests that lost servo bus cycles
-# while the numerics ran; it recurred once after this, with one cycle: tests/tawe_cli/test_cli.py). As root the capability goes (setpriv);
-# otherwise RLIMIT_RTPRIO 0 (_no_realtime) takes away an rtprio grant. Where SCHED_FIFO is
+# while the numerics ran; it recurred once after this, with one cycle: tests/tawe_cli/test_cli.py).
+# As root the capability goes (setpriv); otherwise RLIMIT_RTPRIO 0 (_no_realtime) takes away an
+# rtprio grant. Where SCHED_FIFO is
 # refused, the engine falls back to the default scheduler and says so (docs/engine.md).
 BACKGROUND = [
     "nice",

@@ -38,36 +38,37 @@ class WKMTGeometry:
 
 
 _AXES = ("z", "y", "x", "x", "x", "z")
+_UNIT = {"x": 0, "y": 1, "z": 2}
 
 
-def wkmt_forward(rho: Array, geom: WKMTGeometry | None = None) -> tuple[Array, Array]:
-    """(Ω_a,end (3,3), d_a,end (3,)) of A2 in A1 for joint angles ρ (6,) (Table 3.1)."""
+def _walk(rho: Array, geom: WKMTGeometry | None) -> tuple[Array, Array, Array, Array]:
+    """The chain of Table 3.1 from A1 to A2: (Ω_a,end (3,3), d_a,end (3,), the joint axes (6, 3)
+    and the joint origins (6, 3), all in Frame A1)."""
     g = geom or WKMTGeometry()
     offsets = [(0.0, 0.0, 0.0), g.d_j1_j2, g.d_j2_j3, g.d_j3_j4, g.d_j4_j5, g.d_j5_j6]
-    R = np.eye(3)
-    p = np.zeros(3)
-    for k in range(6):
-        p = p + R @ np.asarray(offsets[k])
-        R = R @ geo.rot_axis(_AXES[k], float(rho[k]))
-    return R, p  # J6 → A2 is the identity
-
-
-def wkmt_jacobian(rho: Array, geom: WKMTGeometry | None = None) -> tuple[Array, Array, Array]:
-    """(Ω_a,end (3,3), d_a,end (3,), J (6,6)) for joint angles ρ (6,): the chain's geometric
-    Jacobian in Frame A1, J = [J_v; J_ω] with ḋ_a,end = J_v ρ̇ and ω_a,end = J_ω ρ̇ (column k:
-    [a_k × (d_a,end − o_k); a_k] for joint k's axis a_k through o_k)."""
-    g = geom or WKMTGeometry()
-    offsets = [(0.0, 0.0, 0.0), g.d_j1_j2, g.d_j2_j3, g.d_j3_j4, g.d_j4_j5, g.d_j5_j6]
-    unit = {"x": 0, "y": 1, "z": 2}
     R = np.eye(3)
     p = np.zeros(3)
     axes = np.zeros((6, 3))
     origins = np.zeros((6, 3))
     for k in range(6):
         p = p + R @ np.asarray(offsets[k])
-        axes[k] = R[:, unit[_AXES[k]]]  # the joint turns about its own axis, before its rotation
+        axes[k] = R[:, _UNIT[_AXES[k]]]  # the joint turns about its own axis, before its rotation
         origins[k] = p
         R = R @ geo.rot_axis(_AXES[k], float(rho[k]))
+    return R, p, axes, origins  # J6 → A2 is the identity
+
+
+def wkmt_forward(rho: Array, geom: WKMTGeometry | None = None) -> tuple[Array, Array]:
+    """(Ω_a,end (3,3), d_a,end (3,)) of A2 in A1 for joint angles ρ (6,) (Table 3.1)."""
+    R, p, _, _ = _walk(rho, geom)
+    return R, p
+
+
+def wkmt_jacobian(rho: Array, geom: WKMTGeometry | None = None) -> tuple[Array, Array, Array]:
+    """(Ω_a,end (3,3), d_a,end (3,), J (6,6)) for joint angles ρ (6,): the chain's geometric
+    Jacobian in Frame A1, J = [J_v; J_ω] with ḋ_a,end = J_v ρ̇ and ω_a,end = J_ω ρ̇ (column k:
+    [a_k × (d_a,end − o_k); a_k] for joint k's axis a_k through o_k)."""
+    R, p, axes, origins = _walk(rho, geom)
     J = np.zeros((6, 6))
     J[:3] = np.cross(axes, p - origins).T
     J[3:] = axes.T

@@ -269,7 +269,6 @@ def test_devices_selftest_quick_against_the_emulators(tmp_path: Path) -> None:
         r, doc = attempt()
     assert doc is not None, r.stderr
     assert r.returncode == 0 or (bus_only(doc) and doc["dxl_failures"] <= 0.01 * doc["dxl_cycles"]), r.stderr
-    doc = json.loads(out.read_text())
     kinds = {f["kind"]: f["detected"] for f in doc["faults"]}
     assert set(kinds) == {
         "dxl_dropped_status", "dxl_corrupt_status", "dxl_delayed_status", "dxl_overload", "dxl_bus_watchdog",

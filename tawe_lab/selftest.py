@@ -14,6 +14,7 @@ from contextlib import ExitStack
 from typing import Any
 
 import numpy as np
+from dynamixel_sdk import COMM_SUCCESS  # type: ignore[import-untyped]
 
 from devices.dxl.bus import BusConfig, ServoBus, ServoConfig, latency_timer_ms
 from devices.dxl.control_table import MODELS, Item, OperatingMode
@@ -117,6 +118,22 @@ def _fault(kind: str, device: str, detected: bool, detail: str) -> dict[str, Any
     return {"kind": kind, "device": device, "detected": bool(detected), "detail": detail}
 
 
+def _quiesce(bus: ServoBus, tries: int = 50) -> None:
+    """Return once nothing is in flight between the bus and the servos: one ping answered at the
+    first try. The emulator answers in order and the handler discards replies of another shape,
+    so every earlier request has then been answered and its reply read. Without it, a request
+    that timed out before (a stalled machine) may be answered after a fault is injected and take
+    the fault (seen: a dropped status that never reached the cycle it was meant for)."""
+    for _ in range(tries):
+        time.sleep(0.01)
+        bus.port.clearPort()
+        _, res, _ = bus.ph.ping(bus.port, bus.config.ids[0])
+        if res == COMM_SUCCESS:
+            bus.port.clearPort()
+            return
+    raise DeviceFault(f"servo bus: no clean ping in {tries} tries; cannot inject faults")
+
+
 def _servo_faults(bus: ServoBus, emu: Any) -> list[dict[str, Any]]:
     out = []
     cycle = _bus_cycle(bus)
@@ -125,6 +142,7 @@ def _servo_faults(bus: ServoBus, emu: Any) -> list[dict[str, Any]]:
         ("dxl_corrupt_status", FaultCommand("corrupt", 1)),
         ("dxl_delayed_status", FaultCommand("delay", 1, delay_s=0.02)),
     ):
+        _quiesce(bus)
         r0 = bus.stats.retries
         emu.fault(cmd)
         try:
@@ -133,8 +151,7 @@ def _servo_faults(bus: ServoBus, emu: Any) -> list[dict[str, Any]]:
         except DeviceFault as err:
             ok, detail = True, f"DeviceFault: {err}"
         out.append(_fault(kind, "servo bus", ok, detail))
-        time.sleep(0.03)
-        bus.port.clearPort()
+    _quiesce(bus)
     # overload: the servo shuts down (torque off) and reports it; a reboot clears it
     emu.fault(FaultCommand("hw_error", dxl_id=2, bit=5))
     status = bus.read_status()

@@ -108,11 +108,10 @@ def realtime_permitted() -> bool:
 
 # A background pass runs at niceness 19 and can never take real-time priority: the services its
 # tests start have E-STOP and heartbeat relays at SCHED_FIFO 70-75, above the emulators (60) of
-# the wall-clock test beside them (suspected in two emulated selftests that lost servo bus cycles
-# while the numerics ran; it recurred once after this, with one cycle: tests/tawe_cli/test_cli.py).
-# As root the capability goes (setpriv); otherwise RLIMIT_RTPRIO 0 (_no_realtime) takes away an
-# rtprio grant. Where SCHED_FIFO is
-# refused, the engine falls back to the default scheduler and says so (docs/engine.md).
+# the wall-clock test beside them. As root the capability goes (setpriv); otherwise RLIMIT_RTPRIO
+# 0 (_no_realtime) takes away an rtprio grant. Where SCHED_FIFO is refused, the engine falls back
+# to the default scheduler and says so (docs/engine.md). (Not SCHED_IDLE, though kernel workers
+# preempt it at once: the engine tests check that a refused worker runs SCHED_OTHER.)
 BACKGROUND = [
     "nice",
     "-n",

@@ -1,15 +1,15 @@
 """The servo bus: two (or more) XM430s on a U2D2 through dynamixel-sdk, Protocol 2.0.
 
 Timing. The stock ``PortHandler`` reads with ``timeout=0`` and busy-polls until its packet
-timeout, which is 2 × the FTDI latency timer (16 ms assumed) + 2 ms ≈ 34 ms. On two cores the
-spinning reader competes with whoever has to produce the bytes (the U2D2's driver thread, or the
-emulator process in tests), which is where the stock SDK's multi-millisecond p99 comes from.
-:class:`LowLatencyPort` fixes both on our side: for the first ``spin_ms`` after the request —
-when the reply is due — it polls without sleeping (measured: most of a slow transaction was the
-reader's wake-up from ``select`` after the bytes had arrived, docs/hardware.md), after that it
-blocks in ``select`` until the bytes arrive or the packet deadline passes; the clock is
-monotonic; the packet timeout is the wire time + 2 × ``latency_ms`` (the latency timer we
-require, 1 ms) + a margin, not 34 ms.
+timeout, which is 2 × the FTDI latency timer (16 ms assumed) + 2 ms ≈ 34 ms. A reader that
+spins holds its core, and the bytes it waits for reach the tty through a kernel worker thread
+(the tty flip buffer, for a pty as for a USB serial adapter) that may have been woken on that
+very core: on a loaded 2-core machine the reply then waits for the spin to end.
+:class:`LowLatencyPort` blocks in ``select`` until the bytes arrive or the packet deadline
+passes (measured, docs/hardware.md: spinning for the first 2 ms of each reply, as it did
+before, raised the loaded p99 from 0.8 ms to 2.8 ms and lost cycles, for 40 µs gained at p50
+on an idle machine); the clock is monotonic; the packet timeout is the wire time +
+2 × ``latency_ms`` (the latency timer we require, 1 ms) + a margin, not 34 ms.
 
 Every transaction is retried up to ``retries`` times on a missing or corrupt status packet (the
 set-up — model check and configuration, before any run — for at least ``setup_patience_s``, so a
@@ -64,11 +64,10 @@ Array = NDArray[np.float64]
 class LowLatencyPort(PortHandler):  # type: ignore[misc]
     """PortHandler with blocking reads to a deadline and a short, monotonic packet timeout."""
 
-    def __init__(self, port_name: str, *, latency_ms: float = 1.0, margin_ms: float = 1.0, spin_ms: float = 2.0) -> None:
+    def __init__(self, port_name: str, *, latency_ms: float = 1.0, margin_ms: float = 1.0) -> None:
         super().__init__(port_name)
         self.latency_ms = latency_ms
         self.margin_ms = margin_ms
-        self.spin_ms = spin_ms
 
     def getCurrentTime(self) -> float:  # the SDK names
         return time.monotonic() * 1000.0
@@ -80,19 +79,11 @@ class LowLatencyPort(PortHandler):  # type: ignore[misc]
     def readPort(self, length: int) -> bytes:
         fd = self.ser.fileno()
         deadline = self.packet_start_time + self.packet_timeout
-        spin_until = self.packet_start_time + self.spin_ms
         buf = b""
         while len(buf) < length:
-            now = self.getCurrentTime()
-            if now < spin_until:  # the reply is due now: poll without giving up the core
-                r = [fd] if select.select([fd], [], [], 0)[0] else []
-                if not r:
-                    continue
-            else:
-                rem = (deadline - now) / 1000.0
-                r, _, _ = select.select([fd], [], [], max(rem, 0.0))
-                if not r:
-                    break
+            rem = (deadline - self.getCurrentTime()) / 1000.0
+            if not select.select([fd], [], [], max(rem, 0.0))[0]:
+                break
             try:
                 chunk = os.read(fd, length - len(buf))
             except OSError as err:

@@ -91,7 +91,6 @@ def _bus_on(wire: _Wire) -> Any:
     p.readPort = wire.read  # type: ignore[method-assign]
     p.writePort = lambda pkt: len(pkt)  # type: ignore[method-assign]
     p.clearPort = lambda: None  # type: ignore[method-assign]
-    p.spin_ms = 0.0
     return bus
 
 

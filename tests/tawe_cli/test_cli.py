@@ -248,12 +248,16 @@ def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> N
 
 @pytest.mark.realtime
 def test_devices_selftest_quick_against_the_emulators(tmp_path: Path) -> None:
-    """Every fault detected and the sensor stream clean, strictly. The emulated servo bus runs
-    over ptys, whose data the kernel moves in worker threads under the default scheduler: beside
-    the CPU-bound passes on this 2-core VM (steal time up to 11 % seen) a few of its 1000 cycles
-    time out now and then (1 and 25 seen; once a write unanswered 6 times). So: a run that
-    crashed or whose only problem is failed bus cycles runs once more, and then at most 1 % of
-    its cycles may have failed (the CLI's own verdict stays strict: any failure fails it)."""
+    """Every fault detected and the sensor stream clean, strictly. Bus cycles: the emulated bus
+    runs over ptys, whose bytes reach the other side through a kernel worker thread under the
+    default scheduler. The reader used to spin for 2 ms of each reply and so held the very core
+    that worker had been woken on: beside the CPU-bound passes, cycles timed out (1 and 25 of
+    1000 seen) and a request that timed out was answered after a fault had been injected, taking
+    the fault (`dxl_dropped_status` not detected, once in CI). Now the reader blocks and the
+    selftest drains the bus before each fault (tawe_lab/selftest.py ``_quiesce``); what is left is
+    the VM itself stalling a process past the 3.4 ms packet timeout (docs/hardware.md). So: a run
+    that crashed or whose only problem is failed bus cycles runs once more, and then at most 1 %
+    of its cycles may have failed (the CLI's own verdict stays strict: any failure fails it)."""
     out = tmp_path / "st.json"
 
     def attempt() -> tuple[subprocess.CompletedProcess[str], dict[str, Any] | None]:

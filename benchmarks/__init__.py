@@ -23,6 +23,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "service": ("benchmarks.runtime", "bench_service"),
     "estop": ("benchmarks.estop", "bench_estop"),
     "export": ("benchmarks.runtime", "bench_export"),
+    "study": ("benchmarks.study", "bench_study"),
 }
 
 

@@ -15,18 +15,14 @@ from server.routers.sets import safety_limits_from
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.errors import ConfigError
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.machine import software_version
 from tawe_lab.scenario import ScenarioError, parse_scenario
 
 __all__ = ["code_version", "new_run"]
 
 
 def code_version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("tawe-lab")
-    except metadata.PackageNotFoundError:
-        return "unknown"
+    return software_version()
 
 
 def new_run(

@@ -27,7 +27,7 @@ from tawe_engine.errors import ConfigError, SimulationError, TaweError  # noqa: 
 
 __all__ = ["VERBS", "main"]
 
-VERBS = {verb: f"tawe_cli.{verb}" for verb in ("sim", "experiment", "bench", "serve", "devices", "replay")}
+VERBS = {verb: f"tawe_cli.{verb}" for verb in ("sim", "experiment", "study", "bench", "serve", "devices", "replay")}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -53,6 +53,15 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out-dir", metavar="DIR", help="where PNGs go (default results/NAME)")
     e.add_argument("--variant", metavar="NAME", help="robustness: the controller under test (shipped, wide_band)")
     e.set_defaults(verb="experiment")
+    st = sub.add_parser("study", help="a batch study on Dask: axes over scenario keys (docs/studies.md)")
+    st.add_argument("spec", help="study TOML file")
+    st.add_argument(
+        "--scheduler", metavar="ADDRESS", help="an existing Dask scheduler (tcp://HOST:PORT); default: a LocalCluster"
+    )
+    st.add_argument("--workers", type=int, default=None, metavar="N", help="LocalCluster workers (default: the usable cores)")
+    st.add_argument("--out", metavar="DIR", help="where the study's files go (default results/studies/NAME)")
+    st.add_argument("--json", metavar="OUT", help="also write the JSON summary to OUT")
+    st.set_defaults(verb="study")
     b = sub.add_parser("bench", help="a benchmark (prints JSON)")
     b.add_argument("name")
     b.add_argument("--quick", action="store_true")

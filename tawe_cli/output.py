@@ -3,29 +3,16 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
+from tawe_lab.jsonable import clean
 from tawe_lab.machine import MAX_LOAD_PROCESSES
 
 __all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIM", "clean", "emit", "load_ok"]
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM = 0, 2, 3
-
-
-def clean(obj: Any) -> Any:
-    """JSON-safe copy: NaN/inf become null, numpy scalars become floats."""
-    if isinstance(obj, dict):
-        return {str(k): clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [clean(v) for v in obj]
-    if hasattr(obj, "item") and not isinstance(obj, str):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def emit(doc: dict[str, Any], json_out: str | None) -> None:

@@ -10,7 +10,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from importlib import metadata
 
-__all__ = ["machine_info", "pin_one_core"]
+__all__ = ["machine_info", "pin_one_core", "software_version"]
 
 
 def _cpu_model() -> str:
@@ -22,6 +22,14 @@ def _cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def software_version() -> str:
+    """The installed tawe-lab's version ("unknown" when run from a tree that is not installed)."""
+    try:
+        return metadata.version("tawe-lab")
+    except metadata.PackageNotFoundError:
+        return "unknown"
 
 
 def machine_info() -> dict[str, object]:

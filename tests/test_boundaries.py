@@ -83,6 +83,7 @@ ALLOWED: dict[str, set[str]] = {
 # a project import inside a function only where it defers a heavy optional dependency
 DEFERRED: dict[tuple[str, str], str] = {
     ("tawe_cli/sim.py", "experiments.sim_plot"): "matplotlib, only for `tawe sim --plot`",
+    ("tawe_cli/study.py", "experiments.study_plot"): "matplotlib, once a study's cases are done",
 }
 
 

@@ -204,6 +204,49 @@ def test_sim_with_a_controller_reports_the_exo_off_baseline(tmp_path: Path) -> N
     assert png.stat().st_size > 20_000 and doc["plot_file"] == str(png)
 
 
+def test_study_equals_tawe_sim_of_each_case_exactly(tmp_path: Path) -> None:
+    """`tawe study` over the seed of a scenario file: each case's every metric equals `tawe sim`
+    of that scenario (bar the wall-clock keys); files, JSON keys and the exit code."""
+    active = SCENARIO.format(model="frtw").replace('kind = "off"', 'kind = "iorac"\nactive = true')
+    (tmp_path / "active.toml").write_text(active.replace("duration_s = 4.0", "duration_s = 8.0"), encoding="utf-8")
+    spec = tmp_path / "seeds.toml"
+    spec.write_text('[study]\nname = "seeds"\nbase = "active.toml"\n[axes]\n"run.seed" = [7, 8]\n', encoding="utf-8")
+    r = tawe("study", str(spec), "--workers", "2", "--out", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert (doc["n_cases"], doc["n_ok"], doc["n_failed"], doc["workers"]) == (2, 2, 0, 2)
+    assert set(doc) >= {
+        "study",
+        "axes",
+        "n_run",
+        "n_skipped",
+        "failed",
+        "wall_time_s",
+        "scheduler",
+        "dashboard",
+        "parquet",
+        "plot",
+        "metrics",
+        "machine",
+    }
+    assert Path(doc["plot"]).stat().st_size > 20_000
+    assert json.loads((tmp_path / "out" / "seeds.summary.json").read_text())["n_ok"] == 2
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(doc["parquet"]).to_pylist()
+    timing = ("cycle_us_p50", "cycle_us_p99", "realtime_factor", "wall_time_s")
+    for row, seed in zip(rows, (7, 8), strict=True):
+        one = tmp_path / f"seed{seed}.toml"
+        one.write_text(active.replace("duration_s = 4.0", "duration_s = 8.0").replace("seed = 7", f"seed = {seed}"))
+        sim = tawe("sim", str(one))
+        assert sim.returncode == 0, sim.stderr
+        want = {k: v for k, v in json.loads(sim.stdout).items() if k not in timing}
+        got = {k: v for k, v in json.loads(row["summary_json"]).items() if k not in timing}
+        assert got == want and row["seed"] == seed
+    again = tawe("study", str(spec), "--workers", "2", "--out", str(tmp_path / "out"))
+    assert again.returncode == 0 and json.loads(again.stdout)["n_skipped"] == 2
+
+
 def test_bench_options_are_checked() -> None:
     r = tawe("bench", "sim", "--seconds", "3")
     assert r.returncode == 2 and "--seconds applies to `tawe bench rt` only" in r.stderr

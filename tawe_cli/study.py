@@ -1,0 +1,50 @@
+"""``tawe study SPEC.toml``: a batch study on Dask (docs/studies.md, docs/cli.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tawe_cli.output import EXIT_OK, EXIT_SIM, clean, emit
+from tawe_engine.errors import ConfigError
+from tawe_lab.progress import progress_bar
+from tawe_lab.study import run_study
+from tawe_lab.study_spec import expand, load_spec
+
+__all__ = ["run"]
+
+MAX_WORKERS = 256
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.scheduler and args.workers is not None:
+        raise ConfigError("--workers sizes the LocalCluster; an existing scheduler has its own workers", field="--workers")
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers must be 1..{MAX_WORKERS}, not {args.workers}", field="--workers")
+    spec, base = load_spec(args.spec)
+    cases = expand(spec, base)  # every case validated before a worker starts
+    out = Path(args.out or f"results/studies/{spec.study.name}")
+
+    def dashboard(link: str) -> None:
+        print(f"tawe study {spec.study.name}: {len(cases)} cases; Dask dashboard: {link}", file=sys.stderr)
+
+    with progress_bar(f"study {spec.study.name} (cases)", float(len(cases))) as update:
+        res = run_study(
+            spec, cases, out, spec_file=str(args.spec), scheduler=args.scheduler, workers=args.workers, progress=update,
+            on_dashboard=dashboard,
+        )  # fmt: skip
+    from experiments.study_plot import plot_study  # matplotlib only once the cases are done
+
+    res.summary["plot"] = plot_study(res.rows, list(spec.axes), out / f"{spec.study.name}.png", title=spec.study.name)
+    (out / f"{spec.study.name}.summary.json").write_text(_dumps(res.summary), encoding="utf-8")
+    emit(res.summary, args.json)
+    if res.summary["n_failed"]:
+        print(f"tawe study {spec.study.name}: {res.summary['n_failed']} case(s) failed (recorded)", file=sys.stderr)
+        return EXIT_SIM
+    return EXIT_OK
+
+
+def _dumps(doc: dict[str, object]) -> str:
+    return json.dumps(clean(doc), indent=2, allow_nan=False) + "\n"

@@ -43,6 +43,10 @@ __all__ = [
     "SessionCreate",
     "SessionPublic",
     "SessionUpdate",
+    "Study",
+    "StudyCreate",
+    "StudyPublic",
+    "StudyState",
     "Subject",
     "SubjectCreate",
     "SubjectPublic",
@@ -442,6 +446,60 @@ class ProtocolPublic(SQLModel):
     started_at: datetime | None
     ended_at: datetime | None
     unblinded_by: str | None
+
+
+class StudyState(StrEnum):
+    """A batch study's lifecycle (server.studies.STUDY_TRANSITIONS)::
+
+    running --(its process ended, every case recorded without error)--> completed
+    running --(its process ended otherwise: failed cases, or it could not run)--> failed
+    running --cancel--> cancelled
+    running --(the service stopped or restarted under it)--> interrupted
+    failed | cancelled | interrupted --resume (the cases already recorded are kept)--> running
+    """
+
+    RUNNING = "running"
+    COMPLETED = "completed"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+    INTERRUPTED = "interrupted"
+
+
+class Study(SQLModel, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    name: str = Field(index=True)
+    spec: str  # the TOML as given
+    workers: int = 1
+    n_cases: int = 0
+    state: StudyState = Field(default=StudyState.RUNNING, sa_type=AutoString, index=True)
+    out_dir: str = ""
+    summary: dict[str, Any] = Field(default_factory=dict, sa_column=Column(JSON, nullable=False))  # tawe study's JSON
+    reason: str = ""
+    created_by: str = ""
+    created_at: datetime = Field(default_factory=utcnow)
+    started_at: datetime | None = None
+    ended_at: datetime | None = None
+
+
+class StudyCreate(SQLModel):
+    spec: str = Field(min_length=1, max_length=65536, description="the study TOML (docs/studies.md); base: a shipped example")
+    workers: int = Field(default=1, ge=1, le=64, description="LocalCluster workers (the service keeps a core for a live run)")
+
+
+class StudyPublic(SQLModel):
+    id: int
+    name: str
+    state: StudyState
+    workers: int
+    n_cases: int
+    n_recorded: int = Field(description="cases with a result or an error so far")
+    spec: str
+    summary: dict[str, Any] | None = Field(default=None, description="tawe study's JSON once it ended (docs/cli.md)")
+    reason: str
+    created_by: str
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
 
 
 class Event(SQLModel, table=True):

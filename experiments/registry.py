@@ -1,6 +1,8 @@
 """The registry of ``tawe experiment NAME``: ``EXPERIMENTS`` maps
 each name to its ``run(out_dir, *, quick, progress) -> dict``; ``VARIANTS_OF`` the experiments
-that take ``--variant`` (their ``run`` takes ``variant=``) to the names they accept."""
+that take ``--variant`` (their ``run`` takes ``variant=``) to the names they accept; ``ON_DASK``
+the experiments whose cases run as Dask tasks (``--scheduler``, ``--workers``: their ``run``
+takes ``scheduler=`` and ``workers=``, tawe_lab.study)."""
 
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from experiments import (
     workspace,
 )
 
-__all__ = ["EXPERIMENTS", "VARIANTS_OF"]
+__all__ = ["EXPERIMENTS", "ON_DASK", "VARIANTS_OF"]
 
 EXPERIMENTS: dict[str, Callable[..., dict[str, Any]]] = {
     "workspace": workspace.run,
@@ -46,3 +48,5 @@ EXPERIMENTS: dict[str, Callable[..., dict[str, Any]]] = {
 }
 
 VARIANTS_OF: dict[str, tuple[str, ...]] = {"robustness": tuple(robustness.VARIANTS)}
+
+ON_DASK: frozenset[str] = frozenset({"robustness", "tawe-control"})

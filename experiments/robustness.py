@@ -19,25 +19,26 @@ second fifth's). Goals (issue #23): reduction â‰¥ 85 % on both DOFs, tracking â‰
 no divergence over 300 s.
 
 300 s per case (20 s with ``--quick``, on a subset: nominal and all-at-once, fixed and high).
-Cases run two at a time in spawned processes.
+Cases run as tasks on Dask (tawe_lab.study: a LocalCluster of one worker per core, or
+``--scheduler``); their results do not depend on where they run.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from experiments.plotting import plt, save
+from tawe_engine.errors import SimulationError
 from tawe_engine.params import TaweParams
 from tawe_lab.example_scenarios import load_example
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import run_simulation
+from tawe_lab.study import dask_client, map_tasks
 
 __all__ = ["GOALS", "case_scenario", "cases", "run", "run_case"]
 
@@ -144,7 +145,15 @@ def _verdict(r: dict[str, Any]) -> dict[str, bool]:
     }
 
 
-def run(out_dir: Path, *, quick: bool = False, progress: Any = None, variant: str = "shipped") -> dict[str, Any]:
+def run(
+    out_dir: Path,
+    *,
+    quick: bool = False,
+    progress: Any = None,
+    variant: str = "shipped",
+    scheduler: str | None = None,
+    workers: int | None = None,
+) -> dict[str, Any]:
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; the variants: {', '.join(VARIANTS)}")
     prog = progress or (lambda d, t: None)
@@ -152,10 +161,11 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None, variant: st
     todo = cases(quick)
     results: list[dict[str, Any]] = []
     prog(0.0, float(len(todo)))
-    with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
-        futs = [pool.submit(run_case, c, T, variant) for c in todo]
-        for f in as_completed(futs):
-            results.append(f.result())
+    with dask_client(scheduler, workers) as client:
+        for name, res, err in map_tasks(client, run_case, ((c["name"], (c, T, variant)) for c in todo)):
+            if err is not None:
+                raise SimulationError(f"robustness case {name}: {err}")
+            results.append(res)
             prog(float(len(results)), float(len(todo)))
     order = {c["name"]: k for k, c in enumerate(todo)}
     results.sort(key=lambda r: order[r["name"]])

@@ -29,8 +29,6 @@ first holds the transient).
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -38,11 +36,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.plotting import plt, save
+from tawe_engine.errors import SimulationError
 from tawe_engine.params import TaweParams
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power
 from tawe_lab.example_scenarios import load_example
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import run_scenario
+from tawe_lab.study import dask_client, map_tasks
 
 __all__ = ["CASES", "run"]
 
@@ -130,7 +130,9 @@ def _metrics(out: dict[str, Any], t0: float) -> dict[str, Any]:
     return m
 
 
-def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+def run(
+    out_dir: Path, *, quick: bool = False, progress: Any = None, scheduler: str | None = None, workers: int | None = None
+) -> dict[str, Any]:
     prog = progress or (lambda d, t: None)
     T = 40.0 if quick else 300.0
     tasks: dict[str, dict[str, Any]] = {
@@ -143,10 +145,11 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
         tasks[f"{kind}_active"] = _tremor_task(example, active=True, duration=T)
     outs: dict[str, dict[str, Any]] = {}
     prog(0.0, float(len(tasks)))
-    with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
-        futs = {pool.submit(_simulate, data): name for name, data in tasks.items()}
-        for f in as_completed(futs):
-            outs[futs[f]] = f.result()
+    with dask_client(scheduler, workers) as client:  # tasks on Dask (tawe_lab.study)
+        for name, out, err in map_tasks(client, _simulate, ((n, (d,)) for n, d in tasks.items())):
+            if err is not None:
+                raise SimulationError(f"tawe-control case {name}: {err}")
+            outs[name] = out
             prog(float(len(outs)), float(len(tasks)))
 
     cases: dict[str, dict[str, Any]] = {}

@@ -35,10 +35,25 @@ from server.estop_relay import EstopRelay
 from server.guard import THROTTLE_FAILURES, FailedAuth, Guard, default_allowed_hosts
 from server.passwords import Passwords
 from server.protocols import ProtocolExecutor
-from server.routers import auth, estop_relay, me, protocols, runs, scenarios, sessions, sets, subjects, tokens, users, viewer
+from server.routers import (
+    auth,
+    estop_relay,
+    me,
+    protocols,
+    runs,
+    scenarios,
+    sessions,
+    sets,
+    studies,
+    subjects,
+    tokens,
+    users,
+    viewer,
+)
 from server.routers.auth import ACCOUNT_FAILURES, ACCOUNT_WINDOW_S
 from server.routers.viewer import VIEWER_TICKET_TTL_S
 from server.sockets import TOKEN_RECHECK_S, PrincipalWatch
+from server.studies import StudyRunner
 from server.supervisor import RunSupervisor, SupervisorError, default_worker_factory
 from server.tickets import Tickets
 from server.viewer import LiveViewer
@@ -69,6 +84,7 @@ class Settings:
     token_days: float = 90.0  # how long a token issued through POST /tokens is valid by default
     session_hours: float = 12.0  # how long a sign-in with a password lasts (server.routers.auth)
     auth_failures_allowed: int = THROTTLE_FAILURES  # refused tokens per address and minute before 429 (server.guard)
+    studies_dir: str = "results/studies"  # where the studies the service runs write (server.studies)
 
     def __post_init__(self) -> None:
         for k in ("session_hours", "token_days"):
@@ -104,6 +120,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.supervisor = sup = RunSupervisor(db, settings.worker_factory, None if relay is None else relay.engine)
         app.state.protocols = ProtocolExecutor(db, sup, mode=settings.mode)  # after the supervisor's reconciliation
         app.state.replays = []  # replay processes (server.replays); they end by themselves
+        app.state.studies = StudyRunner(db, settings.studies_dir)  # a study left running is interrupted
         app.state.viewer = None
         app.state.viewer_tickets = Tickets(secrets.token_bytes(32), VIEWER_TICKET_TTL_S)
         app.state.viewer_sockets = 0
@@ -117,6 +134,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.viewer.stop()
             await asyncio.to_thread(app.state.protocols.shutdown)  # a protocol left running is interrupted at the next start
             await asyncio.to_thread(app.state.supervisor.shutdown)
+            await asyncio.to_thread(app.state.studies.shutdown)
             for p in app.state.replays:  # a replay cut short is failed at the next start
                 if p.is_alive():
                     p.terminate()
@@ -127,7 +145,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # API docs from the vendored Swagger UI (web/docs.html), not FastAPI's CDN page
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.add_exception_handler(RequestValidationError, validation_error_response)
-    routers = (subjects, sessions, sets, runs, protocols, estop_relay, users, tokens, me, scenarios, viewer)
+    routers = (subjects, sessions, sets, runs, protocols, studies, estop_relay, users, tokens, me, scenarios, viewer)
     for r in routers:
         app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token
     app.include_router(auth.router)  # sign-in and its status need none

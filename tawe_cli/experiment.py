@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from experiments.registry import EXPERIMENTS, VARIANTS_OF
-from tawe_cli.output import EXIT_INPUT, EXIT_OK, EXIT_SIM, emit
+from experiments.registry import EXPERIMENTS, ON_DASK, VARIANTS_OF
+from tawe_cli.output import EXIT_INPUT, EXIT_OK, EXIT_SIM, cluster_ok, emit
 from tawe_lab.progress import progress_bar
 
 __all__ = ["run"]
@@ -32,6 +32,17 @@ def run(args: argparse.Namespace) -> int:
             )
             return EXIT_INPUT
         extra["variant"] = variant
+    scheduler, workers = getattr(args, "scheduler", None), getattr(args, "workers", None)
+    if scheduler is not None or workers is not None:
+        if args.name not in ON_DASK:
+            print(
+                f"tawe experiment: {args.name} runs in one process (--scheduler/--workers: {', '.join(sorted(ON_DASK))})",
+                file=sys.stderr,
+            )
+            return EXIT_INPUT
+        if not cluster_ok("tawe experiment", scheduler, workers):
+            return EXIT_INPUT
+        extra.update(scheduler=scheduler, workers=workers)
     out_dir = Path(args.out_dir or f"results/{args.name}")
     with progress_bar(f"experiment {args.name}", 1.0) as update:
         doc = EXPERIMENTS[args.name](out_dir, quick=args.quick, progress=update, **extra)

@@ -10,7 +10,7 @@ from typing import Any
 from tawe_lab.jsonable import clean
 from tawe_lab.machine import MAX_LOAD_PROCESSES
 
-__all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIM", "clean", "emit", "load_ok"]
+__all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SIM", "clean", "cluster_ok", "emit", "load_ok"]
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM = 0, 2, 3
 
@@ -31,3 +31,17 @@ def load_ok(command: str, n: int) -> bool:
         return True
     print(f"{command}: --load must be 0..{MAX_LOAD_PROCESSES} processes", file=sys.stderr)
     return False
+
+
+MAX_WORKERS = 256
+
+
+def cluster_ok(command: str, scheduler: str | None, workers: int | None) -> bool:
+    """``--scheduler`` / ``--workers`` (Dask) consistent and in bounds, else a message on stderr."""
+    if scheduler is not None and workers is not None:
+        print(f"{command}: --workers sizes the LocalCluster; an existing scheduler has its own workers", file=sys.stderr)
+        return False
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        print(f"{command}: --workers must be 1..{MAX_WORKERS}, not {workers}", file=sys.stderr)
+        return False
+    return True

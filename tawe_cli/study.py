@@ -7,22 +7,17 @@ import json
 import sys
 from pathlib import Path
 
-from tawe_cli.output import EXIT_OK, EXIT_SIM, clean, emit
-from tawe_engine.errors import ConfigError
+from tawe_cli.output import EXIT_INPUT, EXIT_OK, EXIT_SIM, clean, cluster_ok, emit
 from tawe_lab.progress import progress_bar
 from tawe_lab.study import run_study
 from tawe_lab.study_spec import expand, load_spec
 
 __all__ = ["run"]
 
-MAX_WORKERS = 256
-
 
 def run(args: argparse.Namespace) -> int:
-    if args.scheduler and args.workers is not None:
-        raise ConfigError("--workers sizes the LocalCluster; an existing scheduler has its own workers", field="--workers")
-    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
-        raise ConfigError(f"--workers must be 1..{MAX_WORKERS}, not {args.workers}", field="--workers")
+    if not cluster_ok("tawe study", args.scheduler, args.workers):
+        return EXIT_INPUT
     spec, base = load_spec(args.spec)
     cases = expand(spec, base)  # every case validated before a worker starts
     out = Path(args.out or f"results/studies/{spec.study.name}")

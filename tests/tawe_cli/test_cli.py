@@ -94,6 +94,8 @@ def test_unavailable_commands_exit_non_zero() -> None:
     for args in (
         ("serve", "--hardware", "/dev/ttyUSB0"), ("devices", "scan"), ("experiment", "nope"), ("bench", "nope"),
         ("experiment", "arm4d", "--variant", "wide_band"), ("experiment", "robustness", "--variant", "narrow"),
+        ("experiment", "arm4d", "--workers", "2"), ("experiment", "robustness", "--workers", "0"),
+        ("experiment", "tawe-control", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"),
     ):  # fmt: skip
         r = tawe(*args)
         assert r.returncode == 2, args

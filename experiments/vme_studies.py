@@ -16,11 +16,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.plotting import plt, save
+from tawe_engine.errors import SimulationError
 from tawe_engine.estimation.bmflc import KFBMFLC, BMFLCConfig
 from tawe_engine.estimation.lowpass import zero_phase_lowpass
 from tawe_engine.estimation.svr_vme import SVRVME, SVRVMEConfig
 from tawe_engine.estimation.vme import DEFAULT_BMFLC, DEFAULT_SVR, IIRVME
 from tawe_engine.signals import synth_tremor_signal, vme_metrics
+from tawe_lab.study import dask_client, map_tasks
 
 __all__ = ["run_horizon", "run_noise", "run_offband", "run_synth", "run_transient", "run_tune"]
 
@@ -88,17 +90,31 @@ def _medians(rows: list[dict[str, float]]) -> dict[str, float]:
 # ----------------------------------------------------------------------------- vme-synth
 
 
-def run_synth(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+def synth_trial(seed: int) -> dict[str, dict[str, float]]:
+    """One vme-synth trial (a Dask task): every estimator, and the SVR with the text's
+    defaults, on the synthesized signal of ``seed``."""
+    mu, ref = _signals([seed])[0]
+    out = {name: vme_metrics(_run(ESTIMATORS.get(name), mu), ref, FS) for name in ["raw", *ESTIMATORS]}
+    out["svr_text_defaults"] = vme_metrics(_run(TEXT_DEFAULTS["svr"], mu), ref, FS)
+    return out
+
+
+def run_synth(
+    out_dir: Path, *, quick: bool = False, progress: Any = None, scheduler: str | None = None, workers: int | None = None
+) -> dict[str, Any]:
     prog = progress or (lambda d, t: None)
     seeds = TRIAL_SEEDS[:8] if quick else TRIAL_SEEDS
-    sigs = _signals(seeds)
     names = ["raw", *ESTIMATORS]
-    rows: dict[str, list[dict[str, float]]] = {}
-    for i, name in enumerate(names):
-        rows[name] = _score(ESTIMATORS.get(name), sigs)
-        prog(i + 1, len(names) + 1)
-    rows_text_svr = _score(TEXT_DEFAULTS["svr"], sigs)
-    prog(len(names) + 1, len(names) + 1)
+    trials: dict[int, dict[str, dict[str, float]]] = {}
+    with dask_client(scheduler, workers) as client:  # the trials as Dask tasks (tawe_lab.study)
+        for key, res, err in map_tasks(client, synth_trial, ((f"vme-synth-{s}", (s,)) for s in seeds)):
+            if err is not None:
+                raise SimulationError(f"vme-synth trial {key}: {err}")
+            trials[int(key.rsplit("-", 1)[1])] = res
+            prog(len(trials), len(seeds))
+    rows: dict[str, list[dict[str, float]]] = {n: [trials[s][n] for s in seeds] for n in names}
+    rows_text_svr = [trials[s]["svr_text_defaults"] for s in seeds]
+    sigs = _signals(seeds[:1])  # the trace plot's signal
     med = {n: _medians(r) for n, r in rows.items()}
     wins = int(sum(s["ie2"] < b["ie2"] for s, b in zip(rows["svr"], rows["bmflc"], strict=True)))
     # Fig. 5.4-style box plots and a Fig. 5.3-style trace

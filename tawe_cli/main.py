@@ -52,8 +52,12 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--json", metavar="OUT")
     e.add_argument("--out-dir", metavar="DIR", help="where PNGs go (default results/NAME)")
     e.add_argument("--variant", metavar="NAME", help="robustness: the controller under test (shipped, wide_band)")
-    e.add_argument("--scheduler", metavar="ADDRESS", help="robustness, tawe-control: run the cases on this Dask scheduler")
-    e.add_argument("--workers", type=int, default=None, metavar="N", help="robustness, tawe-control: LocalCluster workers")
+    e.add_argument(
+        "--scheduler", metavar="ADDRESS", help="robustness, tawe-control, vme-synth: run the cases on this Dask scheduler"
+    )
+    e.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="robustness, tawe-control, vme-synth: LocalCluster workers"
+    )
     e.set_defaults(verb="experiment")
     st = sub.add_parser("study", help="a batch study on Dask: axes over scenario keys (docs/studies.md)")
     st.add_argument("spec", help="study TOML file")

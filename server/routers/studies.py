@@ -11,8 +11,8 @@ from fastapi import APIRouter, HTTPException, Request
 from sqlmodel import select
 
 from db.models import Study, StudyCreate, StudyPublic, StudyState
-from server.deps import DbSession, Operator
-from server.errors import invalid
+from server.deps import DbSession, Operator, PathId
+from server.errors import errors, invalid
 from server.studies import StudyError, StudyRunner
 from tawe_engine.errors import ConfigError
 from tawe_lab.example_scenarios import example_names, load_example
@@ -44,7 +44,7 @@ def _get(db: DbSession, study_id: int) -> Study:
     return st
 
 
-@router.post("", status_code=201, responses={409: {"description": "another study is running"}})
+@router.post("", status_code=201, responses=errors(409))
 def start_study(body: StudyCreate, db: DbSession, who: Operator, request: Request) -> StudyPublic:
     """Validate the spec (every case as a scenario) and start it: 201 with the study, running."""
     try:
@@ -79,21 +79,21 @@ def list_studies(db: DbSession, _: Operator, request: Request) -> list[StudyPubl
     return [_public(st, runner) for st in db.exec(select(Study).order_by(Study.id)).all()]  # type: ignore[arg-type]
 
 
-@router.get("/{study_id}")
-def get_study(study_id: int, db: DbSession, _: Operator, request: Request) -> StudyPublic:
+@router.get("/{study_id}", responses=errors(404))
+def get_study(study_id: PathId, db: DbSession, _: Operator, request: Request) -> StudyPublic:
     return _public(_get(db, study_id), _runner(request))
 
 
-@router.get("/{study_id}/results")
-def study_results(study_id: int, db: DbSession, _: Operator, request: Request) -> list[dict[str, Any]]:
+@router.get("/{study_id}/results", responses=errors(404))
+def study_results(study_id: PathId, db: DbSession, _: Operator, request: Request) -> list[dict[str, Any]]:
     """One row per case recorded so far (while it runs too): ``case_index``, ``case_id``,
     ``inputs``, ``error``, ``case_wall_time_s`` and the headline metrics of ``tawe sim --json``;
     the whole record of every case is the study's Parquet file."""
     return _runner(request).results(_get(db, study_id))
 
 
-@router.post("/{study_id}/cancel", responses={409: {"description": "not running"}})
-def cancel_study(study_id: int, db: DbSession, _: Operator, request: Request) -> StudyPublic:
+@router.post("/{study_id}/cancel", responses=errors(404, 409))
+def cancel_study(study_id: PathId, db: DbSession, _: Operator, request: Request) -> StudyPublic:
     _get(db, study_id)
     try:
         _runner(request).cancel(study_id)
@@ -102,8 +102,8 @@ def cancel_study(study_id: int, db: DbSession, _: Operator, request: Request) ->
     return get_study(study_id, db, _, request)
 
 
-@router.post("/{study_id}/resume", responses={409: {"description": "running, completed, or another study runs"}})
-def resume_study(study_id: int, db: DbSession, _: Operator, request: Request) -> StudyPublic:
+@router.post("/{study_id}/resume", responses=errors(404, 409))
+def resume_study(study_id: PathId, db: DbSession, _: Operator, request: Request) -> StudyPublic:
     """Run the cases of a failed, cancelled or interrupted study not yet recorded without error."""
     _get(db, study_id)
     try:

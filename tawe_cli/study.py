@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tawe_cli.output import EXIT_INPUT, EXIT_OK, EXIT_SIM, clean, cluster_ok, emit
 from tawe_lab.progress import progress_bar
-from tawe_lab.study import run_study
+from tawe_lab.study import StudyStore, run_study
 from tawe_lab.study_spec import expand, load_spec
 
 __all__ = ["run"]
@@ -32,8 +32,9 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
     from experiments.study_plot import plot_study  # matplotlib only once the cases are done
 
-    res.summary["plot"] = plot_study(res.rows, list(spec.axes), out / f"{spec.study.name}.png", title=spec.study.name)
-    (out / f"{spec.study.name}.summary.json").write_text(_dumps(res.summary), encoding="utf-8")
+    store = StudyStore(out, spec.study.name)
+    res.summary["plot"] = plot_study(res.rows, list(spec.axes), store.plot, title=spec.study.name)
+    store.summary.write_text(_dumps(res.summary), encoding="utf-8")
     emit(res.summary, args.json)
     if res.summary["n_failed"]:
         print(f"tawe study {spec.study.name}: {res.summary['n_failed']} case(s) failed (recorded)", file=sys.stderr)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tawe_engine.errors import ConfigError
 from tawe_lab.jsonable import clean
 from tawe_lab.machine import machine_info, software_version
 from tawe_lab.scenario import parse_scenario
@@ -92,7 +93,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     from distributed import Client, LocalCluster
 
     if scheduler:
-        client = Client(scheduler, timeout="20s")
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError, ValueError) as err:
+            raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {err}", field="--scheduler") from None
         try:
             yield client
         finally:

@@ -49,4 +49,4 @@ EXPERIMENTS: dict[str, Callable[..., dict[str, Any]]] = {
 
 VARIANTS_OF: dict[str, tuple[str, ...]] = {"robustness": tuple(robustness.VARIANTS)}
 
-ON_DASK: frozenset[str] = frozenset({"robustness", "tawe-control", "vme-synth"})
+ON_DASK: frozenset[str] = frozenset({"robustness", "tawe-control", "vme-synth", "wki-full"})

@@ -38,7 +38,7 @@ from tawe_engine.params import TaweParams
 from tawe_lab.example_scenarios import load_example
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import run_simulation
-from tawe_lab.study import dask_client, map_tasks
+from tawe_lab.study import run_tasks
 
 __all__ = ["GOALS", "case_scenario", "cases", "run", "run_case"]
 
@@ -161,12 +161,11 @@ def run(
     todo = cases(quick)
     results: list[dict[str, Any]] = []
     prog(0.0, float(len(todo)))
-    with dask_client(scheduler, workers) as client:
-        for name, res, err in map_tasks(client, run_case, ((c["name"], (c, T, variant)) for c in todo)):
-            if err is not None:
-                raise SimulationError(f"robustness case {name}: {err}")
-            results.append(res)
-            prog(float(len(results)), float(len(todo)))
+    for name, res, err in run_tasks(run_case, ((c["name"], (c, T, variant)) for c in todo), scheduler=scheduler, workers=workers):
+        if err is not None:
+            raise SimulationError(f"robustness case {name}: {err}")
+        results.append(res)
+        prog(float(len(results)), float(len(todo)))
     order = {c["name"]: k for k, c in enumerate(todo)}
     results.sort(key=lambda r: order[r["name"]])
     rows = []

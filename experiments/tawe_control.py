@@ -42,7 +42,7 @@ from tawe_engine.signals import TREMOR_BAND_HZ, band_power
 from tawe_lab.example_scenarios import load_example
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import run_scenario
-from tawe_lab.study import dask_client, map_tasks
+from tawe_lab.study import run_tasks
 
 __all__ = ["CASES", "run"]
 
@@ -145,12 +145,11 @@ def run(
         tasks[f"{kind}_active"] = _tremor_task(example, active=True, duration=T)
     outs: dict[str, dict[str, Any]] = {}
     prog(0.0, float(len(tasks)))
-    with dask_client(scheduler, workers) as client:  # tasks on Dask (tawe_lab.study)
-        for name, out, err in map_tasks(client, _simulate, ((n, (d,)) for n, d in tasks.items())):
-            if err is not None:
-                raise SimulationError(f"tawe-control case {name}: {err}")
-            outs[name] = out
-            prog(float(len(outs)), float(len(tasks)))
+    for name, out, err in run_tasks(_simulate, ((n, (d,)) for n, d in tasks.items()), scheduler=scheduler, workers=workers):
+        if err is not None:  # tasks on Dask (tawe_lab.study)
+            raise SimulationError(f"tawe-control case {name}: {err}")
+        outs[name] = out
+        prog(float(len(outs)), float(len(tasks)))
 
     cases: dict[str, dict[str, Any]] = {}
     p = TaweParams()

@@ -22,7 +22,7 @@ from tawe_engine.estimation.lowpass import zero_phase_lowpass
 from tawe_engine.estimation.svr_vme import SVRVME, SVRVMEConfig
 from tawe_engine.estimation.vme import DEFAULT_BMFLC, DEFAULT_SVR, IIRVME
 from tawe_engine.signals import synth_tremor_signal, vme_metrics
-from tawe_lab.study import dask_client, map_tasks
+from tawe_lab.study import run_tasks
 
 __all__ = ["run_horizon", "run_noise", "run_offband", "run_synth", "run_transient", "run_tune"]
 
@@ -106,12 +106,15 @@ def run_synth(
     seeds = TRIAL_SEEDS[:8] if quick else TRIAL_SEEDS
     names = ["raw", *ESTIMATORS]
     trials: dict[int, dict[str, dict[str, float]]] = {}
-    with dask_client(scheduler, workers) as client:  # the trials as Dask tasks (tawe_lab.study)
-        for key, res, err in map_tasks(client, synth_trial, ((f"vme-synth-{s}", (s,)) for s in seeds)):
-            if err is not None:
-                raise SimulationError(f"vme-synth trial {key}: {err}")
-            trials[int(key.rsplit("-", 1)[1])] = res
-            prog(len(trials), len(seeds))
+    # the trials as Dask tasks (tawe_lab.study); --quick's 8 (about a second each) here, unless a
+    # cluster is asked for: a cluster's start would be most of their time
+    local = quick and scheduler is None and workers is None
+    items = ((f"vme-synth-{s}", (s,)) for s in seeds)
+    for key, res, err in run_tasks(synth_trial, items, scheduler=scheduler, workers=workers, in_process=local):
+        if err is not None:
+            raise SimulationError(f"vme-synth trial {key}: {err}")
+        trials[int(key.rsplit("-", 1)[1])] = res
+        prog(len(trials), len(seeds))
     rows: dict[str, list[dict[str, float]]] = {n: [trials[s][n] for s in seeds] for n in names}
     rows_text_svr = [trials[s]["svr_text_defaults"] for s in seeds]
     sigs = _signals(seeds[:1])  # the trace plot's signal

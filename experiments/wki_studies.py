@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -14,12 +16,14 @@ from experiments.wki_data import D_A1, D_A2, RADII, XI_A1, ReferenceModel, make_
 from tawe_engine import geometry as geo
 from tawe_engine.dynamics.plant import Excitation, TawePlant
 from tawe_engine.dynamics.workspace import ENVELOPE_RUD_RAD, ENVELOPE_WFE_RAD, in_circumduction_envelope
+from tawe_engine.errors import SimulationError
 from tawe_engine.estimation.wki import WKIConfig, WristKinematicsIdentifier
 from tawe_engine.kinematics.tawe_chain import ExoForwardKinematics
 from tawe_engine.kinematics.wkmt import wkmt_forward, wkmt_jacobian, wkmt_measurement_two_imus
 from tawe_engine.kinematics.wrist import WristModel, ellipsoid_d
 from tawe_engine.params import TaweParams
 from tawe_engine.signals import quasi_periodic
+from tawe_lab.study import dask_client, submit_tasks, task_result
 
 __all__ = ["run_classify", "run_exo", "run_full", "run_wkmt"]
 
@@ -333,20 +337,53 @@ def _plot_sweep(ax: Any, x: tuple[float, ...], lines: tuple[tuple[Any, str, str]
         ax.semilogx(np.asarray(x)[o], np.asarray(y)[o], mk, color=color, label=label)
 
 
-def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
+def _full_refs() -> dict[str, tuple[ReferenceModel, float]]:
+    return {"ref1": (ReferenceModel("wrwr", 2), -0.5), "ref2": (ReferenceModel("fwtr", 3), -1.0)}
+
+
+def _d_a1_equiv(rname: str) -> Array:
+    # d_wrist,r,3 has a rest value (the ellipsoid's [0, c2, 0] and nothing from D_lin) that no
+    # data can separate from d_a1: compare with the equivalent d_a1 + Ω_a1 d_wrist(0).
+    if rname == "ref1":
+        return D_A1
+    return np.asarray(D_A1 + geo.quat_to_matrix(XI_A1) @ ellipsoid_d(np.eye(3), RADII))
+
+
+MOTION_VARIANTS = ("spekf", "ekf", "spekf_r_sp_3")
+
+
+def _motion_config(vname: str) -> WKIConfig:
+    return {
+        "spekf": WKIConfig(model="full", sparsity=True),
+        "ekf": WKIConfig(model="full", sparsity=False),
+        "spekf_r_sp_3": WKIConfig(r_sp=3.0),
+    }[vname]
+
+
+def motion_cases(rname: str, seed: int, n: int, grid_step_deg: float) -> dict[str, dict[str, Any]]:
+    """A Dask task of wki-full: one further random motion of reference ``rname``, identified by
+    the SP-EKF, the EKF and the SP-EKF with R_sp = 3 (the cases of :func:`_full_case`)."""
+    model, c_true = _full_refs()[rname]
+    xs, ds = _full_data(model, n, seed)
+    eq = _equivalent(xs, ds)
+    grid = _envelope_grid(grid_step_deg)
+    return {v: _full_case(_motion_config(v), model, xs, ds, grid, c_true, _d_a1_equiv(rname), eq)[0] for v in MOTION_VARIANTS}
+
+
+def run_full(
+    out_dir: Path, *, quick: bool = False, progress: Any = None, scheduler: str | None = None, workers: int | None = None
+) -> dict[str, Any]:
     """Full model with regular EKF vs SP-EKF (and the simplified model), clean and noisy, on
     reference 1 (WRWR + d_wrist,r,2) and reference 2 (FWTR + d_wrist,r,3) (Fig. 3.7-3.10), from
     the text's start (zeros, identity ξ_a,1, every parameter free). Then the clean cases over
     further random motions, and the same SP-EKF with the centimetre reading of the covariances."""
     prog = progress or (lambda d, t: None)
     n = 10000 if quick else 30000
-    grid = _envelope_grid(10.0 if quick else 5.0)
+    grid_step = 10.0 if quick else 5.0
+    grid = _envelope_grid(grid_step)
     seeds = MOTION_SEEDS[:2] if quick else MOTION_SEEDS
-    refs = {"ref1": (ReferenceModel("wrwr", 2), -0.5), "ref2": (ReferenceModel("fwtr", 3), -1.0)}
-    # d_wrist,r,3 has a rest value (the ellipsoid's [0, c2, 0] and nothing from D_lin) that no
-    # data can separate from d_a1: compare with the equivalent d_a1 + Ω_a1 d_wrist(0).
-    Ra1 = geo.quat_to_matrix(XI_A1)
-    d_a1_equiv = {"ref1": D_A1, "ref2": D_A1 + Ra1 @ ellipsoid_d(np.eye(3), RADII)}
+    refs = _full_refs()
+    d_a1_equiv = {r: _d_a1_equiv(r) for r in refs}
     variants = {
         "spekf": WKIConfig(model="full", sparsity=True),
         "ekf": WKIConfig(model="full", sparsity=False),
@@ -389,58 +426,65 @@ def run_full(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dic
         ):  # fmt: skip
             pm[k].append(float(v))
 
-    equivalent: dict[str, Any] = {}
-    for rname, (model, c_true) in refs.items():
-        xi, d = _full_data(model, n, seeds[0])
-        eq = equivalent[rname] = _equivalent(xi, d)
-        noisy = _add_noise(xi, d, np.random.default_rng(3))
-        for noise_name, (xs, ds) in (("clean", (xi, d)), ("noisy", noisy)):
-            for vname, cfg in variants.items():
-                case, w, derr, rerr = _full_case(cfg, model, xs, ds, grid, c_true, d_a1_equiv[rname], eq)
-                cases[f"{rname}_{noise_name}_{vname}"] = case
-                if noise_name == "clean" and vname != "simplified":
-                    record(per_motion, f"{rname}_{vname}", case)
-                if noise_name == "clean" and vname == "spekf":
-                    record(by_r_sp, rname, case)  # R_sp = 1, the text's
-                    record(by_q, rname, case)  # and Q = 1e-10 m², the text's
-                    maps[rname] = (derr, rerr)
-                if rname == "ref2" and noise_name == "clean" and vname != "simplified":
-                    sparse_vals[vname] = np.abs(w.x[w.layout.sparse_indices()]) * np.where(
-                        w.layout.length_mask()[w.layout.sparse_indices()], 100.0, 1.0
-                    )
+    # the further motions are independent of the rest: Dask tasks from the start, collected in
+    # order below; the main cases run here meanwhile (one worker per core but this one's by default)
+    with ExitStack() as stack:
+        client = stack.enter_context(dask_client(scheduler, workers or max(1, len(os.sched_getaffinity(0)) - 1)))
+        futures = submit_tasks(
+            client, motion_cases, ((f"wki-full-{r}-{sd}", (r, sd, n, grid_step)) for r in refs for sd in seeds[1:])
+        )
+        motion_futures = {key: fut for fut, key in futures.items()}
+        equivalent: dict[str, Any] = {}
+        for rname, (model, c_true) in refs.items():
+            xi, d = _full_data(model, n, seeds[0])
+            eq = equivalent[rname] = _equivalent(xi, d)
+            noisy = _add_noise(xi, d, np.random.default_rng(3))
+            for noise_name, (xs, ds) in (("clean", (xi, d)), ("noisy", noisy)):
+                for vname, cfg in variants.items():
+                    case, w, derr, rerr = _full_case(cfg, model, xs, ds, grid, c_true, d_a1_equiv[rname], eq)
+                    cases[f"{rname}_{noise_name}_{vname}"] = case
+                    if noise_name == "clean" and vname != "simplified":
+                        record(per_motion, f"{rname}_{vname}", case)
+                    if noise_name == "clean" and vname == "spekf":
+                        record(by_r_sp, rname, case)  # R_sp = 1, the text's
+                        record(by_q, rname, case)  # and Q = 1e-10 m², the text's
+                        maps[rname] = (derr, rerr)
+                    if rname == "ref2" and noise_name == "clean" and vname != "simplified":
+                        sparse_vals[vname] = np.abs(w.x[w.layout.sparse_indices()]) * np.where(
+                            w.layout.length_mask()[w.layout.sparse_indices()], 100.0, 1.0
+                        )
+                    tick()
+            swept: dict[float, dict[str, Any]] = {}
+            for r_sp in r_sps[1:]:
+                swept[r_sp] = _full_case(WKIConfig(r_sp=r_sp), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
+                record(by_r_sp, rname, swept[r_sp])
                 tick()
-        swept: dict[float, dict[str, Any]] = {}
-        for r_sp in r_sps[1:]:
-            swept[r_sp] = _full_case(WKIConfig(r_sp=r_sp), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
-            record(by_r_sp, rname, swept[r_sp])
-            tick()
-        by_q[rname]["snapshot_max_d_err_mm"] = [cases[f"{rname}_clean_spekf"]["snapshot_max_d_err_mm"]]
-        for q_len in q_lens[1:]:
-            case = _full_case(WKIConfig(q_length_m2=q_len), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
-            record(by_q, rname, case)
-            by_q[rname]["snapshot_max_d_err_mm"].append(case["snapshot_max_d_err_mm"])
-            tick()
-        for bname, sparsity in (("l1", True), ("least_squares", False)):
-            batch[f"{rname}_{bname}"] = _batch_fit(WKIConfig(sparsity=sparsity), model, xi, d, grid, eq)
-            tick()
-        # the main motion: its SP-EKF and EKF ran above, and R_sp = 3 in the sweep when it had it
-        if r_sp_motions not in swept:
-            swept[r_sp_motions] = _full_case(WKIConfig(r_sp=r_sp_motions), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
-            tick()
-        record(per_motion, f"{rname}_spekf_r_sp_3", swept[r_sp_motions])
-        for seed in seeds[1:]:
-            xs, ds = _full_data(model, n, seed)
-            eq_s = _equivalent(xs, ds)
-            for vname, cfg in (
-                ("spekf", variants["spekf"]),
-                ("ekf", variants["ekf"]),
-                ("spekf_r_sp_3", WKIConfig(r_sp=r_sp_motions)),
-            ):
-                record(per_motion, f"{rname}_{vname}", _full_case(cfg, model, xs, ds, grid, c_true, d_a1_equiv[rname], eq_s)[0])
+            by_q[rname]["snapshot_max_d_err_mm"] = [cases[f"{rname}_clean_spekf"]["snapshot_max_d_err_mm"]]
+            for q_len in q_lens[1:]:
+                case = _full_case(WKIConfig(q_length_m2=q_len), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
+                record(by_q, rname, case)
+                by_q[rname]["snapshot_max_d_err_mm"].append(case["snapshot_max_d_err_mm"])
                 tick()
-        for vname, cfg in cm_variants.items():
-            cm[f"{rname}_clean_spekf_{vname}"] = _full_case(cfg, model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
-            tick()
+            for bname, sparsity in (("l1", True), ("least_squares", False)):
+                batch[f"{rname}_{bname}"] = _batch_fit(WKIConfig(sparsity=sparsity), model, xi, d, grid, eq)
+                tick()
+            # the main motion: its SP-EKF and EKF ran above, and R_sp = 3 in the sweep when it had it
+            if r_sp_motions not in swept:
+                swept[r_sp_motions] = _full_case(WKIConfig(r_sp=r_sp_motions), model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[
+                    0
+                ]
+                tick()
+            record(per_motion, f"{rname}_spekf_r_sp_3", swept[r_sp_motions])
+            for seed in seeds[1:]:  # the further motions, run on the cluster meanwhile
+                got, err = task_result(motion_futures[f"wki-full-{rname}-{seed}"])
+                if err is not None:
+                    raise SimulationError(f"wki-full motion {rname}/seed {seed}: {err}")
+                for vname in MOTION_VARIANTS:
+                    record(per_motion, f"{rname}_{vname}", got[vname])
+                    tick()
+            for vname, cfg in cm_variants.items():
+                cm[f"{rname}_clean_spekf_{vname}"] = _full_case(cfg, model, xi, d, grid, c_true, d_a1_equiv[rname], eq)[0]
+                tick()
     # Fig. 3.7-style maps
     fig, ax = plt.subplots(2, 2, figsize=(10, 8))
     th = np.linspace(0, 2 * np.pi, 300)

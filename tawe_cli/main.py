@@ -53,10 +53,16 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out-dir", metavar="DIR", help="where PNGs go (default results/NAME)")
     e.add_argument("--variant", metavar="NAME", help="robustness: the controller under test (shipped, wide_band)")
     e.add_argument(
-        "--scheduler", metavar="ADDRESS", help="robustness, tawe-control, vme-synth: run the cases on this Dask scheduler"
+        "--scheduler",
+        metavar="ADDRESS",
+        help="robustness, tawe-control, vme-synth, wki-full: run the cases on this Dask scheduler",
     )
     e.add_argument(
-        "--workers", type=int, default=None, metavar="N", help="robustness, tawe-control, vme-synth: LocalCluster workers"
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="robustness, tawe-control, vme-synth, wki-full: LocalCluster workers",
     )
     e.set_defaults(verb="experiment")
     st = sub.add_parser("study", help="a batch study on Dask: axes over scenario keys (docs/studies.md)")

@@ -40,7 +40,17 @@ from tawe_lab.study_spec import Case, StudySpec
 if TYPE_CHECKING:
     from distributed import Client
 
-__all__ = ["ONE_THREAD_ENV", "StudyStore", "dask_client", "map_tasks", "run_case", "run_study"]
+__all__ = [
+    "ONE_THREAD_ENV",
+    "StudyStore",
+    "dask_client",
+    "map_tasks",
+    "run_case",
+    "run_study",
+    "run_tasks",
+    "submit_tasks",
+    "task_result",
+]
 
 # every worker process runs one case at a time on one core: BLAS, OpenMP and numba single-threaded
 ONE_THREAD_ENV = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
@@ -119,23 +129,51 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         yield client
 
 
+def submit_tasks(client: Client, fn: Callable[..., Any], items: Iterable[tuple[str, tuple[Any, ...]]]) -> dict[Any, str]:
+    """Submit ``fn(*args)`` for every (key, args) now; {future: key}. ``fn`` must be importable
+    on the workers (a module-level function)."""
+    return {client.submit(fn, *args, key=f"tawe-{key}", pure=False): key for key, args in items}
+
+
+def task_result(fut: Any) -> tuple[Any, str | None]:
+    """(result, None), or (None, error) for a task that failed on the cluster (its worker died
+    more often than the scheduler allows, or the scheduler went away)."""
+    try:
+        return fut.result(), None
+    except Exception as err:  # KilledWorker, a lost scheduler connection
+        return None, f"{type(err).__name__}: {err}"
+    finally:
+        fut.release()
+
+
 def map_tasks(
     client: Client, fn: Callable[..., Any], items: Iterable[tuple[str, tuple[Any, ...]]]
 ) -> Iterator[tuple[str, Any, str | None]]:
-    """Run ``fn(*args)`` for every (key, args) on the cluster; yield (key, result, None) as each
-    finishes, or (key, None, error) for a task that failed on the cluster (its worker died
-    more often than the scheduler allows). ``fn`` must be importable on the workers."""
+    """Run ``fn(*args)`` for every (key, args) on the cluster; yield (key, result, error) as each
+    finishes (:func:`task_result`)."""
     from distributed import as_completed
 
-    futures = {client.submit(fn, *args, key=f"tawe-{key}", pure=False): key for key, args in items}
+    futures = submit_tasks(client, fn, items)
     for fut in as_completed(futures):
-        key = futures[fut]
-        try:
-            yield key, fut.result(), None
-        except Exception as err:  # KilledWorker, a lost scheduler connection
-            yield key, None, f"{type(err).__name__}: {err}"
-        finally:
-            fut.release()
+        yield (futures[fut], *task_result(fut))
+
+
+def run_tasks(
+    fn: Callable[..., Any],
+    items: Iterable[tuple[str, tuple[Any, ...]]],
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    in_process: bool = False,
+) -> Iterator[tuple[str, Any, str | None]]:
+    """:func:`map_tasks` on :func:`dask_client` (a LocalCluster, or ``scheduler``); with
+    ``in_process`` the same tasks one after another here (for work smaller than a cluster's start)."""
+    if in_process:
+        for key, args in items:
+            yield key, fn(*args), None
+        return
+    with dask_client(scheduler, workers) as client:
+        yield from map_tasks(client, fn, items)
 
 
 class StudyStore:

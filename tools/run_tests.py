@@ -64,6 +64,7 @@ PG_TESTS = [
     "--deselect=tests/server/test_protocols.py::test_a_randomized_blinded_protocol_runs_to_its_summary",
     "--deselect=tests/server/test_protocols.py::test_prompts_pause_resume_and_abort",
     "--ignore=tests/server/test_replay.py",  # its chunk reads and writes are test_exports' on PostgreSQL
+    "--ignore=tests/server/test_studies.py",  # a study's row is a plain table (test_db migrates it on PostgreSQL)
 ]
 LOGS = ROOT / "results" / "test-logs"
 

@@ -94,7 +94,7 @@ def test_viewers_cannot_start_or_list_studies(client: TestClient) -> None:
 
 def test_cancel_then_resume_keeps_the_recorded_cases_and_a_restart_interrupts(settings: Settings) -> None:
     with local_client(create_app(settings)) as c:
-        sid = c.post("/studies", json={"spec": SPEC.format(duration=12.0), "workers": 1}, headers=h()).json()["id"]
+        sid = c.post("/studies", json={"spec": SPEC.format(duration=8.0), "workers": 1}, headers=h()).json()["id"]
         end = time.monotonic() + 120
         while c.get(f"/studies/{sid}", headers=h()).json()["n_recorded"] < 1:  # the first case is stored
             assert time.monotonic() < end

@@ -94,13 +94,29 @@ def test_unavailable_commands_exit_non_zero() -> None:
     for args in (
         ("serve", "--hardware", "/dev/ttyUSB0"), ("devices", "scan"), ("experiment", "nope"), ("bench", "nope"),
         ("experiment", "arm4d", "--variant", "wide_band"), ("experiment", "robustness", "--variant", "narrow"),
-        ("experiment", "arm4d", "--workers", "2"), ("experiment", "robustness", "--workers", "0"),
-        ("experiment", "tawe-control", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"),
     ):  # fmt: skip
         r = tawe(*args)
         assert r.returncode == 2, args
         assert r.stdout == ""
         assert r.stderr.strip()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("experiment", "arm4d", "--workers", "2"),
+        ("experiment", "robustness", "--workers", "0"),
+        ("experiment", "tawe-control", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"),
+        ("study", "any.toml", "--workers", "0"),
+        ("study", "any.toml", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"),
+    ],
+)
+def test_cluster_options_are_checked_before_anything_runs(args: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> None:
+    from tawe_cli.main import main
+
+    assert main(list(args)) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and "--workers" in out.err
 
 
 @pytest.mark.slow
@@ -206,17 +222,18 @@ def test_sim_with_a_controller_reports_the_exo_off_baseline(tmp_path: Path) -> N
     assert png.stat().st_size > 20_000 and doc["plot_file"] == str(png)
 
 
-def test_study_equals_tawe_sim_of_each_case_exactly(tmp_path: Path) -> None:
-    """`tawe study` over the seed of a scenario file: each case's every metric equals `tawe sim`
-    of that scenario (bar the wall-clock keys); files, JSON keys and the exit code."""
+def test_study_equals_tawe_sim_of_its_case_exactly(tmp_path: Path) -> None:
+    """`tawe study` on a scenario file: the case's every metric equals `tawe sim` of that
+    scenario (bar the wall-clock keys); files, JSON keys and the exit code. (Many cases, resume,
+    failures: tests/tawe_lab/test_study.py.)"""
     active = SCENARIO.format(model="frtw").replace('kind = "off"', 'kind = "iorac"\nactive = true')
-    (tmp_path / "active.toml").write_text(active.replace("duration_s = 4.0", "duration_s = 8.0"), encoding="utf-8")
+    (tmp_path / "active.toml").write_text(active, encoding="utf-8")
     spec = tmp_path / "seeds.toml"
-    spec.write_text('[study]\nname = "seeds"\nbase = "active.toml"\n[axes]\n"run.seed" = [7, 8]\n', encoding="utf-8")
-    r = tawe("study", str(spec), "--workers", "2", "--out", str(tmp_path / "out"))
+    spec.write_text('[study]\nname = "seeds"\nbase = "active.toml"\n[axes]\n"run.seed" = [8]\n', encoding="utf-8")
+    r = tawe("study", str(spec), "--workers", "1", "--out", str(tmp_path / "out"))
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
-    assert (doc["n_cases"], doc["n_ok"], doc["n_failed"], doc["workers"]) == (2, 2, 0, 2)
+    assert (doc["n_cases"], doc["n_ok"], doc["n_failed"], doc["workers"]) == (1, 1, 0, 1)
     assert set(doc) >= {
         "study",
         "axes",
@@ -232,21 +249,18 @@ def test_study_equals_tawe_sim_of_each_case_exactly(tmp_path: Path) -> None:
         "machine",
     }
     assert Path(doc["plot"]).stat().st_size > 20_000
-    assert json.loads((tmp_path / "out" / "seeds.summary.json").read_text())["n_ok"] == 2
+    assert json.loads((tmp_path / "out" / "seeds.summary.json").read_text())["n_ok"] == 1
     import pyarrow.parquet as pq
 
-    rows = pq.read_table(doc["parquet"]).to_pylist()
+    (row,) = pq.read_table(doc["parquet"]).to_pylist()
+    one = tmp_path / "seed8.toml"
+    one.write_text(active.replace("seed = 7", "seed = 8"), encoding="utf-8")
+    sim = tawe("sim", str(one))
+    assert sim.returncode == 0, sim.stderr
     timing = ("cycle_us_p50", "cycle_us_p99", "realtime_factor", "wall_time_s")
-    for row, seed in zip(rows, (7, 8), strict=True):
-        one = tmp_path / f"seed{seed}.toml"
-        one.write_text(active.replace("duration_s = 4.0", "duration_s = 8.0").replace("seed = 7", f"seed = {seed}"))
-        sim = tawe("sim", str(one))
-        assert sim.returncode == 0, sim.stderr
-        want = {k: v for k, v in json.loads(sim.stdout).items() if k not in timing}
-        got = {k: v for k, v in json.loads(row["summary_json"]).items() if k not in timing}
-        assert got == want and row["seed"] == seed
-    again = tawe("study", str(spec), "--workers", "2", "--out", str(tmp_path / "out"))
-    assert again.returncode == 0 and json.loads(again.stdout)["n_skipped"] == 2
+    want = {k: v for k, v in json.loads(sim.stdout).items() if k not in timing}
+    got = {k: v for k, v in json.loads(row["summary_json"]).items() if k not in timing}
+    assert got == want and row["seed"] == 8
 
 
 def test_bench_options_are_checked() -> None:

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
-import pytest
 
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import run_simulation
@@ -96,7 +95,7 @@ def test_a_failing_case_is_recorded_and_run_again_on_resume(tmp_path: Path) -> N
 def test_a_worker_killed_mid_case_is_retried_and_the_study_ends(tmp_path: Path) -> None:
     from distributed import Client, LocalCluster
 
-    spec, cases = _study(SPEC.replace("duration_s = 4.0", "duration_s = 8.0"))
+    spec, cases = _study(SPEC.replace("duration_s = 4.0", "duration_s = 6.0"))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
         out: dict[str, Any] = {}
 
@@ -124,12 +123,3 @@ def test_a_worker_killed_mid_case_is_retried_and_the_study_ends(tmp_path: Path) 
     assert all(r["error"] is None or "KilledWorker" in r["error"] for r in out["res"].rows)
     assert s["n_ok"] == 4  # the scheduler ran the killed worker's case again
     assert str(pid) not in {r["worker"].split(":")[-1] for r in out["res"].rows}
-
-
-@pytest.mark.parametrize("bad", ["--workers 0", "--workers 2 --scheduler tcp://127.0.0.1:1"])
-def test_the_cli_refuses_bad_arguments(tmp_path: Path, bad: str) -> None:
-    from tawe_cli.main import main
-
-    spec = tmp_path / "s.toml"
-    spec.write_text(SPEC)
-    assert main(["study", str(spec), *bad.split(), "--out", str(tmp_path)]) == 2

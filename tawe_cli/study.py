@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     def dashboard(link: str) -> None:
         print(f"tawe study {spec.study.name}: {len(cases)} cases; Dask dashboard: {link}", file=sys.stderr)
 
-    with progress_bar(f"study {spec.study.name} (cases)", float(len(cases))) as update:
+    with progress_bar(f"study {spec.study.name}", float(len(cases)), count=True) as update:
         res = run_study(
             spec, cases, out, spec_file=str(args.spec), scheduler=args.scheduler, workers=args.workers, progress=update,
             on_dashboard=dashboard,

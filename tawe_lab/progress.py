@@ -8,14 +8,17 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 __all__ = ["progress_bar"]
 
 
 @contextmanager
-def progress_bar(description: str, total: float, *, enabled: bool | None = None) -> Iterator[Callable[[float, float], None]]:
-    """Yield ``update(done, total)``; renders only on an interactive stderr."""
+def progress_bar(
+    description: str, total: float, *, enabled: bool | None = None, count: bool = False
+) -> Iterator[Callable[[float, float], None]]:
+    """Yield ``update(done, total)``; renders only on an interactive stderr. ``count`` shows
+    "done/total" (whole items: a study's cases) beside the percentage."""
     show = sys.stderr.isatty() if enabled is None else enabled
     if not show:
         yield lambda done, tot: None
@@ -24,6 +27,7 @@ def progress_bar(description: str, total: float, *, enabled: bool | None = None)
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         TextColumn("{task.percentage:>5.1f}%"),
+        *([MofNCompleteColumn()] if count else []),
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),

@@ -56,7 +56,7 @@ def test_a_hardware_run_through_the_service(rig_and_client: tuple[Rig, TestClien
         assert time.monotonic() < deadline
         time.sleep(0.2)
     started = r.json()
-    assert started.get("state") == "running", started
+    assert started.get("state") == "running", (started, c.get(f"/runs/{rid}/events", headers=H).json())
     # 500 more stored samples (2 s of running), however long this VM takes: counts, not a clock
     while c.get(f"/runs/{rid}", headers=H).json()["sample_count"] < started["sample_count"] + 500:
         assert time.monotonic() < deadline + 60

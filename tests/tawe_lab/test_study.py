@@ -8,27 +8,37 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
+import pytest
 
 from tawe_lab.scenario import parse_scenario
 from tawe_lab.sim import run_simulation
-from tawe_lab.study import TIMING_KEYS, run_study, to_json
+from tawe_lab.study import TIMING_KEYS, dask_client, run_study, to_json
 from tawe_lab.study_spec import Case, expand, spec_from_text
 
 SPEC = """
 [study]
 name = "four"
 base = "active_fixed"
-duration_s = 4.0
+duration_s = 3.0
 [set]
-"controller.exo_on_s" = 1.0
+"controller.exo_on_s" = 0.5
 [axes]
 "subject.hand_mass_kg" = [0.3, 0.5]
 "run.seed" = [3, 4]
 """
+
+
+@pytest.fixture(scope="module")
+def scheduler() -> Iterator[str]:
+    """One LocalCluster (2 process workers on 127.0.0.1) for the runs that do not test making one."""
+
+    with dask_client(None, 2) as client:
+        yield client.scheduler_info()["address"]
 
 
 def _study(text: str) -> tuple[Any, list[Case]]:
@@ -40,7 +50,7 @@ def _deterministic(summary: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in summary.items() if k not in TIMING_KEYS}
 
 
-def test_a_study_equals_the_serial_runs_is_stored_whole_and_resumes(tmp_path: Path) -> None:
+def test_a_study_equals_the_serial_runs_is_stored_whole_and_resumes(tmp_path: Path, scheduler: str) -> None:
     spec, cases = _study(SPEC)
     assert len(cases) == 4
     res = run_study(spec, cases, tmp_path, workers=2)
@@ -69,12 +79,12 @@ def test_a_study_equals_the_serial_runs_is_stored_whole_and_resumes(tmp_path: Pa
     # a record lost (a study stopped mid-way): only that case runs again
     (tmp_path / "four.cases" / f"{cases[1].case_id}.json").unlink()
     (tmp_path / "four.cases" / f"{cases[3].case_id}.json").write_text('{"case_id": "half-writ')  # torn write
-    third = run_study(spec, cases, tmp_path, workers=1)
+    third = run_study(spec, cases, tmp_path, scheduler=scheduler)
     assert (third.summary["n_run"], third.summary["n_skipped"], third.summary["n_ok"]) == (2, 2, 4)
     assert [r["summary_json"] for r in third.rows][1] is not None
 
 
-def test_a_failing_case_is_recorded_and_run_again_on_resume(tmp_path: Path) -> None:
+def test_a_failing_case_is_recorded_and_run_again_on_resume(tmp_path: Path, scheduler: str) -> None:
     # straps 30 cm off: a valid scenario whose linkage cannot close (ClosureError at run time);
     # the other case is unaffected
     spec, cases = _study(
@@ -82,21 +92,27 @@ def test_a_failing_case_is_recorded_and_run_again_on_resume(tmp_path: Path) -> N
             '"subject.hand_mass_kg" = [0.3, 0.5]\n"run.seed" = [3, 4]', '"subject.d_a1_m" = [[0.0, 0.0, 0.0], [0.3, 0.3, 0.3]]'
         )
     )
-    res = run_study(spec, cases, tmp_path, workers=1)
+    res = run_study(spec, cases, tmp_path, scheduler=scheduler)
     assert (res.summary["n_ok"], res.summary["n_failed"]) == (1, 1)
     bad = res.summary["failed"][0]
     assert bad["case_index"] == 1 and bad["error"].startswith("ClosureError: the exoskeleton cannot close the chain")
     assert res.rows[1]["summary_json"] is None and res.rows[0]["error"] is None
     assert pq.read_table(tmp_path / "four.parquet").column("error").to_pylist() == [None, bad["error"]]
-    again = run_study(spec, cases, tmp_path, workers=1)
+    again = run_study(spec, cases, tmp_path, scheduler=scheduler)
     assert (again.summary["n_run"], again.summary["n_skipped"], again.summary["n_failed"]) == (1, 1, 1)
 
 
 def test_a_worker_killed_mid_case_is_retried_and_the_study_ends(tmp_path: Path) -> None:
-    from distributed import Client, LocalCluster
+    """The study on an existing scheduler (``scheduler=``, as ``--scheduler``); one worker killed
+    while it runs a case. The busy worker is read from the in-process scheduler, not through a
+    second client: two clients made at once in one process under load once left the study's
+    client waiting forever (its tasks computed, never delivered)."""
+    from distributed import LocalCluster
 
-    spec, cases = _study(SPEC.replace("duration_s = 4.0", "duration_s = 6.0"))
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
+    spec, cases = _study(SPEC.replace("duration_s = 3.0", "duration_s = 6.0"))
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+    ) as cluster:
         out: dict[str, Any] = {}
 
         def study() -> None:
@@ -104,18 +120,16 @@ def test_a_worker_killed_mid_case_is_retried_and_the_study_ends(tmp_path: Path) 
 
         th = threading.Thread(target=study)
         th.start()
-        with Client(cluster.scheduler_address) as client:
-            deadline = time.monotonic() + 120
-            victim = None
-            while victim is None and time.monotonic() < deadline and th.is_alive():
-                busy = [w for w, keys in client.processing().items() if keys]
-                if busy and (tmp_path / "four.cases").exists():
-                    time.sleep(0.5)  # inside the case's simulation
-                    victim = busy[0]
-                time.sleep(0.05)
-            assert victim is not None, "no case was running"
-            pid = client.run(os.getpid, workers=[victim])[victim]
-            os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 120
+        pid = None
+        while pid is None and time.monotonic() < deadline and th.is_alive():
+            busy = [ws for ws in list(cluster.scheduler.workers.values()) if ws.processing]
+            if busy and (tmp_path / "four.cases").exists():
+                time.sleep(0.5)  # inside the case's simulation
+                pid = busy[0].pid
+            time.sleep(0.05)
+        assert pid is not None, "no case was running"
+        os.kill(pid, signal.SIGKILL)
         th.join(300)
         assert not th.is_alive()
     s = out["res"].summary

@@ -107,12 +107,17 @@ def realtime_permitted() -> bool:
     return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
-# A background pass runs at niceness 19 and can never take real-time priority: the services its
-# tests start have E-STOP and heartbeat relays at SCHED_FIFO 70-75, above the emulators (60) of
-# the wall-clock test beside them. As root the capability goes (setpriv); otherwise RLIMIT_RTPRIO
-# 0 (_no_realtime) takes away an rtprio grant. Where SCHED_FIFO is refused, the engine falls back
-# to the default scheduler and says so (docs/engine.md). (Not SCHED_IDLE, though kernel workers
-# preempt it at once: the engine tests check that a refused worker runs SCHED_OTHER.)
+# A background pass runs under SCHED_IDLE (at niceness 19 where that is refused) and can never
+# take real-time priority. SCHED_IDLE: any other task that wakes preempts it at once, the
+# kernel's tty workers included, which carry the emulated servo bus's and sensor board's bytes
+# between the ptys of a wall-clock test; under niceness 19 a woken worker could wait a scheduler
+# slice behind a CPU-bound test (EEVDF), and the emulated selftest lost 1-25 of its 1000 bus
+# cycles beside the numerics (bare pty round trips beside two CPU burners: p99.9 4.35 ms and 8 of
+# 5000 over 3 ms at niceness 19, 0.39 ms and none under SCHED_IDLE; docs/architecture.md
+# "Tests"). No real time: the services its tests start have E-STOP and heartbeat relays at
+# SCHED_FIFO 70-75, above the emulators (60) of the wall-clock test beside them; as root the
+# capability goes (setpriv), otherwise RLIMIT_RTPRIO 0 takes away an rtprio grant. Where
+# SCHED_FIFO is refused the engine keeps the policy it inherited and says so (docs/engine.md).
 BACKGROUND = [
     "nice",
     "-n",
@@ -121,8 +126,12 @@ BACKGROUND = [
 ]
 
 
-def _no_realtime() -> None:
+def _background() -> None:
     resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except OSError:
+        pass  # niceness 19 (BACKGROUND) is what is left
 
 
 def child_env(p: Pass) -> dict[str, str]:
@@ -143,7 +152,7 @@ def run_chain(chain: list[Pass], *, background: bool, lock: threading.Lock) -> N
             argv = [*BACKGROUND, *p.argv] if background else p.argv
             proc = subprocess.Popen(
                 argv, cwd=ROOT, env=child_env(p), stdout=out, stderr=subprocess.STDOUT,
-                preexec_fn=_no_realtime if background else None,
+                preexec_fn=_background if background else None,
             )  # fmt: skip
             # wait4: this child's own resource use, with every descendant it waited for (the
             # pytest workers, the services and engines they started), not the other chain's

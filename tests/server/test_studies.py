@@ -51,23 +51,56 @@ def ended(c: TestClient, sid: int, timeout_s: float = 180.0) -> dict[str, Any]:
     return dict(r)
 
 
-def test_an_operator_runs_a_study_and_reads_its_results(client: TestClient) -> None:
+def test_an_operator_runs_cancels_resumes_and_reads_a_study(client: TestClient) -> None:
     c = client
-    r = c.post("/studies", json={"spec": SPEC.format(duration=4.0), "workers": 1}, headers=h())
+    r = c.post("/studies", json={"spec": SPEC.format(duration=8.0), "workers": 1}, headers=h())
     assert r.status_code == 201, r.text
     st = r.json()
+    sid = st["id"]
     assert (st["name"], st["state"], st["n_cases"], st["workers"]) == ("svc", "running", 2, 1)
-    again = c.post("/studies", json={"spec": SPEC.format(duration=4.0)}, headers=h())
+    again = c.post("/studies", json={"spec": SPEC.format(duration=8.0)}, headers=h())
     assert again.status_code == 409 and "one study at a time" in again.json()["detail"]
-    done = ended(c, st["id"])
+    end = time.monotonic() + 120
+    while c.get(f"/studies/{sid}", headers=h()).json()["n_recorded"] < 1:  # the first case is stored
+        assert time.monotonic() < end
+        time.sleep(0.2)
+    assert c.post(f"/studies/{sid}/cancel", headers=h()).status_code == 200
+    st = ended(c, sid)
+    assert st["state"] == "cancelled" and st["n_recorded"] == 1 and "resume" in st["reason"]
+    assert c.post(f"/studies/{sid}/cancel", headers=h()).status_code == 409
+    assert c.post(f"/studies/{sid}/resume", headers=h()).json()["state"] == "running"
+    done = ended(c, sid)  # the resumed study runs the case not yet recorded
     assert done["state"] == "completed", done
-    assert done["n_recorded"] == 2 and done["summary"]["n_ok"] == 2 and done["summary"]["workers"] == 1
+    assert done["n_recorded"] == 2 and done["summary"]["n_skipped"] == 1 and done["summary"]["n_ok"] == 2
     assert Path(done["summary"]["parquet"]).is_file() and Path(done["summary"]["plot"]).is_file()
-    rows = c.get(f"/studies/{st['id']}/results", headers=h()).json()
+    rows = c.get(f"/studies/{sid}/results", headers=h()).json()
     assert [r["inputs"] for r in rows] == [{"subject.hand_mass_kg": 0.3}, {"subject.hand_mass_kg": 0.5}]
     assert all(r["error"] is None and 0.0 < r["tremor_power_reduction"]["wfe"] < 1.0 for r in rows)
-    assert [s["id"] for s in c.get("/studies", headers=h()).json()] == [st["id"]]
-    assert c.post(f"/studies/{st['id']}/resume", headers=h()).status_code == 409  # completed: nothing to resume
+    assert [s["id"] for s in c.get("/studies", headers=h()).json()] == [sid]
+    assert c.post(f"/studies/{sid}/resume", headers=h()).status_code == 409  # completed: nothing to resume
+    assert c.post("/studies/999/resume", headers=h()).status_code == 404
+
+
+def test_a_study_left_running_by_a_stopped_service_is_interrupted_and_resumable(settings: Settings) -> None:
+    from sqlmodel import Session
+
+    from db.engine import init_db, make_engine
+    from db.models import Study
+
+    db = make_engine(settings.db_url)  # what a service killed mid-study leaves: a row still running
+    init_db(db)
+    with Session(db) as s:
+        s.add(Study(name="svc", spec=SPEC.format(duration=8.0), n_cases=2, created_by="test"))
+        s.commit()
+    db.dispose()
+    with local_client(create_app(settings)) as c:
+        (st,) = c.get("/studies", headers=h()).json()
+        assert st["state"] == "interrupted" and "service stopped" in st["reason"]
+        assert c.post(f"/studies/{st['id']}/resume", headers=h()).json()["state"] == "running"
+    # and the service stopping under a running study: its process ends, the row says interrupted
+    with local_client(create_app(settings)) as c:
+        (again,) = c.get("/studies", headers=h()).json()
+        assert again["state"] == "interrupted" and "service stopped" in again["reason"]
 
 
 @pytest.mark.parametrize(
@@ -90,25 +123,3 @@ def test_viewers_cannot_start_or_list_studies(client: TestClient) -> None:
     viewer = issue_token(client.app.state.db, "vera", "viewer")  # type: ignore[attr-defined]
     assert client.post("/studies", json={"spec": SPEC.format(duration=4.0)}, headers=h(viewer)).status_code == 403
     assert client.get("/studies", headers=h(viewer)).status_code == 403
-
-
-def test_cancel_then_resume_keeps_the_recorded_cases_and_a_restart_interrupts(settings: Settings) -> None:
-    with local_client(create_app(settings)) as c:
-        sid = c.post("/studies", json={"spec": SPEC.format(duration=8.0), "workers": 1}, headers=h()).json()["id"]
-        end = time.monotonic() + 120
-        while c.get(f"/studies/{sid}", headers=h()).json()["n_recorded"] < 1:  # the first case is stored
-            assert time.monotonic() < end
-            time.sleep(0.2)
-        r = c.post(f"/studies/{sid}/cancel", headers=h())
-        assert r.status_code == 200
-        st = ended(c, sid)
-        assert st["state"] == "cancelled" and st["n_recorded"] == 1 and "resume" in st["reason"]
-        assert c.post(f"/studies/{sid}/cancel", headers=h()).status_code == 409
-        assert c.post(f"/studies/{sid}/resume", headers=h()).json()["state"] == "running"
-    # the service stopped under the resumed study: interrupted at the next start, resumable
-    with local_client(create_app(settings)) as c:
-        st = c.get(f"/studies/{sid}", headers=h()).json()
-        assert st["state"] == "interrupted" and "service stopped" in st["reason"]
-        assert c.post(f"/studies/{sid}/resume", headers=h()).json()["state"] == "running"
-        done = ended(c, sid)
-        assert done["state"] == "completed" and done["summary"]["n_skipped"] >= 1 and done["n_recorded"] == 2

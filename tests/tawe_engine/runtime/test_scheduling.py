@@ -45,7 +45,8 @@ def test_the_report_is_what_the_kernel_says_and_a_refusal_is_a_warning() -> None
         assert (s.scheduler, s.priority) == ("fifo", 42) and (policy, prio) == (os.SCHED_FIFO, 42)
         assert not any("SCHED_FIFO" in w for w in s.warnings)
     else:
-        assert s.scheduler == "other" and s.priority == 0 and policy == os.SCHED_OTHER
+        # refused: the policy it inherited (the default scheduler; SCHED_IDLE in make test's background passes)
+        assert policy == os.sched_getscheduler(0) and s.scheduler == current_scheduling().scheduler and s.priority == 0
         assert any(w.startswith("SCHED_FIFO 42 not permitted") for w in s.warnings)
     assert s.memory_locked != any(w.startswith("memory not locked") for w in s.warnings)
     assert s.as_dict()["scheduler"] == s.scheduler and s.as_dict()["warnings"] == list(s.warnings)
@@ -54,7 +55,7 @@ def test_the_report_is_what_the_kernel_says_and_a_refusal_is_a_warning() -> None
 @pytest.mark.skipif(os.geteuid() != 0, reason="dropping to an ordinary user needs root; the test above covers a refusal there")
 def test_an_ordinary_user_gets_the_default_scheduler_and_says_why() -> None:
     s, (policy, prio, _) = _in_child(80, drop_root=True)
-    assert not s.realtime and policy == os.SCHED_OTHER and prio == 0
+    assert not s.realtime and policy == os.sched_getscheduler(0) and prio == 0
     assert any(w.startswith("SCHED_FIFO 80 not permitted") for w in s.warnings)
     assert not s.memory_locked and any(w.startswith("memory not locked: RLIMIT_MEMLOCK") for w in s.warnings)
 

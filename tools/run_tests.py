@@ -16,8 +16,8 @@ Passes:
 
 Where the engine's worker gets SCHED_FIFO (root, or an rtprio grant: probed in a child process
 first), the CPU-bound passes (generic-cpu from the start, numerics once warm-kernels is done)
-run *beside* the wall-clock ones, at niceness 19: the worker, its heartbeat relay and the
-emulators run real-time above them, the service and the browser at niceness 0 come first, and
+run *beside* the wall-clock ones, under SCHED_IDLE: the worker, its heartbeat relay and the
+emulators run real-time above them, the service, the browser and the kernel workers come first, and
 the CPU-bound passes take what is left (the wall-clock passes leave most of the CPU idle); they
 can never take real-time priority themselves (``BACKGROUND``). No two wall-clock passes ever
 overlap: they would share the worker's core. Where SCHED_FIFO is not granted, every pass runs
@@ -146,7 +146,7 @@ def run_chain(chain: list[Pass], *, background: bool, lock: threading.Lock) -> N
     for p in chain:
         log = LOGS / f"{p.name}.log"
         with lock:
-            print(f"[tests] {p.name}: started{' (background, niceness 19)' if background else ''}", flush=True)
+            print(f"[tests] {p.name}: started{' (background, SCHED_IDLE)' if background else ''}", flush=True)
         t0 = time.monotonic()
         with log.open("w", encoding="utf-8") as out:
             argv = [*BACKGROUND, *p.argv] if background else p.argv

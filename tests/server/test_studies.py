@@ -65,13 +65,13 @@ def test_an_operator_runs_cancels_resumes_and_reads_a_study(client: TestClient) 
         assert time.monotonic() < end
         time.sleep(0.2)
     assert c.post(f"/studies/{sid}/cancel", headers=h()).status_code == 200
-    st = ended(c, sid)
-    assert st["state"] == "cancelled" and st["n_recorded"] == 1 and "resume" in st["reason"]
+    st = ended(c, sid)  # (on a loaded machine the second case may have been stored before the cancel)
+    assert st["state"] == "cancelled" and st["n_recorded"] in (1, 2) and "resume" in st["reason"]
     assert c.post(f"/studies/{sid}/cancel", headers=h()).status_code == 409
     assert c.post(f"/studies/{sid}/resume", headers=h()).json()["state"] == "running"
-    done = ended(c, sid)  # the resumed study runs the case not yet recorded
+    done = ended(c, sid)  # the resumed study runs only the cases not yet recorded
     assert done["state"] == "completed", done
-    assert done["n_recorded"] == 2 and done["summary"]["n_skipped"] == 1 and done["summary"]["n_ok"] == 2
+    assert done["n_recorded"] == 2 and done["summary"]["n_skipped"] == st["n_recorded"] and done["summary"]["n_ok"] == 2
     assert Path(done["summary"]["parquet"]).is_file() and Path(done["summary"]["plot"]).is_file()
     rows = c.get(f"/studies/{sid}/results", headers=h()).json()
     assert [r["inputs"] for r in rows] == [{"subject.hand_mass_kg": 0.3}, {"subject.hand_mass_kg": 0.5}]

@@ -93,7 +93,6 @@ def test_bad_input_gives_a_message_not_a_traceback(tmp_path: Path) -> None:
 def test_unavailable_commands_exit_non_zero() -> None:
     for args in (
         ("serve", "--hardware", "/dev/ttyUSB0"), ("devices", "scan"), ("experiment", "nope"), ("bench", "nope"),
-        ("experiment", "arm4d", "--variant", "wide_band"), ("experiment", "robustness", "--variant", "narrow"),
     ):  # fmt: skip
         r = tawe(*args)
         assert r.returncode == 2, args
@@ -104,6 +103,8 @@ def test_unavailable_commands_exit_non_zero() -> None:
 @pytest.mark.parametrize(
     "args",
     [
+        ("experiment", "arm4d", "--variant", "wide_band"),
+        ("experiment", "robustness", "--variant", "narrow"),
         ("experiment", "arm4d", "--workers", "2"),
         ("experiment", "robustness", "--workers", "0"),
         ("experiment", "tawe-control", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"),
@@ -111,12 +112,14 @@ def test_unavailable_commands_exit_non_zero() -> None:
         ("study", "any.toml", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"),
     ],
 )
-def test_cluster_options_are_checked_before_anything_runs(args: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> None:
+def test_options_are_checked_before_anything_runs(args: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> None:
+    """In this process (a `tawe experiment` process imports every study first): exit 2, nothing
+    on stdout, the option named on stderr."""
     from tawe_cli.main import main
 
     assert main(list(args)) == 2
     out = capsys.readouterr()
-    assert out.out == "" and "--workers" in out.err
+    assert out.out == "" and ("--workers" in out.err or "variant" in out.err)
 
 
 @pytest.mark.slow

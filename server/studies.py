@@ -156,10 +156,13 @@ class StudyRunner:
     def cancel(self, study_id: int) -> None:
         with self._lock:
             proc = self._procs.get(study_id)
-            if proc is None:
+            if proc is None or proc.poll() is not None:
                 raise StudyError(f"study {study_id} is not running")
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)  # the study and its cluster's workers
+            except ProcessLookupError:  # it ended just now: its watcher records how
+                raise StudyError(f"study {study_id} is not running") from None
             self._cancelled.add(study_id)
-            os.killpg(proc.pid, signal.SIGTERM)  # the study and its cluster's workers
 
     def results(self, st: Study) -> list[dict[str, Any]]:
         """One row per recorded case: index, id, inputs, error and the headline metrics."""

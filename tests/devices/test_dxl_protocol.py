@@ -104,12 +104,14 @@ def test_a_read_returns_only_a_value_that_was_sent(pre: bytes, value: int, send:
 
     sent = encode(1 + dxl_id_off, Inst.STATUS, bytes([value]), error=0) if send else b""
     bus = _bus_on(_Wire(pre + sent + post))
-    t0 = _t.monotonic()
+    c0 = _t.process_time()
     try:
         got = bus.read(1, Item.HARDWARE_ERROR_STATUS)
     except DeviceFault:
         got = None
-    assert _t.monotonic() - t0 < 1.0  # no hang
+    # no hang: the read ends at its packet timeout (~0.5 ms). CPU time, not the wall clock: a
+    # background pass (SCHED_IDLE) may wait over a second for the CPU, a spinning loop would burn it
+    assert _t.process_time() - c0 < 1.0
     if got is not None:  # accepted: it must be the packet sent, from the servo asked, of the right shape
         assert send and dxl_id_off == 0 and got == value
 

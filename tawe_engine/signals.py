@@ -111,17 +111,27 @@ def band_power(x: Array, fs: float, band: tuple[float, float] = TREMOR_BAND_HZ) 
 
 
 def welch_psd(x: Array, fs: float, segment_s: float = 4.0) -> tuple[Array, Array]:
-    """One-sided PSD of x (n,) by Welch's method: Hann segments of ``segment_s`` (at most the
-    signal's length), half overlapping, each mean-removed. Returns (f (m,) Hz, psd (m,) units²/Hz);
-    its integral over f is the signal's variance."""
+    """One-sided PSD of x (n,) by Welch's method: periodic-Hann segments of ``segment_s`` (at most
+    the signal's length), half overlapping, each mean-removed, their periodograms averaged.
+    Returns (f (m,) Hz, psd (m,) units²/Hz); its integral over f is the signal's variance.
+
+    With K segments x_k (nper,) and window w: P(f) = c · mean_k |FFT(w · (x_k − mean x_k))|² /
+    (fs · Σ w²), c = 2 but at DC and, for an even nper, at Nyquist (scipy.signal.welch with these
+    options, to rounding: tests/tawe_engine/test_signals.py; written here because importing
+    scipy.signal costs ~1.3 s of CPU in every process that computes a metric)."""
     x = np.asarray(x, dtype=float)
     if x.ndim != 1 or x.size < 16:
         raise ConfigError("need a 1-D signal of at least 16 samples", field="welch_psd")
     nper = int(min(x.size, max(16, round(segment_s * fs))))
-    from scipy.signal import welch  # here: scipy.signal takes ~2 s to import on the 2-core VM
-
-    f, p = welch(x, fs=fs, window="hann", nperseg=nper, noverlap=nper // 2, detrend="constant", scaling="density")
-    return np.asarray(f, dtype=float), np.asarray(p, dtype=float)
+    step = nper - nper // 2
+    starts = np.arange(0, x.size - nper + 1, step)
+    segs = x[starts[:, None] + np.arange(nper)[None, :]]  # (K, nper)
+    segs = segs - segs.mean(axis=1, keepdims=True)
+    w = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(nper) / nper)  # periodic Hann
+    spec = np.fft.rfft(segs * w, axis=1)
+    p = (spec.real**2 + spec.imag**2).mean(axis=0) / (fs * np.sum(w * w))
+    p[1 : None if nper % 2 else -1] *= 2.0
+    return np.asarray(np.fft.rfftfreq(nper, 1.0 / fs), dtype=np.float64), np.asarray(p, dtype=np.float64)
 
 
 def median_psd(

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
 
-__all__ = ["CausalLowPass", "LowPassConfig", "zero_phase_lowpass"]
+__all__ = ["CausalLowPass", "LowPassConfig", "butterworth", "steady_state", "zero_phase_lowpass"]
 
 Array = NDArray[np.float64]
 
@@ -36,10 +36,41 @@ class LowPassConfig:
             raise ConfigError("order must be 1..8", field="lowpass.order")
 
     def coefficients(self) -> tuple[Array, Array]:
-        from scipy.signal import butter  # imported where used: scipy.signal takes ~2 s to load on the VM
+        """(b (order+1,), a (order+1,)) of the digital Butterworth low-pass (:func:`butterworth`)."""
+        return butterworth(self.order, self.cutoff_hz / (self.fs / 2.0))
 
-        b, a = butter(self.order, self.cutoff_hz / (self.fs / 2.0))
-        return np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
+
+def butterworth(order: int, wn: float) -> tuple[Array, Array]:
+    """The digital Butterworth low-pass of ``order`` N and cutoff ``wn`` (a fraction of Nyquist,
+    in (0, 1)) by the bilinear transform with the cutoff prewarped, in scipy.signal.butter's
+    steps (tests compare the two): analog prototype poles p_m = −exp(iπm/(2N)), m = −N+1, −N+3,
+    …, N−1, scaled by Ω = 2f·tan(πwn/f) with f = 2; each maps to z = (2f + p)/(2f − p), the N
+    zeros at infinity to z = −1, the gain Ω^N to Ω^N·Re(1/Π(2f − p)) (unit gain at DC).
+    Returns (b (N+1,), a (N+1,)), a[0] = 1. Written here because importing scipy.signal costs
+    ~1.3 s of CPU in every process that builds a pipeline."""
+    if not 0.0 < wn < 1.0:
+        raise ConfigError("the cutoff must lie in (0, 1) of Nyquist", field="lowpass.cutoff_hz")
+    f = 2.0
+    warped = 2 * f * np.tan(np.pi * wn / f)
+    p = warped * -np.exp(1j * np.pi * np.arange(-order + 1, order, 2, dtype=np.float64) / (2 * order))
+    fs2 = 2.0 * f
+    p_z = (fs2 + p) / (fs2 - p)
+    k_z = warped**order * np.real(1.0 / np.prod(fs2 - p))
+    b = k_z * np.poly(-np.ones(order))
+    a = np.poly(p_z)
+    return np.asarray(np.real(b), dtype=np.float64), np.asarray(np.real(a), dtype=np.float64)
+
+
+def steady_state(b: Array, a: Array) -> Array:
+    """The transposed-direct-form-II state (n,) in which the filter (b, a) (n+1,) rests for a unit
+    step held forever (as scipy.signal.lfilter_zi): solve (I − Aᵀ)·z = b[1:] − a[1:]·b[0], A the
+    companion matrix of a (a[0] = 1)."""
+    n = a.size - 1
+    companion = np.zeros((n, n))
+    companion[0, :] = -a[1:] / a[0]
+    companion[1:, :-1] += np.eye(n - 1)
+    rhs = b[1:] / a[0] - a[1:] / a[0] * (b[0] / a[0])
+    return np.asarray(np.linalg.solve(np.eye(n) - companion.T, rhs), dtype=np.float64)
 
 
 class CausalLowPass:
@@ -48,9 +79,7 @@ class CausalLowPass:
     def __init__(self, config: LowPassConfig | None = None, n_channels: int = 1) -> None:
         self.config = config or LowPassConfig()
         self.b, self.a = self.config.coefficients()
-        from scipy.signal import lfilter_zi
-
-        self._zi_unit = np.asarray(lfilter_zi(self.b, self.a), dtype=np.float64)
+        self._zi_unit = steady_state(self.b, self.a)
         self.n_channels = n_channels
         self.z = np.zeros((n_channels, self.config.order))
         self._started = False

@@ -56,9 +56,7 @@ def process_context(*preload: str) -> ForkServerContext | SpawnContext:
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    # scipy.signal too: every pipeline designs its filters with it when it is built, and the
-    # engine imports it only there (it costs ~2 s to import on the 2-core VM)
-    modules = ["tawe_engine.runtime.worker", "scipy.signal"]
+    modules = ["tawe_engine.runtime.worker"]
     modules += [m for m in preload if m not in modules]
     ctx.set_forkserver_preload(modules)  # read when the server starts; a running server keeps its own
     with one_thread_numerics(), _ordinary_scheduling():

@@ -1,7 +1,16 @@
-"""The ``tawe`` command end to end (subprocess: exit codes, stdout JSON, stderr messages)."""
+"""The ``tawe`` command end to end: exit codes, stdout JSON, stderr messages.
+
+Most commands run in the test's process (:func:`tawe`: ``main()`` as the console script calls
+it, its stdout and stderr captured): a ``tawe`` process spends ~2 s of CPU importing the lab
+and loading numba's kernels before it does anything, and the suite is CPU-bound. What changes
+the calling process (the benchmarks pin it to one core, the self-test's emulators run at
+SCHED_FIFO) or must be seen from outside (a message and no traceback on a real stderr) runs as
+a process of its own (:func:`tawe_process`)."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -11,10 +20,25 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tawe_cli.main import main
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def tawe(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
+    """``tawe ARGS`` run by ``main()`` in this process, in ``cwd``; an argparse refusal (its
+    SystemExit) is its exit code, as in a process of its own."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as stop:
+            code = stop.code if isinstance(stop.code, int) else int(stop.code is not None)
+    return subprocess.CompletedProcess(["tawe", *args], code, out.getvalue(), err.getvalue())
+
+
+def tawe_process(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
+    """``python -m tawe_cli ARGS`` as a process of its own."""
     return subprocess.run([sys.executable, "-m", "tawe_cli", *args], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
@@ -69,7 +93,7 @@ def test_sim_writes_summary_and_samples(tmp_path: Path, model: str) -> None:
 def test_bad_input_gives_a_message_not_a_traceback(tmp_path: Path) -> None:
     sc = tmp_path / "typo.toml"
     sc.write_text("[run]\nduraton_s = 3\n", encoding="utf-8")
-    r = tawe("sim", str(sc))
+    r = tawe_process("sim", str(sc))
     assert r.returncode == 2
     assert "run.duraton_s: unknown key" in r.stderr
     assert "Traceback" not in r.stderr
@@ -94,7 +118,7 @@ def test_unavailable_commands_exit_non_zero() -> None:
     for args in (
         ("serve", "--hardware", "/dev/ttyUSB0"), ("devices", "scan"), ("experiment", "nope"), ("bench", "nope"),
     ):  # fmt: skip
-        r = tawe(*args)
+        r = (tawe_process if args[0] == "serve" else tawe)(*args)  # the service installs signal handlers
         assert r.returncode == 2, args
         assert r.stdout == ""
         assert r.stderr.strip()
@@ -267,19 +291,19 @@ def test_study_equals_tawe_sim_of_its_case_exactly(tmp_path: Path) -> None:
 
 
 def test_bench_options_are_checked() -> None:
-    r = tawe("bench", "sim", "--seconds", "3")
+    r = tawe_process("bench", "sim", "--seconds", "3")
     assert r.returncode == 2 and "--seconds applies to `tawe bench rt` only" in r.stderr
-    r = tawe("bench", "loop", "--load", "2")
+    r = tawe_process("bench", "loop", "--load", "2")
     assert r.returncode == 2 and "--load applies to `tawe bench rt` and `tawe bench estop` only" in r.stderr
-    r = tawe("devices", "selftest", "--emulate", "--load", "65")
+    r = tawe_process("devices", "selftest", "--emulate", "--load", "65")
     assert r.returncode == 2 and "--load must be 0..64 processes" in r.stderr
     for bad in ("-1", "65"):
-        r = tawe("bench", "rt", "--load", bad)
+        r = tawe_process("bench", "rt", "--load", bad)
         assert r.returncode == 2 and "--load must be 0..64 processes" in r.stderr and r.stdout == ""
 
 
 def test_bench_loop_quick_keys(tmp_path: Path) -> None:
-    r = tawe("bench", "loop", "--quick")
+    r = tawe_process("bench", "loop", "--quick")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["default_config"] == "wki_every_4th_cycle"
@@ -292,7 +316,7 @@ def test_bench_loop_quick_keys(tmp_path: Path) -> None:
 def test_protocol_blocks_quick_drives_the_service_over_rest(tmp_path: Path) -> None:
     """The example protocol: `tawe serve` in its own process, one run of each kind over REST
     (--quick; the full design is five blocks)."""
-    r = tawe("experiment", "protocol-blocks", "--quick", "--out-dir", str(tmp_path))
+    r = tawe_process("experiment", "protocol-blocks", "--quick", "--out-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["complete"] is True and doc["safety"]["overrun_limit"] == 25  # SHARED_HOST_SAFETY
@@ -324,7 +348,7 @@ def test_devices_selftest_quick_against_the_emulators(tmp_path: Path) -> None:
 
     def attempt() -> tuple[subprocess.CompletedProcess[str], dict[str, Any] | None]:
         out.unlink(missing_ok=True)
-        r = tawe("devices", "selftest", "--emulate", "--quick", "--json", str(out))
+        r = tawe_process("devices", "selftest", "--emulate", "--quick", "--json", str(out))
         return r, (json.loads(out.read_text()) if out.exists() else None)
 
     def bus_only(d: dict[str, Any]) -> bool:

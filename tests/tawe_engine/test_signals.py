@@ -57,3 +57,21 @@ def test_welch_psd_integrates_to_the_variance_and_the_floor_ignores_the_peaks() 
     # the RMS of what lies above 15 Hz: a 20 Hz sine counts, a 5 Hz one does not
     assert band_rms(0.3 * np.sin(2 * np.pi * 20.0 * t), fs, (15.0, fs / 2)) == pytest.approx(0.3 / np.sqrt(2), rel=0.02)
     assert band_rms(0.3 * np.sin(2 * np.pi * 5.0 * t), fs, (15.0, fs / 2)) < 1e-3
+
+
+@pytest.mark.parametrize(
+    ("n", "fs", "segment_s"), [(1000, 250.0, 4.0), (5001, 250.0, 4.0), (777, 100.0, 2.0), (64, 1000.0, 1.0), (1003, 250.0, 1.0)]
+)
+def test_welch_psd_equals_scipy(n: int, fs: float, segment_s: float) -> None:
+    """Our Welch estimate is scipy.signal.welch's with the same options (periodic Hann, half
+    overlap, constant detrend, density), to rounding: an even and an odd segment length, a
+    segment as long as the signal, a signal that leaves a partial segment out."""
+    from scipy.signal import welch
+
+    rng = np.random.default_rng(n)
+    x = rng.normal(size=n) + np.sin(0.3 * np.arange(n)) + 3.0
+    nper = int(min(n, max(16, round(segment_s * fs))))
+    f0, p0 = welch(x, fs=fs, window="hann", nperseg=nper, noverlap=nper // 2, detrend="constant", scaling="density")
+    f, p = welch_psd(x, fs, segment_s)
+    assert np.array_equal(f, f0)
+    np.testing.assert_allclose(p, p0, rtol=1e-12, atol=0.0)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.signal import lfilter, lfilter_zi
 
 from tawe_engine.errors import ConfigError
 from tawe_engine.estimation.bmflc import KFBMFLC, BMFLCConfig
-from tawe_engine.estimation.lowpass import CausalLowPass, LowPassConfig, zero_phase_lowpass
+from tawe_engine.estimation.lowpass import CausalLowPass, LowPassConfig, butterworth, steady_state, zero_phase_lowpass
 from tawe_engine.estimation.svr_vme import SVRVME, SVRVMEConfig
 from tawe_engine.estimation.vme import make_vme
 from tawe_engine.signals import synth_tremor_signal, vme_metrics
@@ -21,12 +20,33 @@ def _signal(seed: int = 0, **kw: object) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.cross_cpu
 def test_causal_lowpass_equals_scipy() -> None:
+    from scipy.signal import lfilter, lfilter_zi  # ~1.5 s to import: in the tests that use it, not at collection
+
     mu, _ = _signal()
     f = CausalLowPass(LowPassConfig())
     ours = np.array([f.step(m)[0] for m in mu])
     b, a = LowPassConfig().coefficients()
     ref = lfilter(b, a, mu, zi=lfilter_zi(b, a) * mu[0])[0]
     np.testing.assert_allclose(ours, ref, atol=1e-12)
+
+
+@pytest.mark.parametrize("order", range(1, 9))
+def test_butterworth_design_and_its_rest_state_equal_scipy(order: int) -> None:
+    """Our design follows scipy.signal.butter's steps (the engine no longer imports scipy.signal):
+    the same coefficients and the same resting state as lfilter_zi, to the bit, from a cutoff
+    near DC to one near Nyquist (unit gain at DC); out-of-range cutoffs are refused."""
+    from scipy.signal import butter, lfilter_zi
+
+    for wn in (0.001, 0.012, 0.03, 0.2, 0.5, 0.9, 0.999):
+        b, a = butterworth(order, wn)
+        b0, a0 = butter(order, wn)
+        assert np.array_equal(b, b0) and np.array_equal(a, a0), (order, wn)
+        assert np.array_equal(steady_state(b, a), lfilter_zi(b0, a0)), (order, wn)
+        if wn >= 0.2:  # below, Σa is a difference of O(1) terms far smaller than them
+            assert np.sum(b) / np.sum(a) == pytest.approx(1.0, rel=1e-9)  # unit gain at DC
+    for wn in (0.0, 1.0, -0.1):
+        with pytest.raises(ConfigError):
+            butterworth(order, wn)
 
 
 def test_synthesis_and_metrics() -> None:

@@ -12,7 +12,7 @@ from tawe_engine.runtime.processes import THREAD_ENV, one_thread_numerics, proce
 
 
 def _report(conn: Connection) -> None:
-    preloaded = all(m in sys.modules for m in ("tawe_engine.runtime.worker", "scipy.signal"))
+    preloaded = "tawe_engine.runtime.worker" in sys.modules
     conn.send(({k: os.environ.get(k) for k in THREAD_ENV}, "numpy" in sys.modules, preloaded))
     conn.close()
 

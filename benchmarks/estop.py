@@ -77,7 +77,7 @@ def bench_estop(*, quick: bool = False, progress: Any = None, load: int = 0, rel
         LabClient(url, token) as lab,
         sync_playwright() as pw,
     ):
-        subj = lab.create_subject("BENCH-ESTOP", notes="tawe bench estop")
+        subj = lab.create_subject("BENCH-ESTOP", notes="tawe bench estop", kind="bench")
         ses = lab.create_session(subj["id"])
         browser = launch(pw)
         try:

@@ -468,7 +468,7 @@ def bench_service(*, quick: bool = False, progress: Any = None) -> dict[str, Any
     with service_process(token) as url:
         port = int(url.rsplit(":", 1)[1])
         with LabClient(url, token) as lab:
-            subj = lab.create_subject("BENCH")
+            subj = lab.create_subject("BENCH", kind="bench")
             ses = lab.create_session(subj["id"])
             for j, loaded in enumerate((False, True)):
                 run = lab.create_run(ses["id"], sc)

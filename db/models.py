@@ -1,7 +1,8 @@
 """SQLModel tables of the lab service, and the API models kept apart from them (house style:
 Create / Update / Public models separate from the table models).
 
-Tables: Subject (pseudonymous code), Session, ParameterSet (versioned, immutable once a run used
+Tables: Subject (pseudonymous code and a clinical profile without names), Consent (on file, per
+subject), Session, ParameterSet (versioned, immutable once a run used
 it), SafetyLimitsSet (per subject, versioned), Run, Event, SampleChunk (columnar telemetry, one
 row per chunk of cycles), User, ApiToken, AuditLog. Times are UTC; JSON columns hold documents
 (scenarios, parameter values, limits, event values).
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 import math
 import re
-from datetime import UTC, datetime
+from datetime import UTC, date, datetime
 from enum import StrEnum
 from typing import Any, Literal
 
@@ -28,6 +29,9 @@ __all__ = [
     "ROLES",
     "ApiToken",
     "AuditLog",
+    "Consent",
+    "ConsentCreate",
+    "ConsentPublic",
     "Event",
     "ParameterSet",
     "ParameterSetCreate",
@@ -105,8 +109,40 @@ def _check_code(v: str, why: str = "") -> str:
     return v
 
 
-class SubjectBase(SQLModel):
+Sex = Literal["female", "male", "other", "undisclosed"]
+Handedness = Literal["right", "left", "ambidextrous", "unknown"]
+Diagnosis = Literal["essential_tremor", "parkinsons", "other", "unknown"]
+Side = Literal["left", "right", "both", "unknown"]
+SubjectKind = Literal["person", "bench"]
+Medication = Literal["on", "off", "none", "unknown"]  # at the session: on or off tremor medication, or none taken
+
+
+def _year_of_birth(v: int | None) -> int | None:
+    if v is not None and not 1900 <= v <= utcnow().year:
+        raise ValueError(f"a year from 1900 to {utcnow().year}")
+    return v
+
+
+class SubjectProfile(SQLModel):
+    """What a clinical report needs of a subject, and nothing that names them."""
+
+    year_of_birth: int | None = Field(default=None, ge=1900, le=2100, description="the year only (no date of birth)")
+    sex: Sex = Field(default="undisclosed", sa_type=AutoString)
+    handedness: Handedness = Field(default="unknown", sa_type=AutoString)
+    diagnosis: Diagnosis = Field(
+        default="unknown", sa_type=AutoString, description="essential tremor, Parkinson's disease, other"
+    )
+    affected_side: Side = Field(default="unknown", sa_type=AutoString, description="the side with the tremor studied")
+
+
+class SubjectBase(SubjectProfile):
     code: str = _code_field("pseudonymous code, no names")
+    kind: SubjectKind = Field(
+        default="person",
+        sa_type=AutoString,
+        description='"person" (consent required before any run) or "bench": not a person — a simulated subject, or the'
+        " device on a test stand (admins only; no consent)",
+    )
     notes: str = Field(default="", max_length=2000)
 
 
@@ -116,27 +152,82 @@ class Subject(SubjectBase, table=True):
     created_at: datetime = Field(default_factory=utcnow)
 
 
+class ConsentCreate(SQLModel):
+    """A signed consent form, recorded: which form (its version) and the day it was signed."""
+
+    form_version: str = Field(min_length=1, max_length=64, description="the consent form's version, e.g. ICF-2.1")
+    consented_on: date = Field(description="the day the subject signed (not in the future)")
+
+    @field_validator("consented_on")
+    @classmethod
+    def _not_ahead(cls, v: date) -> date:
+        if v > utcnow().date():
+            raise ValueError("a consent cannot be signed in the future")
+        if v.year < 1990:
+            raise ValueError("a day from 1990 on")
+        return v
+
+
+class Consent(SQLModel, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    subject_id: int = Field(foreign_key="subject.id", index=True)
+    form_version: str = Field(max_length=64)
+    consented_on: date
+    recorded_by: str = ""
+    recorded_at: datetime = Field(default_factory=utcnow)
+
+
+class ConsentPublic(SQLModel):
+    id: int
+    subject_id: int
+    form_version: str
+    consented_on: date
+    recorded_by: str
+    recorded_at: datetime
+
+
 class SubjectCreate(SubjectBase):
+    consent: ConsentCreate | None = Field(default=None, description="record a signed consent with the subject")
+
     @field_validator("code")
     @classmethod
     def _pseudonymous(cls, v: str) -> str:
         return _check_code(v, " (a pseudonymous code, not a name)")
 
+    @field_validator("year_of_birth")
+    @classmethod
+    def _yob(cls, v: int | None) -> int | None:
+        return _year_of_birth(v)
+
 
 class SubjectUpdate(SQLModel):
-    """Fields left out are kept (null is not a value: 422)."""
+    """Fields left out are kept (null is not a value: 422, but for year_of_birth)."""
 
     notes: str = Field(default="", max_length=2000)
+    year_of_birth: int | None = Field(default=None, ge=1900, le=2100)
+    sex: Sex = "undisclosed"
+    handedness: Handedness = "unknown"
+    diagnosis: Diagnosis = "unknown"
+    affected_side: Side = "unknown"
+
+    @field_validator("year_of_birth")
+    @classmethod
+    def _yob(cls, v: int | None) -> int | None:
+        return _year_of_birth(v)
 
 
 class SubjectPublic(SubjectBase):
     id: int
     created_at: datetime
+    consent: ConsentPublic | None = Field(default=None, description="the latest consent on file (none: no run may start)")
 
 
 class SessionBase(SQLModel):
     subject_id: int
     notes: str = Field(default="", max_length=2000)
+    medication_state: Medication = Field(
+        default="unknown", sa_type=AutoString, description="tremor medication at the session: on, off, none"
+    )
 
 
 class Session(SessionBase, table=True):
@@ -153,6 +244,7 @@ class SessionUpdate(SQLModel):
     """Fields left out are kept (null is not a value: 422)."""
 
     notes: str = Field(default="", max_length=2000)
+    medication_state: Medication = "unknown"
 
 
 class SessionPublic(SessionBase):

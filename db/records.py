@@ -29,7 +29,7 @@ def layout_mismatch(run: Run) -> str | None:
 def new_run_row(db: Engine, scenario: dict[str, Any], subject_code: str = "bench") -> int:
     """A subject, a session and a run row; the run's id."""
     with Session(db) as s:
-        subj = Subject(code=subject_code)
+        subj = Subject(code=subject_code, kind="bench")  # a headless record, not a person
         s.add(subj)
         s.commit()
         s.refresh(subj)

@@ -54,7 +54,7 @@ def run_protocol(
     becomes that subject's first safety-limits version and every block runs with it; without it
     the service applies the subject's latest version (none for a new subject: the scenario's)."""
     prog = progress or (lambda d, t: None)
-    subj = lab.create_subject(subject_code or f"SIM-{int(time.time())}", notes="simulated subject, block design")
+    subj = lab.create_subject(subject_code or f"SIM-{int(time.time())}", notes="simulated subject, block design", kind="bench")
     limits = lab.create_safety_limits(subj["id"], safety) if safety else None
     ses = lab.create_session(subj["id"], notes="passive/active block design")
     plan = [{"condition": k, "duration_s": block_s} for k in blocks]

@@ -1,7 +1,7 @@
 """A small Python client of the lab service for scripted protocols (REST, bearer token).
 
     lab = LabClient("http://127.0.0.1:8000", token)
-    subj = lab.create_subject("P-007")
+    subj = lab.create_subject("P-007", consent={"form_version": "ICF-2.1", "consented_on": "2026-12-01"})
     ses = lab.create_session(subj["id"])
     run = lab.create_run(ses["id"], scenario)          # the scenario TOML as a dict
     lab.arm(run["id"]); lab.start(run["id"])
@@ -63,8 +63,20 @@ class LabClient:
     def health(self) -> dict[str, Any]:
         return dict(self._call("GET", "/health"))
 
-    def create_subject(self, code: str, notes: str = "") -> dict[str, Any]:
-        return dict(self._call("POST", "/subjects", json={"code": code, "notes": notes}))
+    def create_subject(
+        self, code: str, notes: str = "", *, kind: str = "person", consent: dict[str, str] | None = None, **profile: Any
+    ) -> dict[str, Any]:
+        """A subject: a person (their runs need a consent on file: ``consent`` {"form_version",
+        "consented_on"} records it with them, :meth:`record_consent` later) or a ``kind="bench"``
+        subject (not a person: a simulated subject or the device on a test stand; admins only).
+        ``profile``: year_of_birth, sex, handedness, diagnosis, affected_side."""
+        body = {"code": code, "notes": notes, "kind": kind, **profile} | ({"consent": consent} if consent else {})
+        return dict(self._call("POST", "/subjects", json=body))
+
+    def record_consent(self, subject_id: int, form_version: str, consented_on: str) -> dict[str, Any]:
+        """A signed consent form on file for the subject (``consented_on``: YYYY-MM-DD)."""
+        body = {"form_version": form_version, "consented_on": consented_on}
+        return dict(self._call("POST", f"/subjects/{subject_id}/consent", json=body))
 
     def create_session(self, subject_id: int, notes: str = "") -> dict[str, Any]:
         return dict(self._call("POST", "/sessions", json={"subject_id": subject_id, "notes": notes}))

@@ -51,6 +51,7 @@ from db.models import Session as LabSession
 from db.samples import iter_chunks
 from server.errors import invalid
 from server.run_factory import new_run
+from server.subject_data import consent_refusal
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
@@ -194,6 +195,11 @@ class ProtocolExecutor:
                         f"the E-STOP is latched by run {self.sup.latched['run_id']} ({self.sup.latched['reason']}):"
                         " an admin must clear it first"
                     )
+                with Session(self.db) as s:  # its blocks would each be refused: say so before the first
+                    ses = s.get(LabSession, p.session_id)
+                    refusal = None if ses is None else consent_refusal(s, ses.subject_id)
+                if refusal is not None:
+                    raise ProtocolError(refusal)
                 self._save(protocol_id, lambda q: _start(q, name))
                 self.live = _Live(protocol_id)
                 self.live.thread = threading.Thread(target=self._run, args=(self.live, by), name=f"tawe-protocol-{protocol_id}")

@@ -12,6 +12,7 @@ from db.models import ParameterSet, Run, RunCreate, RunState, SafetyLimitsSet, j
 from db.models import Session as LabSession
 from server.errors import invalid, invalid_many
 from server.routers.sets import safety_limits_from
+from server.subject_data import consent_refusal
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.errors import ConfigError
 from tawe_engine.telemetry import TELEMETRY
@@ -36,10 +37,14 @@ def new_run(
 ) -> Run:
     """A run of ``body`` (its scenario checked, its parameter set and the subject's safety limits
     applied) with its engine started and ready to arm. ``protocol``: (protocol id, block index)
-    when a protocol's block runs it. Refusals: a 422 naming the field, a 409 (the supervisor)."""
+    when a protocol's block runs it. Refusals: a 422 naming the field, a 409 (no consent on file
+    for the session's subject; the supervisor)."""
     lab_session = db.get(LabSession, body.session_id)
     if lab_session is None:
         raise invalid("session_id", f"no session {body.session_id}")
+    refusal = consent_refusal(db, lab_session.subject_id)
+    if refusal is not None:
+        raise HTTPException(409, refusal)
     try:
         sc = parse_scenario(body.scenario, "scenario")
     except ScenarioError as err:

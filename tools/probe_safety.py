@@ -41,8 +41,8 @@ def refused(r: httpx.Response, *loc: str | int) -> bool:
 
 def service_checks(url: str) -> None:
     with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0) as c:
-        a = post(c, "/subjects", {"code": "PROBE-A"}).json()["id"]
-        b = post(c, "/subjects", {"code": "PROBE-B"}).json()["id"]
+        a = post(c, "/subjects", {"code": "PROBE-A", "kind": "bench"}).json()["id"]
+        b = post(c, "/subjects", {"code": "PROBE-B", "kind": "bench"}).json()["id"]
         for name in ("stale_frame_cycles", "corrupt_frame_cycles", "overrun_limit"):
             r = post(c, "/safety-limits", {"subject_id": a, "limits": {name: math.nan}})
             check(f"/safety-limits refuses NaN {name}", refused(r, "body", "limits", name), r.text[:200])

@@ -142,7 +142,7 @@ def main() -> int:
 
         def revoked_token_socket_closes() -> str | None:
             with LabClient(url, TOKEN) as lab:
-                ses = lab.create_session(lab.create_subject("PROBE-1")["id"])
+                ses = lab.create_session(lab.create_subject("PROBE-1", kind="bench")["id"])
                 rid = lab.create_run(ses["id"], {"run": {"duration_s": 60.0}, "safety": dict(SHARED_HOST_SAFETY)})["id"]
                 user = http.post("/users", json={"name": "probe.viewer", "role": "viewer"}, headers=auth).json()
                 tok = http.post("/tokens", json={"user_id": user["id"]}, headers=auth).json()

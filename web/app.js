@@ -395,24 +395,45 @@ const views = {
   },
 
   async subjects() {
+    // pseudonymous subjects (a code, never a name) with their clinical profile and consent
     const list = h("tbody");
     const err = h("div", { class: "error" });
     const code = h("input", { testid: "subject-code", placeholder: "pseudonymous code, e.g. P-014" });
+    const choice = (testid, options) => h("select", { testid }, options.map(([v, label]) => h("option", { value: v }, label)));
+    const yob = h("input", { testid: "subject-yob", type: "number", min: 1900, max: new Date().getFullYear(), placeholder: "e.g. 1951" });
+    const sex = choice("subject-sex", [["undisclosed", "undisclosed"], ["female", "female"], ["male", "male"], ["other", "other"]]);
+    const hand = choice("subject-handedness", [["unknown", "unknown"], ["right", "right"], ["left", "left"], ["ambidextrous", "ambidextrous"]]);
+    const dx = choice("subject-diagnosis", [["unknown", "unknown"], ["essential_tremor", "essential tremor"], ["parkinsons", "Parkinson's disease"], ["other", "other"]]);
+    const side = choice("subject-side", [["unknown", "unknown"], ["right", "right"], ["left", "left"], ["both", "both"]]);
+    const kind = choice("subject-kind", [["person", "a person"], ["bench", "bench (simulated subject or test stand; no consent)"]]);
+    const form = consentInputs();
+    const consentText = s => s.kind === "bench" ? "bench: not needed" : s.consent ? `${s.consent.form_version}, signed ${s.consent.consented_on}` : "none on file";
     const load = async () => {
       const rows = await api("GET", "/subjects");
       list.replaceChildren(...rows.map(s => h("tr", {}, h("td", {}, h("a", { href: `#/subject/${s.id}`, testid: `subject-${s.code}` }, s.code)), h("td", {}, s.id),
+        h("td", {}, s.diagnosis.replace("_", " ")), h("td", { testid: `consent-${s.code}`, class: s.kind === "person" && !s.consent ? "error" : "" }, consentText(s)),
         h("td", {}, h("a", { href: `#/new?subject=${s.id}` }, "new run")))));
     };
-    const form = h("form", {
+    const add = h("form", {
       onsubmit: async ev => {
         ev.preventDefault();
-        try { await api("POST", "/subjects", { code: code.value.trim() }); code.value = ""; err.textContent = ""; await load(); }
+        const body = { code: code.value.trim(), kind: kind.value, sex: sex.value, handedness: hand.value, diagnosis: dx.value, affected_side: side.value };
+        if (yob.value) body.year_of_birth = Number(yob.value);
+        const consent = form.value();
+        if (consent) body.consent = consent;
+        try { await api("POST", "/subjects", body); code.value = yob.value = ""; form.clear(); err.textContent = ""; await load(); }
         catch (e) { err.textContent = e.message; }
       },
-    }, h("label", {}, "New subject"), code, " ", h("button", { testid: "add-subject", disabled: !canWrite() }, "Add"), err);
+    }, h("h3", {}, "New subject"), h("p", { class: "muted" }, "A code only: no name, no date of birth."),
+      h("div", { class: "grid" }, h("label", {}, "Code"), code, h("label", {}, "Year of birth"), yob, h("label", {}, "Sex"), sex,
+        h("label", {}, "Handedness"), hand, h("label", {}, "Diagnosis"), dx, h("label", {}, "Affected side"), side,
+        ...(S.role === "admin" ? [h("label", {}, "Kind"), kind] : [])),
+      h("h4", {}, "Signed consent (required before any run)"), form.node,
+      h("p", {}, h("button", { testid: "add-subject", disabled: !canWrite() }, "Add")), err);
     await load();
     return h("div", {}, h("section", {}, h("h2", {}, "Subjects"),
-      h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "code"), h("th", {}, "id"), h("th", {}, ""))), list)), h("section", {}, form));
+      h("table", {}, h("thead", {}, h("tr", {}, h("th", {}, "code"), h("th", {}, "id"), h("th", {}, "diagnosis"), h("th", {}, "consent"), h("th", {}, ""))), list)),
+      h("section", {}, add));
   },
 
   async new(params) {
@@ -703,18 +724,44 @@ const views = {
   },
 
   async subject(params, id) {
-    // one subject: its sessions, each with its runs
-    const [subj, sessions, runs] = await Promise.all([api("GET", `/subjects/${id}`), api("GET", `/sessions?subject_id=${id}`), api("GET", "/runs")]);
+    // one subject: profile, consent on file, export and withdrawal (admins), sessions and runs
+    const [subj, sessions, runs, consents] = await Promise.all([api("GET", `/subjects/${id}`), api("GET", `/sessions?subject_id=${id}`),
+      api("GET", "/runs"), api("GET", `/subjects/${id}/consent`)]);
     const bySession = {};
     for (const r of runs) (bySession[r.session_id] = bySession[r.session_id] || []).push(r);
-    return h("section", {}, h("h2", {}, `Subject ${subj.code}`), subj.notes ? h("p", {}, subj.notes) : "",
+    const err = h("div", { class: "error" });
+    const form = consentInputs();
+    const record = h("form", {
+      onsubmit: async ev => {
+        ev.preventDefault();
+        const body = form.value();
+        if (!body) { err.textContent = "give the form's version and the day it was signed"; return; }
+        try { await api("POST", `/subjects/${id}/consent`, body); await route(); } catch (e) { err.textContent = e.message; }
+      },
+    }, h("h4", {}, "Record a signed consent"), form.node, h("button", { testid: "record-consent", disabled: !canWrite() }, "Record consent"), err);
+    const profile = h("p", { testid: "subject-profile" }, [subj.kind === "bench" ? "bench subject (not a person)" : "person",
+      subj.year_of_birth ? `born ${subj.year_of_birth}` : "", subj.sex, `${subj.handedness}-handed`.replace("unknown-handed", "handedness unknown"),
+      subj.diagnosis.replace("_", " "), `affected side: ${subj.affected_side}`].filter(Boolean).join(" · "));
+    const consentList = consents.length
+      ? h("ul", { testid: "consent-list" }, consents.map(c => h("li", {}, `${c.form_version}, signed ${c.consented_on}, recorded by ${c.recorded_by} ${c.recorded_at.replace("T", " ").slice(0, 16)}`)))
+      : h("p", { testid: "consent-list", class: subj.kind === "person" ? "error" : "muted" }, subj.kind === "person" ? "No consent on file: no run can start." : "A bench subject needs no consent.");
+    const admin = S.role !== "admin" ? "" : h("div", { class: "danger" }, h("h3", {}, "The subject's data"),
+      h("button", { testid: "export-subject", onclick: () => download(`/subjects/${id}/export`, `subject-${subj.code}.zip`) }, "Export everything (ZIP)"), " ",
+      h("button", { testid: "withdraw-subject", onclick: async () => {
+        const typed = prompt(`Withdrawal deletes every session, run and sample of ${subj.code} for good (export first if it is to be handed over). Type the code to confirm:`);
+        if (typed !== subj.code) return;
+        try { const r = await api("POST", `/subjects/${id}/withdraw`, { reason: "withdrawn at the subject's request" }); status(`${r.code} withdrawn: ${r.deleted.runs} runs deleted`); location.hash = "#/subjects"; }
+        catch (e) { err.textContent = e.message; }
+      } }, "Withdraw…"));
+    return h("section", {}, h("h2", {}, `Subject ${subj.code}`), profile, subj.notes ? h("p", {}, subj.notes) : "",
+      h("h3", {}, "Consent"), consentList, subj.kind === "person" ? record : "",
       h("p", {}, h("a", { href: `#/new?subject=${subj.id}` }, "New run"), " · ", h("a", { href: `#/sets?subject=${subj.id}` }, "safety limits")),
       sessions.length ? "" : h("p", { class: "muted" }, "No sessions yet."),
       sessions.slice().reverse().map(ses => h("div", { class: "session", testid: `session-${ses.id}` },
-        h("h3", {}, `Session ${ses.id} · ${ses.created_at.replace("T", " ").slice(0, 16)}`, ses.notes ? ` · ${ses.notes}` : ""),
+        h("h3", {}, `Session ${ses.id} · ${ses.created_at.replace("T", " ").slice(0, 16)}`, ` · medication ${ses.medication_state}`, ses.notes ? ` · ${ses.notes}` : ""),
         h("table", {}, h("tbody", {}, (bySession[ses.id] || []).map(r => h("tr", {},
           h("td", {}, h("a", { href: `#/run/${r.id}` }, `run ${r.id}`)), h("td", {}, r.state), h("td", {}, `${r.sample_count} samples`),
-          h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))))));
+          h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))))), admin);
   },
 
   async sets(params) {
@@ -857,6 +904,17 @@ const views = {
         h("td", {}, r.reason), h("td", {}, h("a", { href: `#/run/${r.id}` }, "open")))))));
   },
 };
+
+function consentInputs() {
+  // a signed consent form: its version and the day it was signed (both, or neither)
+  const version = h("input", { testid: "consent-version", placeholder: "form version, e.g. ICF-2.1" });
+  const day = h("input", { testid: "consent-date", type: "date", max: new Date().toISOString().slice(0, 10) });
+  return {
+    node: h("div", { class: "grid" }, h("label", {}, "Form version"), version, h("label", {}, "Signed on"), day),
+    value: () => (version.value.trim() && day.value ? { form_version: version.value.trim(), consented_on: day.value } : null),
+    clear: () => { version.value = day.value = ""; },
+  };
+}
 
 async function download(path, name) {  // with the Authorization header: the token never goes in a URL
   const r = await fetch(path, { headers: { "Authorization": `Bearer ${S.token}` } });

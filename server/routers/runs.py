@@ -27,7 +27,7 @@ from server.mat_export import write_run_mat
 from server.replays import ReplayError, new_replay_row, start_replay_process
 from server.routers.protocols import blinded_for, redact_run
 from server.run_factory import code_version, new_run
-from server.streaming import file_blocks, streamed_chunks
+from server.streaming import file_blocks, streamed_chunks, write_parquet
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
 from tawe_engine.telemetry import TELEMETRY
@@ -371,7 +371,7 @@ def export(
         )
     if format == "parquet":
         return StreamingResponse(
-            file_blocks(lambda f: _write_parquet(f, streamed_chunks(request.app.state.db, run_id))),
+            file_blocks(lambda f: write_parquet(f, streamed_chunks(request.app.state.db, run_id))),
             media_type="application/vnd.apache.parquet",
             headers={"Content-Disposition": f'attachment; filename="run-{run_id}.parquet"'},
         )
@@ -386,33 +386,3 @@ def export(
     return StreamingResponse(
         lines(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'}
     )
-
-
-EXPORT_ROW_GROUP = 10_000  # samples per Parquet row group (40 s at 250 Hz, 6 MB of float64)
-
-
-def _write_parquet(f: Any, chunks: Iterator[np.ndarray]) -> None:
-    """The run as Parquet into ``f``: a row group per EXPORT_ROW_GROUP samples as the chunks
-    arrive (memory bounded by one row group)."""
-    import pyarrow as pa  # the Parquet export only
-    import pyarrow.parquet as pq
-
-    names = TELEMETRY.column_names()
-    schema = pa.schema([(n, pa.float64()) for n in names])
-    with pq.ParquetWriter(f, schema, compression="zstd") as w:
-        pending: list[np.ndarray] = []
-        n = 0
-
-        def flush() -> None:
-            data = np.vstack(pending)
-            w.write_table(pa.table({name: data[:, k] for k, name in enumerate(names)}, schema=schema))
-            pending.clear()
-
-        for rows in chunks:
-            pending.append(rows)
-            n += rows.shape[0]
-            if n >= EXPORT_ROW_GROUP:
-                flush()
-                n = 0
-        if pending:
-            flush()  # (a run without samples is a file with the schema and no row group)

@@ -15,7 +15,7 @@ from db.records import new_run_row
 from db.samples import ChunkWriter
 from server.app import Settings, create_app
 from server.mat_export import mat_name
-from server.routers.runs import EXPORT_ROW_GROUP
+from server.streaming import EXPORT_ROW_GROUP
 from tawe_engine.telemetry import TELEMETRY
 from tests.support.service import local_client
 

@@ -18,3 +18,7 @@ class LocalClient(TestClient):
 
 def local_client(app: Any, **kw: Any) -> TestClient:
     return LocalClient(app, base_url=LOCAL, **kw)
+
+
+# a signed consent on file, for the subjects whose runs a test starts (no consent: a 409)
+CONSENT = {"form_version": "ICF-TEST-1", "consented_on": "2026-12-01"}

@@ -76,15 +76,19 @@ def signed_in_page(browser: object, base_url: str, token: str) -> Page:
 
 
 def signed_in_with_subject(browser: object, base_url: str, code: str) -> Page:
-    """A new page, signed in as the admin, on the subjects page with subject ``code`` added (an
-    E-STOP latched by an earlier test is cleared first: no run could be created otherwise)."""
+    """A new page, signed in as the admin, on the subjects page with subject ``code`` added with
+    a signed consent through the form (an E-STOP latched by an earlier test is cleared first: no
+    run could be created otherwise)."""
     health = api(base_url, "/health")
     if isinstance(health, dict) and health.get("estop_latched"):
         api(base_url, f"/runs/{health['estop_latched']['run_id']}/clear-estop", {})
     page = signed_in_page(browser, base_url, TOKEN)
     page.get_by_test_id("subject-code").fill(code)
+    page.get_by_test_id("subject-diagnosis").select_option("essential_tremor")
+    page.get_by_test_id("consent-version").fill("ICF-TEST-1")
+    page.get_by_test_id("consent-date").fill("2026-12-01")
     page.get_by_test_id("add-subject").click()
-    expect(page.locator("tbody")).to_contain_text(code)
+    expect(page.get_by_test_id(f"consent-{code}")).to_contain_text("ICF-TEST-1, signed 2026-12-01")
     return page
 
 

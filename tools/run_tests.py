@@ -92,7 +92,11 @@ def passes() -> dict[str, Pass]:
         # worker compiling cold on a loaded machine would take most of its start-up timeout)
         Pass("warm-kernels", [str(VENV / "tawe"), "sim", "examples/active_fixed.toml", "--duration", "8"]),
         Pass("numerics", [*PYTEST, "-n", "2", "--dist", "loadgroup", "-m", "not realtime"]),
-        Pass("generic-cpu", [*PYTEST, "-n", "2", "-m", "cross_cpu and not realtime", *NUMERIC_TESTS], generic),
+        Pass(
+            "generic-cpu",
+            [*PYTEST, "-n", "2", "--dist", "loadgroup", "-m", "cross_cpu and not realtime", *NUMERIC_TESTS],
+            generic,
+        ),
         Pass("realtime", [*PYTEST, "-m", "realtime and not browser"]),
         Pass("browser", [*PYTEST, "-m", "browser"]),  # wall-clock too (marked realtime), after the apt install
         Pass("postgres-numerics", [*POSTGRES, *PYTEST, "-m", "not realtime", *PG_TESTS]),

@@ -22,8 +22,9 @@ class FakeLab:
         self.plan: list[dict[str, Any]] = []
         self.limits_id: int | None = None
 
-    def create_subject(self, code: str, notes: str = "") -> dict[str, Any]:
-        return {"id": 1, "code": code}
+    def create_subject(self, code: str, notes: str = "", *, kind: str = "person") -> dict[str, Any]:
+        assert kind == "bench"  # a simulated subject: no consent to record
+        return {"id": 1, "code": code, "kind": kind}
 
     def create_session(self, subject_id: int, notes: str = "") -> dict[str, Any]:
         return {"id": 1, "subject_id": subject_id}

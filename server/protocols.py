@@ -33,7 +33,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 from fastapi import HTTPException
 from sqlalchemy.engine import Engine
 from sqlmodel import Session, col, select
@@ -48,15 +47,13 @@ from db.models import (
     utcnow,
 )
 from db.models import Session as LabSession
-from db.samples import iter_chunks
 from server.errors import invalid
 from server.run_factory import new_run
+from server.run_metrics import run_metrics
 from server.subject_data import consent_refusal
 from server.supervisor import RunSupervisor, SupervisorError
-from tawe_engine.states import EngineState
-from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.example_scenarios import load_example
-from tawe_lab.protocols import balanced_order, block_metrics, block_scenario, reduction_by_condition
+from tawe_lab.protocols import balanced_order, block_scenario, reduction_by_condition
 from tawe_lab.scenario import ScenarioError, parse_scenario
 
 __all__ = ["PROTOCOL_TRANSITIONS", "ProtocolError", "ProtocolExecutor"]
@@ -420,21 +417,8 @@ class ProtocolExecutor:
             return r
 
     def _metrics(self, run_id: int) -> dict[str, Any]:
-        """The block's metrics from its stored rows (the true angle in simulation, y on the device)."""
-        sl = TELEMETRY.slices
-        with Session(self.db) as s:
-            parts = list(iter_chunks(s, run_id))
-        if not parts:
-            return block_metrics(np.empty(0), np.empty(0, bool), np.empty((0, 2)), np.empty((0, 2)), 250.0)
-        a = np.vstack(parts)
-        t = a[:, sl["t_s"]][:, 0]
-        rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 250.0
-        started = a[:, sl["engine_state"]][:, 0] == float(EngineState.RUNNING.value)
-        true = a[:, sl["sim_rho_true_rad"]]
-        simulated = bool(np.any(np.isfinite(true)))
-        angle = true if simulated else a[:, sl["rho_rad"]]
-        intended = a[:, sl["sim_rho_intended_rad"]] if simulated else None
-        return block_metrics(t, started, angle, a[:, sl["u_out_nm"]], rate, intended)
+        """The block's metrics from its stored rows (server.run_metrics)."""
+        return run_metrics(self.db, run_id)
 
 
 def _move(p: Protocol, name: str) -> None:

@@ -65,6 +65,14 @@ PG_TESTS = [
     "--deselect=tests/server/test_protocols.py::test_prompts_pause_resume_and_abort",
     "--ignore=tests/server/test_replay.py",  # its chunk reads and writes are test_exports' on PostgreSQL
     "--ignore=tests/server/test_studies.py",  # a study's row is a plain table (test_db migrates it on PostgreSQL)
+    # wall-clock tests whose database work is the others' (a run's rows, events, audit): the
+    # devices of the rig, the E-STOP relay's tickets (its audited E-STOP stays), the live band
+    # power, the dashboard's schema
+    "--ignore=tests/server/test_hardware_service.py",
+    "--deselect=tests/server/test_estop_relay.py::test_the_relay_stops_the_live_engine_and_only_for_a_ticket_holder",
+    "--deselect=tests/server/test_estop_relay.py::test_revoking_a_token_closes_its_relay_socket_within_a_second",
+    "--deselect=tests/server/test_supervisor.py::test_the_live_band_power_follows_the_control_rate",
+    "--deselect=tests/server/test_api.py::test_me_examples_and_schema_for_the_dashboard",
 ]
 LOGS = ROOT / "results" / "test-logs"
 
@@ -92,11 +100,9 @@ def passes() -> dict[str, Pass]:
         # worker compiling cold on a loaded machine would take most of its start-up timeout)
         Pass("warm-kernels", [str(VENV / "tawe"), "sim", "examples/active_fixed.toml", "--duration", "8"]),
         Pass("numerics", [*PYTEST, "-n", "2", "--dist", "loadgroup", "-m", "not realtime"]),
-        Pass(
-            "generic-cpu",
-            [*PYTEST, "-n", "2", "--dist", "loadgroup", "-m", "cross_cpu and not realtime", *NUMERIC_TESTS],
-            generic,
-        ),
+        # one process: over two xdist workers the same cold kernels were compiled by both (132 s
+        # of CPU against 83 s alone, measured here), and this pass runs beside the others anyway
+        Pass("generic-cpu", [*PYTEST, "-m", "cross_cpu and not realtime", *NUMERIC_TESTS], generic),
         Pass("realtime", [*PYTEST, "-m", "realtime and not browser"]),
         Pass("browser", [*PYTEST, "-m", "browser"]),  # wall-clock too (marked realtime), after the apt install
         Pass("postgres-numerics", [*POSTGRES, *PYTEST, "-m", "not realtime", *PG_TESTS]),

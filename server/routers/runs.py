@@ -18,6 +18,7 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session, col, select
 
 from db.models import MAX_ID, Event, Protocol, Run, RunCreate, RunPublic, RunState
+from db.models import Session as LabSession
 from db.records import layout_mismatch
 from db.samples import iter_chunks
 from server.auth import Principal
@@ -27,6 +28,7 @@ from server.mat_export import write_run_mat
 from server.replays import ReplayError, new_replay_row, start_replay_process
 from server.routers.protocols import blinded_for, redact_run
 from server.run_factory import code_version, new_run
+from server.run_metrics import controller_kind, newest_off_run, reduction_vs, run_metrics
 from server.streaming import file_blocks, streamed_chunks, write_parquet
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
@@ -335,6 +337,70 @@ def tremor(
         "t_s": t,
         "measured_rad2": _nulls(power[:, :2]),
         "true_rad2": _nulls(power[:, 2:]) if has_true else None,
+    }
+
+
+class TremorMetrics(BaseModel):
+    """One recording's tremor, as a clinician reads it (server.run_metrics)."""
+
+    analysed_s: float = Field(description="seconds analysed: the whole run, or from 2 s after the controller started")
+    peak_hz: list[float | None] = Field(description="[wfe, rud] the tremor's peak frequency within 3-12 Hz")
+    tremor_band_power_rad2: list[float | None] = Field(description="[wfe, rud] power within 3-12 Hz")
+    tremor_rms_deg: list[float | None] = Field(description="[wfe, rud] RMS amplitude within 3-12 Hz, degrees")
+    voluntary_tracking_rms_deg: list[float] | None = Field(description="[wfe, rud] against the intended movement (simulation)")
+    max_abs_u_nm: float
+
+
+class RunMetrics(BaseModel):
+    run_id: int
+    controller: str = Field(description='the controller\'s kind ("blinded" never: a blinded block is refused)')
+    metrics: TremorMetrics
+    off_run_id: int | None = Field(description="the exo-off recording the reduction is read against (null: none)")
+    off_metrics: TremorMetrics | None
+    reduction_vs_off: dict[str, float] | None = Field(description='{"wfe", "rud"}: 1 − power / the off recording\'s power')
+
+
+@router.get("/{run_id}/metrics", response_model=RunMetrics, responses=errors(404, 409))
+def metrics(
+    run_id: PathId,
+    request: Request,
+    db: DbSession,
+    who: Viewer,
+    against: Annotated[
+        int | None, Query(ge=1, le=MAX_ID, description="the off recording (default: the subject's newest)")
+    ] = None,
+) -> dict[str, Any]:
+    """The run's tremor per DOF — peak frequency, band power, RMS amplitude in degrees — with the
+    voluntary tracking error (simulation) and the largest torque, and the reduction against the
+    subject's exo-off recording: ``against``, or the subject's newest ended run with the
+    controller off recorded before this one. In simulation the true wrist angle is judged, on the
+    device the measured one. A block of a blinded protocol is refused while it is blinded to you
+    (409: its reduction would tell its condition)."""
+    run = run_row(db, run_id)
+    _same_layout(run)
+    if run.protocol_id is not None:
+        proto = db.get(Protocol, run.protocol_id)
+        if proto is not None and blinded_for(proto, who):
+            raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its metrics wait for the end")
+    off: Run | None
+    if against is not None:
+        off = run_row(db, against)
+        same = db.get(LabSession, off.session_id), db.get(LabSession, run.session_id)
+        if same[0] is None or same[1] is None or same[0].subject_id != same[1].subject_id:
+            raise HTTPException(409, f"run {against} is another subject's: a reduction is read against the same subject")
+        _same_layout(off)
+    else:
+        off = newest_off_run(db, run)
+    engine = request.app.state.db
+    m = run_metrics(engine, run_id)
+    m_off = None if off is None or off.id is None else run_metrics(engine, off.id)
+    return {
+        "run_id": run_id,
+        "controller": controller_kind(run),
+        "metrics": m,
+        "off_run_id": None if off is None else off.id,
+        "off_metrics": m_off,
+        "reduction_vs_off": None if m_off is None else reduction_vs(m, m_off),
     }
 
 

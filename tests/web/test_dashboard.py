@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import urllib.error
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -446,3 +447,53 @@ def test_bench_estop_measures_each_trial_consistently() -> None:
             assert s == {"p50": None, "p90": None, "max": None, "mean": None}
             continue
         assert s["p50"] <= s["p90"] <= s["max"]
+
+
+def test_a_clinician_adds_a_subject_with_consent_exports_and_withdraws_them(base_url: str, browser: object) -> None:
+    """Issue #24's subjects: a person added from the form without consent shows none on file and
+    cannot run (409, said on the form); consent recorded on their page; the ZIP downloaded; the
+    withdrawal confirmed by typing the code leaves them gone from the list."""
+    import io
+    import zipfile
+
+    page = signed_in_page(browser, base_url, TOKEN)
+    page.get_by_test_id("subject-code").fill("ET-WEB-9")
+    page.get_by_test_id("subject-yob").fill("1948")
+    page.get_by_test_id("subject-diagnosis").select_option("essential_tremor")
+    page.get_by_test_id("subject-side").select_option("left")
+    page.get_by_test_id("add-subject").click()
+    expect(page.get_by_test_id("consent-ET-WEB-9")).to_have_text("none on file")
+    sid = next(x["id"] for x in api(base_url, "/subjects") if x["code"] == "ET-WEB-9")  # type: ignore[attr-defined, index]
+    ses = api(base_url, "/sessions", {"subject_id": sid, "medication_state": "off"})
+    try:
+        api(base_url, "/runs", {"session_id": ses["id"], "scenario": {}})  # type: ignore[index]
+        raise AssertionError("a run without consent was created")
+    except urllib.error.HTTPError as err:
+        assert err.code == 409 and "no consent on file" in json.loads(err.read())["detail"]
+    page.get_by_test_id("subject-ET-WEB-9").click()
+    expect(page.get_by_test_id("subject-profile")).to_contain_text(
+        "born 1948 · undisclosed · handedness unknown · essential tremor"
+    )
+    expect(page.get_by_test_id("consent-list")).to_have_text("No consent on file: no run can start.")
+    page.get_by_test_id("consent-version").fill("ICF-2.1")
+    page.get_by_test_id("consent-date").fill("2026-12-02")
+    page.get_by_test_id("record-consent").click()
+    expect(page.get_by_test_id("consent-list")).to_contain_text("ICF-2.1, signed 2026-12-02, recorded by admin")
+    expect(page.get_by_test_id(f"session-{ses['id']}")).to_contain_text("medication off")  # type: ignore[index]
+    page.screenshot(path=str(SHOTS / "subject_page.png"), full_page=True)
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "subject_page.png"), full_page=True)
+    with page.expect_download() as dl:
+        page.get_by_test_id("export-subject").click()
+    zf = zipfile.ZipFile(io.BytesIO(Path(dl.value.path()).read_bytes()))
+    doc = json.loads(zf.read("subject.json"))
+    assert doc["subject"]["code"] == "ET-WEB-9" and [c["form_version"] for c in doc["consents"]] == ["ICF-2.1"]
+    page.once("dialog", lambda d: d.accept("ET-WEB-9"))
+    page.get_by_test_id("withdraw-subject").click()
+    expect(page).to_have_url(f"{base_url}/ui/#/subjects")
+    expect(page.locator("tbody")).not_to_contain_text("ET-WEB-9")
+    page.screenshot(path=str(SHOTS / "subjects.png"), full_page=True)
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "subjects.png"), full_page=True)
+    assert all(x["code"] != "ET-WEB-9" for x in api(base_url, "/subjects"))  # type: ignore[attr-defined]
+    page.close()

@@ -2,7 +2,7 @@
 Create / Update / Public models separate from the table models).
 
 Tables: Subject (pseudonymous code and a clinical profile without names), Consent (on file, per
-subject), Session, ParameterSet (versioned, immutable once a run used
+subject), Session, ChecklistEntry and SelfTest (a session's pre-session checklist), ParameterSet (versioned, immutable once a run used
 it), SafetyLimitsSet (per subject, versioned), Run, Event, SampleChunk (columnar telemetry, one
 row per chunk of cycles), User, ApiToken, AuditLog. Times are UTC; JSON columns hold documents
 (scenarios, parameter values, limits, event values).
@@ -23,12 +23,20 @@ from sqlalchemy.types import TypeDecorator
 from sqlmodel import AutoString, Field, SQLModel
 
 __all__ = [
+    "CHECK_ITEMS",
     "MAX_ID",
+    "OVERRIDE_ITEM",
     "PARAMETER_KEY",
     "PARAMETER_SECTIONS",
     "ROLES",
+    "SELFTEST_ITEM",
     "ApiToken",
     "AuditLog",
+    "ChecklistEntry",
+    "ChecklistItemPublic",
+    "ChecklistOverride",
+    "ChecklistPublic",
+    "ChecklistTick",
     "Consent",
     "ConsentCreate",
     "ConsentPublic",
@@ -43,6 +51,9 @@ __all__ = [
     "SafetyLimitsPublic",
     "SafetyLimitsSet",
     "SampleChunk",
+    "SelfTest",
+    "SelfTestPublic",
+    "SelfTestState",
     "Session",
     "SessionCreate",
     "SessionPublic",
@@ -250,6 +261,98 @@ class SessionUpdate(SQLModel):
 class SessionPublic(SessionBase):
     id: int
     created_at: datetime
+
+
+# ----------------------------------------------------------------------------- pre-session checklist
+
+# the items ticked by hand, in the order a clinician goes through them; "selftest" (the device
+# self-test passed, run from the session's page) is not ticked: a passed SelfTest row is it
+CHECK_ITEMS: dict[str, str] = {
+    "straps_fit": "straps and fit checked",
+    "skin": "skin checked",
+    "estop_tested": "E-STOP tested",
+    "briefed": "subject briefed",
+}
+SELFTEST_ITEM = "selftest"
+OVERRIDE_ITEM = "override"  # an admin's override of an incomplete checklist (audited)
+
+
+class ChecklistEntry(SQLModel, table=True):
+    """One tick or untick of a checklist item, or an admin's override (item "override", its reason
+    in ``note``). Append-only: the newest entry of an item is its state, and the rows are the
+    session's record of who checked what when."""
+
+    id: int | None = Field(default=None, primary_key=True)
+    session_id: int = Field(foreign_key="session.id", index=True)
+    item: str = Field(max_length=32)
+    done: bool = True
+    note: str = Field(default="", max_length=500)
+    by: str = ""
+    at: datetime = Field(default_factory=utcnow)
+
+
+class ChecklistTick(SQLModel):
+    done: bool = Field(default=True, description="false takes the tick back")
+    note: str = Field(default="", max_length=500, description="what was found (e.g. a red mark under the distal strap)")
+
+
+class ChecklistOverride(SQLModel):
+    reason: str = Field(min_length=10, max_length=500, description="why the session may go on with the checklist incomplete")
+
+
+class ChecklistItemPublic(SQLModel):
+    item: str
+    label: str
+    done: bool
+    by: str = ""
+    at: datetime | None = None
+    note: str = ""
+
+
+class ChecklistPublic(SQLModel):
+    session_id: int
+    required: bool = Field(description="false for a bench subject: arming needs no checklist")
+    items: list[ChecklistItemPublic]
+    complete: bool
+    missing: list[str] = Field(description="the labels of the items not done")
+    override: ChecklistItemPublic | None = Field(default=None, description="an admin's override in force (its reason in note)")
+    armable: bool = Field(description="arming is allowed: not required, complete, or overridden")
+
+
+class SelfTestState(StrEnum):
+    RUNNING = "running"
+    PASSED = "passed"
+    FAILED = "failed"  # it ran and found problems
+    ERROR = "error"  # it could not run (a port missing, the service restarted)
+
+
+class SelfTest(SQLModel, table=True):
+    """A device self-test run from a session's page (tawe_lab.selftest, quick): against the
+    emulated devices in sim mode, the service's ports in hardware mode."""
+
+    id: int | None = Field(default=None, primary_key=True)
+    session_id: int = Field(foreign_key="session.id", index=True)
+    state: str = Field(default=SelfTestState.RUNNING.value, max_length=16)
+    emulated: bool = True
+    started_by: str = ""
+    started_at: datetime = Field(default_factory=utcnow)
+    ended_at: datetime | None = None
+    problems: list[str] = Field(default_factory=list, sa_column=Column(JSON, nullable=False))
+    result: dict[str, Any] = Field(default_factory=dict, sa_column=Column(JSON, nullable=False))
+    error: str = ""
+
+
+class SelfTestPublic(SQLModel):
+    id: int
+    session_id: int
+    state: SelfTestState
+    emulated: bool
+    started_by: str
+    started_at: datetime
+    ended_at: datetime | None
+    problems: list[str]
+    result: dict[str, Any]
+    error: str
 
 
 # ----------------------------------------------------------------------------- versioned sets

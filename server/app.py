@@ -37,6 +37,7 @@ from server.passwords import Passwords
 from server.protocols import ProtocolExecutor
 from server.routers import (
     auth,
+    checklists,
     estop_relay,
     me,
     protocols,
@@ -52,6 +53,7 @@ from server.routers import (
 )
 from server.routers.auth import ACCOUNT_FAILURES, ACCOUNT_WINDOW_S
 from server.routers.viewer import VIEWER_TICKET_TTL_S
+from server.selftests import SelfTestRunner
 from server.sockets import TOKEN_RECHECK_S, PrincipalWatch
 from server.studies import StudyRunner
 from server.supervisor import RunSupervisor, SupervisorError, default_worker_factory
@@ -121,6 +123,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.protocols = ProtocolExecutor(db, sup, mode=settings.mode)  # after the supervisor's reconciliation
         app.state.replays = []  # replay processes (server.replays); they end by themselves
         app.state.studies = StudyRunner(db, settings.studies_dir)  # a study left running is interrupted
+        # a self-test left running is an error; in hardware mode it runs on the service's ports
+        app.state.selftests = SelfTestRunner(db, settings.db_url, sup, settings.ports if settings.mode == "hardware" else None)
         app.state.viewer = None
         app.state.viewer_tickets = Tickets(secrets.token_bytes(32), VIEWER_TICKET_TTL_S)
         app.state.viewer_sockets = 0
@@ -135,6 +139,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await asyncio.to_thread(app.state.protocols.shutdown)  # a protocol left running is interrupted at the next start
             await asyncio.to_thread(app.state.supervisor.shutdown)
             await asyncio.to_thread(app.state.studies.shutdown)
+            await asyncio.to_thread(app.state.selftests.shutdown)
             for p in app.state.replays:  # a replay cut short is failed at the next start
                 if p.is_alive():
                     p.terminate()
@@ -145,7 +150,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # API docs from the vendored Swagger UI (web/docs.html), not FastAPI's CDN page
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.add_exception_handler(RequestValidationError, validation_error_response)
-    routers = (subjects, sessions, sets, runs, protocols, studies, estop_relay, users, tokens, me, scenarios, viewer)
+    routers = (subjects, sessions, checklists, sets, runs, protocols, studies, estop_relay, users, tokens, me, scenarios, viewer)
     for r in routers:
         app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token
     app.include_router(auth.router)  # sign-in and its status need none

@@ -2,7 +2,10 @@
 
     lab = LabClient("http://127.0.0.1:8000", token)
     subj = lab.create_subject("P-007", consent={"form_version": "ICF-2.1", "consented_on": "2026-12-01"})
-    ses = lab.create_session(subj["id"])
+    ses = lab.create_session(subj["id"], medication_state="off")
+    lab.run_selftest(ses["id"])                        # the device self-test (waits, ~20 s)
+    for item in ("straps_fit", "skin", "estop_tested", "briefed"):
+        lab.tick(ses["id"], item)                      # the pre-session checklist: arming needs it
     run = lab.create_run(ses["id"], scenario)          # the scenario TOML as a dict
     lab.arm(run["id"]); lab.start(run["id"])
     lab.wait_until_final(run["id"])
@@ -78,8 +81,33 @@ class LabClient:
         body = {"form_version": form_version, "consented_on": consented_on}
         return dict(self._call("POST", f"/subjects/{subject_id}/consent", json=body))
 
-    def create_session(self, subject_id: int, notes: str = "") -> dict[str, Any]:
-        return dict(self._call("POST", "/sessions", json={"subject_id": subject_id, "notes": notes}))
+    def create_session(self, subject_id: int, notes: str = "", *, medication_state: str = "unknown") -> dict[str, Any]:
+        body = {"subject_id": subject_id, "notes": notes, "medication_state": medication_state}
+        return dict(self._call("POST", "/sessions", json=body))
+
+    def checklist(self, session_id: int) -> dict[str, Any]:
+        """The session's pre-session checklist: items, ``missing``, ``armable`` (server.checklist)."""
+        return dict(self._call("GET", f"/sessions/{session_id}/checklist"))
+
+    def tick(self, session_id: int, item: str, note: str = "", *, done: bool = True) -> dict[str, Any]:
+        """Tick a checklist item (straps_fit, skin, estop_tested, briefed), or take it back."""
+        return dict(self._call("PUT", f"/sessions/{session_id}/checklist/{item}", json={"done": done, "note": note}))
+
+    def override_checklist(self, session_id: int, reason: str) -> dict[str, Any]:
+        """An admin's override of an incomplete checklist (audited with the reason)."""
+        return dict(self._call("POST", f"/sessions/{session_id}/checklist/override", json={"reason": reason}))
+
+    def run_selftest(self, session_id: int, *, wait: bool = True, timeout_s: float = 180.0) -> dict[str, Any]:
+        """The device self-test for the session; with ``wait``, polled until it has ended
+        (``state`` passed, failed with its ``problems``, or error)."""
+        t = dict(self._call("POST", f"/sessions/{session_id}/selftests"))
+        end = time.monotonic() + timeout_s
+        while wait and t["state"] == "running":
+            if time.monotonic() > end:
+                raise TimeoutError(f"self-test {t['id']} still running after {timeout_s} s")
+            time.sleep(0.5)
+            t = dict(self._call("GET", f"/sessions/{session_id}/selftests/{t['id']}"))
+        return t
 
     def create_parameter_set(self, name: str, values: dict[str, Any]) -> dict[str, Any]:
         return dict(self._call("POST", "/parameter-sets", json={"name": name, "values": values}))

@@ -47,6 +47,7 @@ from db.models import (
     utcnow,
 )
 from db.models import Session as LabSession
+from server.checklist import arm_refusal
 from server.errors import invalid
 from server.run_factory import new_run
 from server.run_metrics import run_metrics
@@ -194,7 +195,7 @@ class ProtocolExecutor:
                     )
                 with Session(self.db) as s:  # its blocks would each be refused: say so before the first
                     ses = s.get(LabSession, p.session_id)
-                    refusal = None if ses is None else consent_refusal(s, ses.subject_id)
+                    refusal = None if ses is None else consent_refusal(s, ses.subject_id) or arm_refusal(s, p.session_id)
                 if refusal is not None:
                     raise ProtocolError(refusal)
                 self._save(protocol_id, lambda q: _start(q, name))
@@ -322,6 +323,13 @@ class ProtocolExecutor:
         body = RunCreate(
             session_id=p.session_id, scenario=sc, parameter_set_id=block.get("parameter_set_id"), safety_limits_id=safety_id
         )
+        if cond != "off":  # armed: the checklist must still hold (a tick taken back since the start)
+            with Session(self.db) as s:
+                refusal = arm_refusal(s, p.session_id)
+            if refusal is not None:
+                why_not = f"block {i + 1} could not start: {refusal}"
+                self._save(pid, lambda q: _end(q, "abort", why_not))
+                return
         try:
             with Session(self.db) as s:
                 run = new_run(s, self.sup, body, mode=self.mode, created_by=f"protocol {pid} ({by})", protocol=(pid, i))

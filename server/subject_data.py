@@ -1,8 +1,8 @@
 """A subject's data as a whole: what belongs to them, exported in one file, and deleted on
 withdrawal (server.routers.subjects).
 
-A subject owns their consents, safety-limit versions and sessions; a session owns its protocols
-and runs; a run owns its events and sample chunks. Parameter sets and studies are the lab's, not
+A subject owns their consents, safety-limit versions and sessions; a session owns its protocols,
+runs, checklist entries and self-tests; a run owns its events and sample chunks. Parameter sets and studies are the lab's, not
 a subject's, and stay. The export is a ZIP: ``subject.json`` (the subject, every consent, limits
 version, session, protocol, run and event) and ``runs/run-<id>.parquet`` (every sample of each
 run, the columns of ``GET /runs/{id}/export?format=parquet``). Withdrawal deletes all of it in one
@@ -21,6 +21,7 @@ from sqlalchemy import Engine, delete, update
 from sqlmodel import Session, col, select
 
 from db.models import (
+    ChecklistEntry,
     Consent,
     Event,
     Protocol,
@@ -29,6 +30,7 @@ from db.models import (
     RunState,
     SafetyLimitsSet,
     SampleChunk,
+    SelfTest,
     Subject,
 )
 from db.models import Session as LabSession
@@ -63,6 +65,11 @@ def consent_refusal(db: Session, subject_id: int) -> str | None:
     )
 
 
+# the other tables whose rows belong to a session (besides protocols and runs): exported and
+# deleted with it, under these names
+SESSION_OWNED: tuple[tuple[str, Any], ...] = (("checklist", ChecklistEntry), ("selftests", SelfTest))
+
+
 @dataclass
 class SubjectRows:
     """Every row that belongs to one subject (ids in creation order)."""
@@ -73,6 +80,7 @@ class SubjectRows:
     sessions: list[LabSession] = field(default_factory=list)
     protocols: list[Protocol] = field(default_factory=list)
     runs: list[Run] = field(default_factory=list)
+    session_owned: dict[str, list[Any]] = field(default_factory=dict)  # SESSION_OWNED's rows, by name
 
     @property
     def run_ids(self) -> list[int]:
@@ -93,6 +101,12 @@ def subject_rows(db: Session, subject: Subject) -> SubjectRows:
             db.exec(select(Protocol).where(col(Protocol.session_id).in_(ses_ids)).order_by(col(Protocol.id))).all()
         )
         rows.runs = list(db.exec(select(Run).where(col(Run.session_id).in_(ses_ids)).order_by(col(Run.id))).all())
+    for name, table in SESSION_OWNED:
+        rows.session_owned[name] = (
+            list(db.exec(select(table).where(col(table.session_id).in_(ses_ids)).order_by(col(table.id))).all())
+            if ses_ids
+            else []
+        )
     return rows
 
 
@@ -122,6 +136,7 @@ def _doc(db: Session, rows: SubjectRows) -> dict[str, Any]:
         "safety_limits": [dump(x) for x in rows.limits],
         "sessions": [dump(s) for s in rows.sessions],
         "protocols": [dump(p) for p in rows.protocols],
+        **{name: [dump(x) for x in rows.session_owned.get(name, [])] for name, _ in SESSION_OWNED},
         "runs": [{**dump(r), "events": events[r.id], "samples_file": f"runs/run-{r.id}.parquet"} for r in rows.runs if r.id],
     }
 
@@ -152,6 +167,8 @@ def withdraw_subject(db: Session, rows: SubjectRows) -> dict[str, int]:
         db.execute(delete(Run).where(col(Run.id).in_(run_ids)))
     else:
         counts["sample_chunks"] = counts["events"] = 0
+    for name, table in SESSION_OWNED:
+        counts[name] = _deleted(db, delete(table).where(col(table.session_id).in_(ses_ids))) if ses_ids else 0
     if ses_ids:
         db.execute(delete(Protocol).where(col(Protocol.session_id).in_(ses_ids)))
         db.execute(delete(LabSession).where(col(LabSession.id).in_(ses_ids)))

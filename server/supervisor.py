@@ -126,6 +126,7 @@ class RunSupervisor:
         self.worker_factory = worker_factory
         self.on_engine = on_engine
         self.active: _Active | None = None
+        self.devices_claimed_by: str | None = None  # another user of the devices (a self-test): no run meanwhile
         self.scheduling: dict[str, Any] | None = None  # the newest worker's (Scheduling.as_dict): /health, run records
         self._lock = threading.RLock()
         self.reconciled = self._reconcile()  # what a crash of the service left live
@@ -208,6 +209,8 @@ class RunSupervisor:
                     f"E-STOP latched by run {self.latched['run_id']} ({self.latched['reason']}): an admin must clear it"
                     f" (POST /runs/{self.latched['run_id']}/clear-estop) before another run"
                 )
+            if self.devices_claimed_by is not None:
+                raise SupervisorError(f"the devices are in use by {self.devices_claimed_by}: wait for it to end")
             prev = self.active
             if prev is not None and not prev.sm.state.ended:
                 raise SupervisorError(f"run {prev.run_id} is still active: stop it first (one active run per engine)")
@@ -233,6 +236,21 @@ class RunSupervisor:
                 self.on_engine(run_id, pid)
             act.thread = threading.Thread(target=self._writer, args=(act,), name=f"tawe-run-{run_id}", daemon=True)
             act.thread.start()
+
+    def claim_devices(self, what: str) -> None:
+        """Hold the devices for ``what`` (a self-test): refused while a run is live; no run is
+        created until :meth:`release_devices`."""
+        with self._lock:
+            if self.devices_claimed_by is not None:
+                raise SupervisorError(f"the devices are in use by {self.devices_claimed_by}")
+            act = self.active
+            if act is not None and not act.sm.state.final:
+                raise SupervisorError(f"run {act.run_id} is {act.sm.state.value}: the devices are its own until it has ended")
+            self.devices_claimed_by = what
+
+    def release_devices(self) -> None:
+        with self._lock:
+            self.devices_claimed_by = None
 
     def send_estop(self, run_id: int, *, by: str = "operator", reason: str = "") -> int | None:
         """The first half of an e-stop, for the fast path: send it to the engine now — no lock,

@@ -452,7 +452,7 @@ const views = {
     const loadSessions = async () => {
       const rows = subj.value ? await api("GET", `/sessions?subject_id=${subj.value}`) : [];
       session.replaceChildren(h("option", { value: "" }, "a new session"),
-        ...rows.slice().reverse().map(x => h("option", { value: x.id }, `session ${x.id} · ${x.created_at.replace("T", " ").slice(0, 16)}${x.notes ? " · " + x.notes : ""}`)));
+        ...rows.slice().reverse().map(x => h("option", { value: x.id, selected: String(x.id) === params.get("session") }, `session ${x.id} · ${x.created_at.replace("T", " ").slice(0, 16)}${x.notes ? " · " + x.notes : ""}`)));
     };
     subj.addEventListener("change", () => { loadLimits(); loadSessions(); });
     await Promise.all([loadLimits(), loadSessions()]);
@@ -739,6 +739,17 @@ const views = {
         try { await api("POST", `/subjects/${id}/consent`, body); await route(); } catch (e) { err.textContent = e.message; }
       },
     }, h("h4", {}, "Record a signed consent"), form.node, h("button", { testid: "record-consent", disabled: !canWrite() }, "Record consent"), err);
+    // a visit: its medication state, then its page (checklist, runs, report)
+    const med = h("select", { testid: "session-medication" }, [["unknown", "medication: unknown"], ["on", "on tremor medication"],
+      ["off", "off tremor medication"], ["none", "takes none"]].map(([v, l]) => h("option", { value: v }, l)));
+    const sesNotes = h("input", { testid: "session-notes", placeholder: "notes (optional)", size: 30 });
+    const newSession = h("form", { class: "inline-form", onsubmit: async ev => {
+      ev.preventDefault();
+      try {
+        const ses = await api("POST", "/sessions", { subject_id: subj.id, medication_state: med.value, notes: sesNotes.value });
+        location.hash = `#/session/${ses.id}`;
+      } catch (e) { err.textContent = e.message; }
+    } }, h("button", { testid: "new-session", disabled: !canWrite() }, "New session"), " ", med, " ", sesNotes);
     const profile = h("p", { testid: "subject-profile" }, [subj.kind === "bench" ? "bench subject (not a person)" : "person",
       subj.year_of_birth ? `born ${subj.year_of_birth}` : "", subj.sex, `${subj.handedness}-handed`.replace("unknown-handed", "handedness unknown"),
       subj.diagnosis.replace("_", " "), `affected side: ${subj.affected_side}`].filter(Boolean).join(" · "));
@@ -756,12 +767,79 @@ const views = {
     return h("section", {}, h("h2", {}, `Subject ${subj.code}`), profile, subj.notes ? h("p", {}, subj.notes) : "",
       h("h3", {}, "Consent"), consentList, subj.kind === "person" ? record : "",
       h("p", {}, h("a", { href: `#/new?subject=${subj.id}` }, "New run"), " · ", h("a", { href: `#/sets?subject=${subj.id}` }, "safety limits")),
+      newSession,
       sessions.length ? "" : h("p", { class: "muted" }, "No sessions yet."),
       sessions.slice().reverse().map(ses => h("div", { class: "session", testid: `session-${ses.id}` },
-        h("h3", {}, `Session ${ses.id} · ${ses.created_at.replace("T", " ").slice(0, 16)}`, ` · medication ${ses.medication_state}`, ses.notes ? ` · ${ses.notes}` : ""),
+        h("h3", {}, h("a", { href: `#/session/${ses.id}`, testid: `session-link-${ses.id}` }, `Session ${ses.id}`),
+          ` · ${ses.created_at.replace("T", " ").slice(0, 16)}`, ` · medication ${ses.medication_state}`, ses.notes ? ` · ${ses.notes}` : ""),
         h("table", {}, h("tbody", {}, (bySession[ses.id] || []).map(r => h("tr", {},
           h("td", {}, h("a", { href: `#/run/${r.id}` }, `run ${r.id}`)), h("td", {}, r.state), h("td", {}, `${r.sample_count} samples`),
           h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))))), admin);
+  },
+
+  async session(params, id, onLeave) {
+    // one visit: the pre-session checklist (the arm gate of a person's runs), the device
+    // self-test run from here, an admin's override, and the session's runs
+    const ses = await api("GET", `/sessions/${id}`);
+    const [subj, runs] = await Promise.all([api("GET", `/subjects/${ses.subject_id}`), api("GET", `/runs?session_id=${id}`)]);
+    const err = h("div", { class: "error", testid: "checklist-error" });
+    const box = h("div", { testid: "checklist" });
+    const when = t => t ? t.replace("T", " ").slice(0, 16) : "";
+    let timer = 0;
+    const drafts = {};  // notes typed and not yet saved: a re-render (another item ticked) keeps them
+    const show = async () => {
+      const [cl, tests] = await Promise.all([api("GET", `/sessions/${id}/checklist`), api("GET", `/sessions/${id}/selftests`)]);
+      const running = tests.length > 0 && tests[tests.length - 1].state === "running";
+      const rows = cl.items.map(it => {
+        const note = h("input", { placeholder: "note (optional)", size: 28, value: drafts[it.item] ?? it.note, testid: `note-${it.item}`,
+          oninput: () => { drafts[it.item] = note.value; } });
+        const act = it.item === "selftest"
+          ? h("button", { testid: "run-selftest", disabled: !canWrite() || running, onclick: async () => {
+              try { await api("POST", `/sessions/${id}/selftests`); await show(); } catch (e) { err.textContent = e.message; }
+            } }, running ? "Self-test running…" : "Run the self-test")
+          : h("button", { testid: `tick-${it.item}`, disabled: !canWrite(), onclick: async () => {
+              try { await api("PUT", `/sessions/${id}/checklist/${it.item}`, { done: !it.done, note: note.value }); delete drafts[it.item]; err.textContent = ""; await show(); }
+              catch (e) { err.textContent = e.message; }
+            } }, it.done ? "Take back" : "Done");
+        return h("tr", { testid: `item-${it.item}`, class: it.done ? "ok" : "" },
+          h("td", { class: "mark" }, it.done ? "✓" : "✗"), h("td", {}, it.label),
+          h("td", { class: "muted" }, it.by ? `${it.by} ${when(it.at)}` : ""), h("td", {}, it.item === "selftest" ? it.note : note), h("td", {}, act));
+      });
+      const verdict = !cl.required ? "A bench subject: runs need no checklist."
+        : cl.complete ? "Complete: runs of this session can be armed."
+        : cl.override ? `Incomplete, overridden by ${cl.override.by} (${when(cl.override.at)}): ${cl.override.note}`
+        : `Incomplete: arming is refused until ${cl.missing.join(", ")}.`;
+      const reason = h("input", { testid: "override-reason", size: 50, placeholder: "why the session may go on (kept in the audit log)" });
+      const admin = S.role !== "admin" || !cl.required || cl.complete ? "" : cl.override
+        ? h("p", {}, h("button", { testid: "withdraw-override", onclick: async () => {
+            try { await api("DELETE", `/sessions/${id}/checklist/override`); await show(); } catch (e) { err.textContent = e.message; }
+          } }, "Withdraw the override"))
+        : h("form", { class: "inline-form danger", onsubmit: async ev => {
+            ev.preventDefault();
+            try { await api("POST", `/sessions/${id}/checklist/override`, { reason: reason.value }); await show(); } catch (e) { err.textContent = e.message; }
+          } }, "Admin: ", reason, " ", h("button", { testid: "override-checklist" }, "Override"));
+      const last = tests[tests.length - 1];
+      const detailBox = last && last.state !== "running" ? h("details", { testid: "selftest-result" },
+        h("summary", {}, `Self-test ${last.id}: ${last.state}`, last.problems.length ? ` — ${last.problems.join("; ")}` : "", last.error ? ` — ${last.error}` : ""),
+        h("p", { class: "muted" }, last.emulated ? "Against the emulated servos and sensor board: every injected fault must be detected." : "On the device: timing and a clean sensor stream."),
+        last.result.dxl_cycle_us_p99 != null ? h("p", {}, `servo bus cycle p99 ${last.result.dxl_cycle_us_p99.toFixed(0)} µs over ${last.result.dxl_cycles} cycles,`,
+          ` ${last.result.dxl_failures} failed; sensor frames ${last.result.sensor_frames} of ${last.result.sensor_frames_expected}`,
+          last.result.faults ? `; faults detected ${last.result.faults.filter(f => f.detected).length} of ${last.result.faults.length}` : "") : "") : "";
+      box.replaceChildren(h("p", { testid: "checklist-verdict", class: cl.armable ? "" : "error" }, verdict),
+        h("table", { class: "checklist" }, h("tbody", {}, rows)), detailBox, admin);
+      clearTimeout(timer);
+      if (running) timer = setTimeout(() => show().catch(() => {}), 1000);
+    };
+    await show();
+    onLeave(() => clearTimeout(timer));
+    return h("section", {}, h("h2", {}, `Session ${ses.id}`),
+      h("p", { testid: "session-head" }, "Subject ", h("a", { href: `#/subject/${subj.id}` }, subj.code), ` · ${when(ses.created_at)} · medication ${ses.medication_state}`,
+        ses.notes ? ` · ${ses.notes}` : ""),
+      h("h3", {}, "Before the session"), box, err,
+      h("h3", {}, "Runs"), h("p", {}, h("a", { href: `#/new?subject=${subj.id}&session=${ses.id}`, testid: "session-new-run" }, "New run or protocol in this session")),
+      runs.length ? h("table", {}, h("tbody", {}, runs.map(r => h("tr", {},
+        h("td", {}, h("a", { href: `#/run/${r.id}` }, `run ${r.id}`)), h("td", {}, r.state), h("td", {}, `${r.sample_count} samples`),
+        h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))) : h("p", { class: "muted" }, "No runs yet."));
   },
 
   async sets(params) {
@@ -929,6 +1007,7 @@ let routeSeq = 0;  // the newest route() owns the page: a slower, older view mus
 async function route() {
   const seq = ++routeSeq;
   if (S.view) { S.view(); S.view = null; }
+  if ($("#status").className === "error") status("");  // an error belongs to the page it happened on
   const [path, query] = location.hash.slice(1).split("?");
   const parts = (path || "/").split("/").filter(Boolean);
   const params = new URLSearchParams(query || "");

@@ -22,6 +22,7 @@ from db.models import Session as LabSession
 from db.records import layout_mismatch
 from db.samples import iter_chunks
 from server.auth import Principal
+from server.checklist import arm_refusal
 from server.deps import Admin, DbSession, Operator, OperatorOnLoop, PathId, QueryId, Viewer, get_supervisor
 from server.errors import errors
 from server.mat_export import write_run_mat
@@ -129,6 +130,12 @@ def replay_run(run_id: PathId, request: Request, db: DbSession, who: Operator, b
 
 @router.post("/{run_id}/arm", response_model=RunPublic, responses=errors(404, 409))
 def arm(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
+    """Arm: torque on at zero output. A person's run needs the session's pre-session checklist
+    complete (or overridden by an admin): 409 saying what is missing (server.checklist)."""
+    run = db.get(Run, run_id)
+    refusal = None if run is None or run.mode == "replay" else arm_refusal(db, run.session_id)
+    if refusal is not None:
+        raise HTTPException(409, refusal)
     return _command(run_id, db, who, lambda: sup.command(run_id, "arm", by=who.name))[0]
 
 

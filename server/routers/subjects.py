@@ -28,7 +28,8 @@ class Withdrawn(BaseModel):
     subject_id: int
     code: str
     deleted: dict[str, int] = Field(
-        description="rows deleted of each kind: consents, safety_limits, sessions, protocols, runs, events, sample_chunks"
+        description="rows deleted of each kind: consents, safety_limits, sessions, checklist, selftests, protocols, runs, events,"
+        " sample_chunks"
     )
 
 

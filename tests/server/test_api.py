@@ -20,7 +20,7 @@ from server.app import Settings, create_app
 from server.auth import issue_token
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
@@ -48,7 +48,7 @@ def h(token: str = ADMIN) -> dict[str, str]:
 
 
 def new_run(c: TestClient, scenario: dict[str, Any] | None = None) -> dict[str, Any]:
-    subj = c.post("/subjects", json={"code": f"S{time.monotonic_ns() % 10**9}", "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": f"S{time.monotonic_ns() % 10**9}", "kind": "bench"}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
     r = c.post("/runs", json={"session_id": ses["id"], "scenario": scenario or SCENARIO}, headers=h())
     assert r.status_code == 201, r.text
@@ -67,7 +67,7 @@ def wait_for(pred: Any, timeout: float = 10.0) -> Any:
 
 def test_minimal_contract_and_every_sample_exported(client: TestClient) -> None:
     c = client
-    subj = c.post("/subjects", json={"code": "P-001", "consent": CONSENT}, headers=h())
+    subj = c.post("/subjects", json={"code": "P-001", "kind": "bench"}, headers=h())
     assert subj.status_code == 201 and "id" in subj.json()
     ses = c.post("/sessions", json={"subject_id": subj.json()["id"]}, headers=h()).json()
     run = c.post("/runs", json={"session_id": ses["id"], "scenario": SCENARIO}, headers=h()).json()
@@ -209,7 +209,7 @@ def test_roles_and_audit(client: TestClient) -> None:
 
 def test_bad_input_gets_a_clear_error(client: TestClient) -> None:
     c = client
-    subj = c.post("/subjects", json={"code": "B-1", "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": "B-1", "kind": "bench"}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
 
     def problems(r: Any) -> list[tuple[tuple[Any, ...], str]]:
@@ -238,7 +238,7 @@ def test_bad_input_gets_a_clear_error(client: TestClient) -> None:
 
 def test_parameter_set_and_limits_apply_and_version(client: TestClient) -> None:
     c = client
-    subj = c.post("/subjects", json={"code": "L-1", "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": "L-1", "kind": "bench"}, headers=h()).json()
     lim = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 1.2}}, headers=h()).json()
     lim2 = c.post("/safety-limits", json={"subject_id": subj["id"], "limits": {"torque_max_nm": 1.0}}, headers=h()).json()
     assert (lim["version"], lim2["version"]) == (1, 2)

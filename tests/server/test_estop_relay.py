@@ -29,7 +29,7 @@ from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import SHARED_HOST_SAFETY
 from tawe_lab.sim import engine_for_scenario
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 SL = TELEMETRY.slices
 ORIGIN = "http://127.0.0.1:8000"
@@ -168,7 +168,7 @@ def test_a_relayed_estop_ends_the_run_aborted_latched_and_audited(client: TestCl
     port = urlsplit(info["url"]).port  # the test client's host name is not a real one
     assert port == relay.port and relay.tickets.verify(info["ticket"]) == "1:admin"  # token 1, TAWE_ADMIN_TOKEN
 
-    subj = c.post("/subjects", json={"code": "RELAY-1", "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": "RELAY-1", "kind": "bench"}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
     rid = c.post("/runs", json={"session_id": ses["id"], "scenario": SCENARIO}, headers=h()).json()["id"]
     assert c.post(f"/runs/{rid}/arm", headers=h()).json()["state"] == "armed"

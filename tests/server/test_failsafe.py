@@ -17,7 +17,7 @@ from server.auth import issue_token
 from server.recorder import RunRecorder
 from server.supervisor import RunSupervisor
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 pytestmark = pytest.mark.realtime
 
@@ -41,7 +41,7 @@ def h(token: str = ADMIN) -> dict[str, str]:
 
 
 def running(c: TestClient) -> int:
-    subj = c.post("/subjects", json={"code": f"FS{time.monotonic_ns() % 10**9}", "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": f"FS{time.monotonic_ns() % 10**9}", "kind": "bench"}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
     rid = int(c.post("/runs", json={"session_id": ses["id"], "scenario": SCENARIO}, headers=h()).json()["id"])
     assert c.post(f"/runs/{rid}/arm", headers=h()).json()["state"] == "armed"

@@ -16,7 +16,7 @@ from server.app import Settings, create_app
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.hardware import hardware_worker_factory
 from tawe_lab.rig import Rig, emulated_rig
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 pytestmark = pytest.mark.realtime  # the service runs real engine workers on the wall clock
 
@@ -42,7 +42,7 @@ def test_a_hardware_run_through_the_service(rig_and_client: tuple[Rig, TestClien
     assert c.get("/health").json()["mode"] == "hardware"
     ports = {d["kind"]: d["port"] for d in c.get("/devices", headers=H).json()["devices"]}
     assert ports == {"servos": rig.servo_port, "sensors": rig.board_port}
-    subj = c.post("/subjects", json={"code": "RIG-1", "consent": CONSENT}, headers=H).json()
+    subj = c.post("/subjects", json={"code": "RIG-1", "kind": "bench"}, headers=H).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=H).json()
     run = c.post("/runs", json={"session_id": ses["id"], "scenario": sc}, headers=H).json()
     rid = run["id"]

@@ -18,7 +18,7 @@ from server.app import Settings, create_app
 from tawe_engine.safety import SafetyLimits
 from tawe_engine.schema import Spec, specs
 from tests.support.bad_values import SECTIONS, field_cases
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 ADMIN = "admin-token-for-limits-tests"
 H = {"Authorization": f"Bearer {ADMIN}", "Content-Type": "application/json"}
@@ -37,7 +37,7 @@ def post(c: TestClient, path: str, body: dict[str, Any]) -> Any:
 
 
 def subject(c: TestClient, code: str) -> int:
-    r = post(c, "/subjects", {"code": code, "consent": CONSENT})
+    r = post(c, "/subjects", {"code": code, "kind": "bench"})
     assert r.status_code == 201, r.text
     return int(r.json()["id"])
 

@@ -35,7 +35,7 @@ from tawe_engine.runtime.config import WorkerConfig
 from tawe_engine.runtime.worker import EngineWorker
 from tawe_lab.sim import engine_for_scenario
 from tests.conftest import fresh_database
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 ADMIN = "admin-token-for-the-fuzzer"
 AUTH = {"Authorization": f"Bearer {ADMIN}"}
@@ -68,7 +68,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
         ) as c,
     ):
         # some data to find: a subject, a session, a parameter set
-        subj = c.post("/subjects", json={"code": "F-1", "consent": CONSENT}, headers=AUTH).json()
+        subj = c.post("/subjects", json={"code": "F-1", "kind": "bench"}, headers=AUTH).json()
         c.post("/sessions", json={"subject_id": subj["id"]}, headers=AUTH)
         c.post("/parameter-sets", json={"name": "p", "values": {"controller.exo_on_s": 1.0}}, headers=AUTH)
         yield c

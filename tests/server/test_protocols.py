@@ -22,7 +22,7 @@ from server.auth import issue_token
 from server.protocols import ProtocolExecutor
 from server.supervisor import RunSupervisor
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 ADMIN = "protocols-admin-token"
 
@@ -38,7 +38,7 @@ def h(token: str = ADMIN) -> dict[str, str]:
 
 
 def session(c: TestClient, code: str) -> int:
-    subj = c.post("/subjects", json={"code": code, "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": code, "kind": "bench"}, headers=h()).json()
     # this shared or virtual host stalls now and then: the subject's limits for it
     assert (
         c.post("/safety-limits", json={"subject_id": subj["id"], "limits": dict(SHARED_HOST_SAFETY)}, headers=h()).status_code

@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 
 from server.app import Settings, create_app
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 pytestmark = pytest.mark.realtime  # an engine worker records the run
 ADMIN = "replay-admin-token"
@@ -50,7 +50,7 @@ def final(c: TestClient, rid: int, timeout_s: float = 120.0) -> dict[str, Any]:
 
 def test_a_recorded_run_replays_exactly_and_a_changed_vme_differs(client: TestClient, db_url: str) -> None:
     c = client
-    subj = c.post("/subjects", json={"code": "REPLAY-1", "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": "REPLAY-1", "kind": "bench"}, headers=h()).json()
     ses = c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()
     rid = c.post("/runs", json={"session_id": ses["id"], "scenario": SCENARIO}, headers=h()).json()["id"]
     assert c.post(f"/runs/{rid}/replay", headers=h()).status_code == 409  # still live

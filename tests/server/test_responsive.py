@@ -17,7 +17,6 @@ from websockets.sync.client import connect
 from server.client import LabClient
 from server.process import started_service
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tests.support.service import CONSENT
 
 pytestmark = pytest.mark.realtime
 
@@ -33,7 +32,7 @@ def test_the_service_answers_while_the_engine_holds_its_core() -> None:
         "safety": dict(SHARED_HOST_SAFETY),
     }
     with started_service(TOKEN) as svc, LabClient(svc.url, TOKEN) as lab:
-        ses = lab.create_session(lab.create_subject("RESP-1", consent=CONSENT)["id"])
+        ses = lab.create_session(lab.create_subject("RESP-1", kind="bench")["id"])
         rid = lab.create_run(ses["id"], scenario)["id"]
         lab.arm(rid)
         lab.start(rid)

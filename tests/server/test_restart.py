@@ -20,7 +20,6 @@ from db.models import Session as LabSession
 from server.process import started_service
 from server.supervisor import RunSupervisor
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tests.support.service import CONSENT
 
 
 def _runs(db_url: str, states: list[RunState]) -> list[int]:
@@ -101,7 +100,7 @@ def test_a_service_killed_during_a_protocol_leaves_it_interrupted_until_an_opera
     auth = {"Authorization": f"Bearer {token}"}
     with started_service(token, db_url=db_url) as svc:
         c = httpx.Client(base_url=svc.url, headers=auth, timeout=30.0)
-        subj = c.post("/subjects", json={"code": "KILL-P", "consent": CONSENT}).json()
+        subj = c.post("/subjects", json={"code": "KILL-P", "kind": "bench"}).json()
         c.post("/safety-limits", json={"subject_id": subj["id"], "limits": dict(SHARED_HOST_SAFETY)})
         ses = c.post("/sessions", json={"subject_id": subj["id"]}).json()
         blocks = [{"condition": "passive", "duration_s": 60.0}, {"condition": "off", "duration_s": 5.0}]

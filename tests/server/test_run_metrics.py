@@ -18,7 +18,7 @@ from server.app import Settings, create_app
 from server.auth import issue_token
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
-from tests.support.service import CONSENT, local_client
+from tests.support.service import local_client
 
 ADMIN = "metrics-admin-token"
 RATE = 250.0
@@ -72,7 +72,7 @@ def store(c: TestClient, session_id: int, kind: str, rows: np.ndarray, protocol_
 
 
 def session_of_new_subject(c: TestClient, code: str) -> int:
-    subj = c.post("/subjects", json={"code": code, "consent": CONSENT}, headers=h()).json()
+    subj = c.post("/subjects", json={"code": code, "kind": "bench"}, headers=h()).json()
     return int(c.post("/sessions", json={"subject_id": subj["id"]}, headers=h()).json()["id"])
 
 

@@ -19,6 +19,7 @@ from sqlmodel import Session, col, func, select
 
 from db.models import (
     AuditLog,
+    ChecklistEntry,
     Consent,
     Event,
     Protocol,
@@ -26,6 +27,7 @@ from db.models import (
     RunState,
     SafetyLimitsSet,
     SampleChunk,
+    SelfTest,
     Subject,
 )
 from db.models import Session as LabSession
@@ -154,6 +156,11 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     runs = [stored_run(c, ses[0], 700, seed=1), stored_run(c, ses[1], 300, seed=2)]
     kept_run, _ = stored_run(c, other, 100, seed=3)
     live, _ = stored_run(c, ses[1], 10, seed=4, state=RunState.RUNNING)
+    # the session's checklist and a self-test are the subject's too
+    assert c.put(f"/sessions/{ses[0]}/checklist/skin", json={"note": "no marks"}, headers=h()).status_code == 200
+    with Session(db) as s:
+        s.add(SelfTest(session_id=ses[0], state="passed", started_by="admin", problems=[]))
+        s.commit()
 
     # a run of theirs not ended: refused, nothing deleted
     r = c.post(f"/subjects/{gone['id']}/withdraw", json={"reason": "asked to"}, headers=h())
@@ -174,6 +181,8 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     assert doc["subject"]["code"] == "PD-07" and doc["subject"]["diagnosis"] == "parkinsons"
     assert [x["form_version"] for x in doc["consents"]] == [CONSENT["form_version"]]
     assert len(doc["safety_limits"]) == 1 and [x["notes"] for x in doc["sessions"]] == ["visit 1", "visit 2"]
+    assert [(x["item"], x["note"], x["session_id"]) for x in doc["checklist"]] == [("skin", "no marks", ses[0])]
+    assert [x["state"] for x in doc["selftests"]] == ["passed"]
     assert [x["id"] for x in doc["runs"]] == [runs[0][0], runs[1][0], live]
     assert [e["cause"] for e in doc["runs"][0]["events"]] == ["start", "postural"]
     for (rid, rows), entry in zip(runs, doc["runs"], strict=False):
@@ -190,6 +199,7 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     r = c.post(f"/subjects/{gone['id']}/withdraw", json={"reason": "asked to"}, headers=h())
     assert r.status_code == 200, r.text
     want = {"consents": 1, "safety_limits": 1, "sessions": 2, "protocols": 0, "runs": 3, "sample_chunks": 6, "events": 6}
+    want |= {"checklist": 1, "selftests": 1}
     assert r.json() == {"subject_id": gone["id"], "code": "PD-07", "deleted": want}
     assert c.get(f"/subjects/{gone['id']}", headers=h()).status_code == 404
     with Session(db) as s:
@@ -198,6 +208,8 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
         assert not s.exec(select(SafetyLimitsSet).where(SafetyLimitsSet.subject_id == gone["id"])).all()
         assert not s.exec(select(LabSession).where(col(LabSession.id).in_(ses))).all()
         assert not s.exec(select(Protocol).where(col(Protocol.session_id).in_(ses))).all()
+        assert not s.exec(select(ChecklistEntry).where(col(ChecklistEntry.session_id).in_(ses))).all()
+        assert not s.exec(select(SelfTest).where(col(SelfTest.session_id).in_(ses))).all()
         assert not s.exec(select(Run).where(col(Run.id).in_(ids))).all()
         assert not s.exec(select(Event).where(col(Event.run_id).in_(ids))).all()
         assert not s.exec(select(SampleChunk).where(col(SampleChunk.run_id).in_(ids))).all()
@@ -209,6 +221,6 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     assert entries[("GET", "export", 200)] == "subject PD-07 exported: 2 sessions, 3 runs"
     assert entries[("POST", "withdraw", 200)] == (
         "subject PD-07 withdrawn: deleted 1 consents, 1 safety_limits, 2 sessions, 0 protocols, 3 runs, 6 sample_chunks,"
-        " 6 events (reason: asked to)"
+        " 6 events, 1 checklist, 1 selftests (reason: asked to)"
     )
     assert ("POST", "withdraw", 409) in entries  # the refusal is on record too

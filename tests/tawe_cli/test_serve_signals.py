@@ -20,7 +20,6 @@ from server.process import started_service
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import SHARED_HOST_SAFETY, block_scenario
-from tests.support.service import CONSENT
 
 pytestmark = pytest.mark.realtime  # the service and its worker on the wall clock
 
@@ -35,7 +34,7 @@ def test_a_signal_ends_the_live_run_with_torque_off_and_stores_it(tmp_path: obje
         started_service(TOKEN, db_url=db_url) as svc,
         httpx.Client(base_url=svc.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60.0) as c,
     ):
-        subj = c.post("/subjects", json={"code": "SIG-1", "consent": CONSENT}).json()
+        subj = c.post("/subjects", json={"code": "SIG-1", "kind": "bench"}).json()
         ses = c.post("/sessions", json={"subject_id": subj["id"]}).json()
         sc = block_scenario("passive", 60.0, SHARED_HOST_SAFETY)
         sc["controller"]["exo_on_s"] = 0.5

@@ -20,6 +20,7 @@ from benchmarks.browser import launch, sign_in
 from benchmarks.estop import ATTRS as ESTOP_ATTRS
 from server.process import service_process
 from tawe_lab.protocols import SHARED_HOST_SAFETY
+from tests.support.service import CONSENT
 
 pytestmark = [pytest.mark.browser, pytest.mark.realtime]  # Chromium against the service and its workers
 
@@ -77,19 +78,19 @@ def signed_in_page(browser: object, base_url: str, token: str) -> Page:
 
 
 def signed_in_with_subject(browser: object, base_url: str, code: str) -> Page:
-    """A new page, signed in as the admin, on the subjects page with subject ``code`` added with
-    a signed consent through the form (an E-STOP latched by an earlier test is cleared first: no
-    run could be created otherwise)."""
+    """A new page, signed in as the admin, on the subjects page with bench subject ``code`` added
+    through the form: a simulated subject, whose runs need neither consent nor a pre-session
+    checklist (the clinical session's test walks those). An E-STOP latched by an earlier test is
+    cleared first: no run could be created otherwise."""
     health = api(base_url, "/health")
     if isinstance(health, dict) and health.get("estop_latched"):
         api(base_url, f"/runs/{health['estop_latched']['run_id']}/clear-estop", {})
     page = signed_in_page(browser, base_url, TOKEN)
     page.get_by_test_id("subject-code").fill(code)
     page.get_by_test_id("subject-diagnosis").select_option("essential_tremor")
-    page.get_by_test_id("consent-version").fill("ICF-TEST-1")
-    page.get_by_test_id("consent-date").fill("2026-12-01")
+    page.get_by_test_id("subject-kind").select_option("bench")
     page.get_by_test_id("add-subject").click()
-    expect(page.get_by_test_id(f"consent-{code}")).to_contain_text("ICF-TEST-1, signed 2026-12-01")
+    expect(page.get_by_test_id(f"consent-{code}")).to_have_text("bench: not needed")
     return page
 
 
@@ -496,4 +497,84 @@ def test_a_clinician_adds_a_subject_with_consent_exports_and_withdraws_them(base
     if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
         page.screenshot(path=str(ROOT / "docs" / "img" / "subjects.png"), full_page=True)
     assert all(x["code"] != "ET-WEB-9" for x in api(base_url, "/subjects"))  # type: ignore[attr-defined]
+    page.close()
+
+
+def test_a_clinician_completes_the_checklist_before_the_device_is_armed(base_url: str, browser: object) -> None:
+    """Issue #24's pre-session checklist in the browser: a new session from the subject's page; a
+    run of it refuses to arm (the reason shown), and while it holds the devices the self-test is
+    refused too (the reason shown); that run stopped, the four items ticked and the device
+    self-test run from the session's page (the real one, against the emulated devices); the
+    verdict then says complete and a new run of the session arms."""
+    subj = api(base_url, "/subjects", {"code": "ET-WEB-CL", "diagnosis": "essential_tremor", "consent": CONSENT})
+    page = signed_in_page(browser, base_url, TOKEN)
+    page.goto(f"{base_url}/ui/#/subject/{subj['id']}")  # type: ignore[index]
+    page.get_by_test_id("session-medication").select_option("off")
+    page.get_by_test_id("new-session").click()
+    expect(page.get_by_test_id("session-head")).to_contain_text("medication off")
+    sid = int(page.url.rsplit("/", 1)[1])
+    expect(page.get_by_test_id("checklist-verdict")).to_have_text(
+        "Incomplete: arming is refused until device self-test passed, straps and fit checked, skin checked, E-STOP tested,"
+        " subject briefed."
+    )
+
+    def new_run_of_the_session() -> str:
+        page.goto(f"{base_url}/ui/#/session/{sid}")
+        page.get_by_test_id("session-new-run").click()
+        expect(page.get_by_test_id("run-session")).to_have_value(str(sid))
+        sc = json.loads(page.get_by_test_id("scenario-json").input_value())
+        sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY}
+        page.get_by_test_id("scenario-json").fill(json.dumps(sc, indent=2))
+        page.get_by_test_id("create-run").click()
+        expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
+        return page.url
+
+    # a run of this session: created (consent is on file), not armed
+    new_run_of_the_session()
+    page.get_by_test_id("arm").click()
+    expect(page.locator("#status")).to_contain_text(f"the pre-session checklist of session {sid} is incomplete")
+    expect(page.get_by_test_id("run-state")).to_have_text("created")
+    run_id = int(page.url.rsplit("/", 1)[1])
+    # the checklist, on the session's page; the self-test is refused while that run holds the devices
+    page.goto(f"{base_url}/ui/#/session/{sid}")
+    page.get_by_test_id("run-selftest").click()
+    expect(page.get_by_test_id("checklist-error")).to_contain_text(
+        f"run {run_id} is created: the devices are its own until it has ended"
+    )
+    page.goto(f"{base_url}/ui/#/run/{run_id}")
+    page.get_by_test_id("stop").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=15_000)
+    page.goto(f"{base_url}/ui/#/session/{sid}")
+    page.get_by_test_id("note-skin").fill("intact, no redness")
+    for item in ("straps_fit", "skin", "estop_tested", "briefed"):
+        page.get_by_test_id(f"tick-{item}").click()
+        expect(page.get_by_test_id(f"item-{item}")).to_contain_text("✓")
+    expect(page.get_by_test_id("item-skin")).to_contain_text("admin")
+    # the note typed before the other items were ticked was kept, and saved with its item
+    expect(page.get_by_test_id("note-skin")).to_have_value("intact, no redness")
+    skin = next(i for i in api(base_url, f"/sessions/{sid}/checklist")["items"] if i["item"] == "skin")  # type: ignore[index]
+    assert skin["note"] == "intact, no redness" and skin["done"]
+    expect(page.locator("#status")).to_have_text("")  # the arm refusal stayed on its own page
+    # the self-test: a few emulated bus cycles can time out on this VM beside other tests
+    # (tests/tawe_cli/test_cli.py): then it failed for that alone, and it is run once more
+    for attempt in range(2):
+        page.get_by_test_id("run-selftest").click()
+        expect(page.get_by_test_id("run-selftest")).to_have_text("Self-test running…")
+        expect(page.get_by_test_id("run-selftest")).to_have_text("Run the self-test", timeout=150_000)
+        summary = page.get_by_test_id("selftest-result").locator("summary").inner_text()
+        if ": passed" in summary:
+            break
+        assert attempt == 0 and ": failed — " in summary and summary.endswith("servo bus cycles failed"), summary
+    expect(page.get_by_test_id("item-selftest")).to_contain_text("✓")
+    expect(page.get_by_test_id("checklist-verdict")).to_have_text("Complete: runs of this session can be armed.")
+    page.get_by_test_id("selftest-result").locator("summary").click()
+    expect(page.get_by_test_id("selftest-result")).to_contain_text("faults detected 10 of 10")
+    page.screenshot(path=str(SHOTS / "session_checklist.png"), full_page=True)
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "session_checklist.png"), full_page=True)
+    new_run_of_the_session()
+    page.get_by_test_id("arm").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("armed", timeout=10_000)
+    page.get_by_test_id("stop").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=15_000)
     page.close()

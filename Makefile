@@ -56,15 +56,17 @@ unit: $(STAMP)
 	$(PY) tools/run_tests.py --only debian-packages $(TEST_PASSES)
 
 # Debian's packages the tests need, installed with apt when missing, in one transaction: Chromium
-# for the browser tests (Playwright drives Debian's: it cannot download its own browser here) and
-# PostgreSQL for the database tests. `make debs` installs both (run_tests.py starts it beside the
+# for the browser tests (Playwright drives Debian's: it cannot download its own browser here; the
+# session report's PDF is printed by it), poppler-utils (pdftotext, pdftoppm) to read that PDF
+# back, and PostgreSQL for the database tests. `make debs` installs both (run_tests.py starts it beside the
 # first passes: on a new machine it takes about a minute, mostly Chromium's download and
 # unpacking); `make browser` and `make postgres` one each.
-DEBS ?= chromium postgresql
+DEBS ?= chromium poppler-utils postgresql
 
 debs:
 	@missing=""; for pkg in $(DEBS); do case $$pkg in \
 	  chromium) command -v chromium >/dev/null 2>&1 || missing="$$missing chromium";; \
+	  poppler-utils) command -v pdftotext >/dev/null 2>&1 || missing="$$missing poppler-utils";; \
 	  postgresql) ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1 || missing="$$missing postgresql";; \
 	  *) echo "make: no check for Debian package $$pkg"; exit 1;; esac; done; \
 	if [ -n "$$missing" ]; then \
@@ -73,7 +75,7 @@ debs:
 	else echo "make: $(DEBS) installed"; fi
 
 browser:
-	@$(MAKE) --no-print-directory debs DEBS=chromium
+	@$(MAKE) --no-print-directory debs DEBS="chromium poppler-utils"
 
 postgres:
 	@$(MAKE) --no-print-directory debs DEBS=postgresql

@@ -14,8 +14,9 @@ import math
 import re
 from datetime import UTC, date, datetime
 from enum import StrEnum
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
+from pydantic import Field as PydanticField
 from pydantic import computed_field, field_validator
 from sqlalchemy import JSON, Column, LargeBinary, UniqueConstraint
 from sqlalchemy.engine import Dialect
@@ -29,6 +30,7 @@ __all__ = [
     "PARAMETER_KEY",
     "PARAMETER_SECTIONS",
     "ROLES",
+    "SCALE_TIMEPOINTS",
     "SELFTEST_ITEM",
     "ApiToken",
     "AuditLog",
@@ -51,12 +53,19 @@ __all__ = [
     "SafetyLimitsPublic",
     "SafetyLimitsSet",
     "SampleChunk",
+    "ScaleChange",
+    "ScaleDefinitionPublic",
+    "ScaleItemPublic",
+    "ScaleRating",
+    "ScaleRatingCreate",
+    "ScaleRatingPublic",
     "SelfTest",
     "SelfTestPublic",
     "SelfTestState",
     "Session",
     "SessionCreate",
     "SessionPublic",
+    "SessionScales",
     "SessionUpdate",
     "Study",
     "StudyCreate",
@@ -353,6 +362,86 @@ class SelfTestPublic(SQLModel):
     problems: list[str]
     result: dict[str, Any]
     error: str
+
+
+# the time points of a session a clinical scale is entered at (server.scales)
+SCALE_TIMEPOINTS: tuple[str, ...] = ("before", "after")
+ScaleKey = Literal["tetras_ul", "ftm_ul"]
+ScaleTimepoint = Literal["before", "after"]
+Score = Annotated[float, PydanticField(ge=0, le=4, allow_inf_nan=False)]
+
+
+class ScaleRating(SQLModel, table=True):
+    """One clinical scale's form filled for a session at one time point (server.scales): the
+    scores of the items rated. Append-only: a form entered again supersedes this one (the newest
+    of a scale and time point is in force), and both are kept."""
+
+    id: int | None = Field(default=None, primary_key=True)
+    session_id: int = Field(foreign_key="session.id", index=True)
+    scale: str = Field(max_length=16)
+    timepoint: str = Field(max_length=16)
+    scores: dict[str, float] = Field(sa_column=Column(JSON, nullable=False))
+    notes: str = Field(default="", max_length=2000)
+    rated_by: str = ""
+    rated_at: datetime = Field(default_factory=utcnow)
+
+
+class ScaleRatingCreate(SQLModel):
+    scale: ScaleKey = Field(description="tetras_ul or ftm_ul (GET /scales has their items)")
+    timepoint: ScaleTimepoint = Field(description="before or after the session's runs")
+    scores: dict[str, Score] = Field(
+        max_length=40,
+        description="item key → score; leave out an item the subject could not do (it is not a 0)",
+    )
+    notes: str = Field(default="", max_length=2000)
+
+
+class ScaleRatingPublic(SQLModel):
+    id: int
+    session_id: int
+    scale: str
+    timepoint: str
+    scores: dict[str, float]
+    notes: str
+    rated_by: str
+    rated_at: datetime
+    total: float = Field(description="the sum over the items rated")
+    rated: int = Field(description="how many items are rated")
+    items: int = Field(description="how many items the scale has")
+    max_total: float
+    complete: bool
+
+
+class ScaleChange(SQLModel):
+    scale: str
+    items: int = Field(description="the items rated both before and after: the totals are over these")
+    before: float
+    after: float
+    change: float = Field(description="after − before: negative is less tremor after")
+
+
+class SessionScales(SQLModel):
+    session_id: int
+    ratings: list[ScaleRatingPublic] = Field(description="the form in force per scale and time point")
+    changes: list[ScaleChange]
+    superseded: int = Field(description="forms entered again since: kept, not in force")
+
+
+class ScaleItemPublic(SQLModel):
+    key: str
+    number: str = Field(description="the item's number in the scale")
+    label: str
+    side: str = Field(description="right, left or dominant (the dominant hand)")
+
+
+class ScaleDefinitionPublic(SQLModel):
+    scale: str
+    name: str
+    reference: str
+    scores: list[float] = Field(description="the scores an item may take")
+    max_total: float
+    timepoints: list[str]
+    items: list[ScaleItemPublic]
 
 
 # ----------------------------------------------------------------------------- versioned sets

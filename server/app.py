@@ -41,7 +41,9 @@ from server.routers import (
     estop_relay,
     me,
     protocols,
+    reports,
     runs,
+    scales,
     scenarios,
     sessions,
     sets,
@@ -150,7 +152,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # API docs from the vendored Swagger UI (web/docs.html), not FastAPI's CDN page
     app = FastAPI(title="TAWE Lab", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.add_exception_handler(RequestValidationError, validation_error_response)
-    routers = (subjects, sessions, checklists, sets, runs, protocols, studies, estop_relay, users, tokens, me, scenarios, viewer)
+    routers = (
+        subjects,
+        sessions,
+        checklists,
+        scales,
+        reports,
+        sets,
+        runs,
+        protocols,
+        studies,
+        estop_relay,
+        users,
+        tokens,
+        me,
+        scenarios,
+        viewer,
+    )
     for r in routers:
         app.include_router(r.router, responses=AUTH_ERRORS)  # every route of these needs a token
     app.include_router(auth.router)  # sign-in and its status need none

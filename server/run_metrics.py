@@ -9,6 +9,7 @@ the measured y on the device; the first seconds after the controller starts left
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,18 +21,39 @@ from db.models import Session as LabSession
 from db.samples import iter_chunks
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
-from tawe_lab.protocols import block_metrics, reduction
+from tawe_lab.protocols import analysed_rows, block_metrics, reduction
 
-__all__ = ["controller_kind", "newest_off_run", "reduction_vs", "run_metrics"]
+__all__ = ["RunSeries", "controller_kind", "newest_off_run", "reduction_vs", "run_metrics", "run_series"]
 
 
-def run_metrics(db: Engine, run_id: int) -> dict[str, Any]:
-    """:func:`tawe_lab.protocols.block_metrics` of the run's stored rows."""
+@dataclass(frozen=True)
+class RunSeries:
+    """A stored run's rows as its metrics judge them: ``t_s`` (n,) engine time; ``started`` (n,)
+    the controller running; ``angle`` (n, 2) [wfe, rud] rad, the true wrist angle in simulation,
+    the measured y on the device; ``u_nm`` (n, 2); ``intended`` (n, 2) the voluntary movement
+    (simulation) or None; ``rate_hz``; ``simulated``."""
+
+    t_s: np.ndarray
+    started: np.ndarray
+    angle: np.ndarray
+    u_nm: np.ndarray
+    intended: np.ndarray | None
+    rate_hz: float
+    simulated: bool
+
+    @property
+    def analysed(self) -> np.ndarray:
+        """(n,) bool: the rows the metrics are computed over (tawe_lab.protocols.analysed_rows)."""
+        return analysed_rows(self.t_s, self.started)
+
+
+def run_series(db: Engine, run_id: int) -> RunSeries:
+    """The run's stored rows (:class:`RunSeries`; empty arrays when none are stored)."""
     sl = TELEMETRY.slices
     with Session(db) as s:
         parts = list(iter_chunks(s, run_id))
     if not parts:
-        return block_metrics(np.empty(0), np.empty(0, bool), np.empty((0, 2)), np.empty((0, 2)), 250.0)
+        return RunSeries(np.empty(0), np.empty(0, bool), np.empty((0, 2)), np.empty((0, 2)), None, 250.0, False)
     a = np.vstack(parts)
     t = a[:, sl["t_s"]][:, 0]
     rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 250.0
@@ -40,7 +62,13 @@ def run_metrics(db: Engine, run_id: int) -> dict[str, Any]:
     simulated = bool(np.any(np.isfinite(true)))
     angle = true if simulated else a[:, sl["rho_rad"]]
     intended = a[:, sl["sim_rho_intended_rad"]] if simulated else None
-    return block_metrics(t, started, angle, a[:, sl["u_out_nm"]], rate, intended)
+    return RunSeries(t, started, angle, a[:, sl["u_out_nm"]], intended, rate, simulated)
+
+
+def run_metrics(db: Engine, run_id: int) -> dict[str, Any]:
+    """:func:`tawe_lab.protocols.block_metrics` of the run's stored rows."""
+    r = run_series(db, run_id)
+    return block_metrics(r.t_s, r.started, r.angle, r.u_nm, r.rate_hz, r.intended)
 
 
 def controller_kind(run: Run) -> str:

@@ -30,6 +30,7 @@ from db.models import (
     RunState,
     SafetyLimitsSet,
     SampleChunk,
+    ScaleRating,
     SelfTest,
     Subject,
 )
@@ -67,7 +68,11 @@ def consent_refusal(db: Session, subject_id: int) -> str | None:
 
 # the other tables whose rows belong to a session (besides protocols and runs): exported and
 # deleted with it, under these names
-SESSION_OWNED: tuple[tuple[str, Any], ...] = (("checklist", ChecklistEntry), ("selftests", SelfTest))
+SESSION_OWNED: tuple[tuple[str, Any], ...] = (
+    ("checklist", ChecklistEntry),
+    ("selftests", SelfTest),
+    ("scales", ScaleRating),
+)
 
 
 @dataclass

@@ -26,6 +26,7 @@ __all__ = [
     "CONDITIONS",
     "SETTLE_S",
     "SHARED_HOST_SAFETY",
+    "analysed_rows",
     "balanced_order",
     "block_kinds",
     "block_metrics",
@@ -108,6 +109,16 @@ def balanced_order(conditions: list[str], seed: int) -> list[int]:
 Array = NDArray[np.float64]
 
 
+def analysed_rows(t_s: Array, started: Array) -> Array:
+    """(n,) bool: the rows a block's metrics are computed over, from :data:`SETTLE_S` after the
+    controller starts (an off block, never started: after its first :data:`SETTLE_S`)."""
+    t_s = np.asarray(t_s, dtype=float)
+    if not t_s.size:
+        return np.zeros(0, bool)
+    t0 = (t_s[started][0] if np.any(started) else t_s[0]) + SETTLE_S
+    return np.asarray(t_s >= t0, dtype=bool)
+
+
 def block_metrics(
     t_s: Array, started: Array, angle: Array, u_nm: Array, rate_hz: float, intended: Array | None = None
 ) -> dict[str, Any]:
@@ -123,8 +134,7 @@ def block_metrics(
     "peak_hz": [..], "voluntary_tracking_rms_deg": [..] or None, "max_abs_u_nm"}`` (None where
     fewer than 64 samples are left)."""
     t_s = np.asarray(t_s, dtype=float)
-    t0 = (t_s[started][0] if np.any(started) else (t_s[0] if t_s.size else 0.0)) + SETTLE_S
-    seg = t_s >= t0
+    seg = analysed_rows(t_s, started)
     a = np.asarray(angle, dtype=float)[seg]
     ok = a.shape[0] >= 64 and bool(np.all(np.isfinite(a)))
     powers = [band_power(a[:, j], rate_hz) for j in range(2)] if ok else [None, None]

@@ -832,6 +832,44 @@ const views = {
     };
     await show();
     onLeave(() => clearTimeout(timer));
+    // the clinical scales (server/scales.py): per scale, one column per time point, an item left
+    // at "—" is not rated (the subject could not do it), not a 0; saving a column enters that form
+    const [defs, scaleDoc] = await Promise.all([api("GET", "/scales"), api("GET", `/sessions/${id}/scales`)]);
+    const scalesBox = h("div", { testid: "scales" });
+    const showScales = doc => {
+      const rated = Object.fromEntries(doc.ratings.map(r => [`${r.scale}/${r.timepoint}`, r]));
+      scalesBox.replaceChildren(...defs.map(d => {
+        const serr = h("div", { class: "error", testid: `scale-error-${d.scale}` });
+        const cells = {};
+        const rows = d.items.map(it => h("tr", {}, h("td", {}, it.number), h("td", {}, it.label), h("td", { class: "muted" }, it.side),
+          d.timepoints.map(tp => {
+            const r = rated[`${d.scale}/${tp}`];
+            const sel = h("select", { testid: `score-${d.scale}-${tp}-${it.key}`, disabled: !canWrite() },
+              h("option", { value: "" }, "—"), d.scores.map(v => h("option", { value: v, selected: r && r.scores[it.key] === v }, String(v))));
+            (cells[tp] = cells[tp] || {})[it.key] = sel;
+            return h("td", {}, sel);
+          })));
+        const save = tp => async () => {
+          serr.textContent = "";
+          const scores = Object.fromEntries(Object.entries(cells[tp]).filter(([, el]) => el.value !== "").map(([k, el]) => [k, Number(el.value)]));
+          try { await api("POST", `/sessions/${id}/scales`, { scale: d.scale, timepoint: tp, scores }, true); showScales(await api("GET", `/sessions/${id}/scales`)); }
+          catch (e) { serr.textContent = e.detail ? e.detail.map(x => `${(x.loc || []).slice(2).join(".") || "the form"}: ${x.msg}`).join("; ") : e.message; }
+        };
+        const total = tp => { const r = rated[`${d.scale}/${tp}`]; return r ? `${r.total} / ${r.max_total}${r.complete ? "" : ` (${r.rated} of ${r.items} items)`} · ${r.rated_by} ${when(r.rated_at)}` : "not entered"; };
+        const ch = doc.changes.find(c => c.scale === d.scale);
+        return h("details", { class: "scale", open: true, testid: `scale-${d.scale}` }, h("summary", {}, d.name),
+          h("table", { class: "scale-form" },
+            h("thead", {}, h("tr", {}, h("th", {}, "item"), h("th", {}, ""), h("th", {}, "side"), d.timepoints.map(tp => h("th", {}, tp)))),
+            h("tbody", {}, rows),
+            h("tfoot", {},
+              h("tr", {}, h("td", { colspan: 3 }, "total"), d.timepoints.map(tp => h("td", { testid: `scale-total-${d.scale}-${tp}` }, total(tp)))),
+              h("tr", {}, h("td", { colspan: 3 }, ""), d.timepoints.map(tp => h("td", {},
+                h("button", { testid: `save-${d.scale}-${tp}`, disabled: !canWrite(), onclick: save(tp) }, `Save ${tp}`)))))),
+          h("p", { testid: `scale-change-${d.scale}` }, ch ? `Change after − before: ${ch.change > 0 ? "+" : ""}${ch.change} (${ch.before} → ${ch.after}, over the ${ch.items} items rated at both)` : ""),
+          h("p", { class: "muted" }, d.reference), serr);
+      }), doc.superseded ? h("p", { class: "muted" }, `${doc.superseded} earlier form(s) superseded, kept in the record.`) : "");
+    };
+    showScales(scaleDoc);
     return h("section", {}, h("h2", {}, `Session ${ses.id}`),
       h("p", { testid: "session-head" }, "Subject ", h("a", { href: `#/subject/${subj.id}` }, subj.code), ` · ${when(ses.created_at)} · medication ${ses.medication_state}`,
         ses.notes ? ` · ${ses.notes}` : ""),
@@ -839,7 +877,12 @@ const views = {
       h("h3", {}, "Runs"), h("p", {}, h("a", { href: `#/new?subject=${subj.id}&session=${ses.id}`, testid: "session-new-run" }, "New run or protocol in this session")),
       runs.length ? h("table", {}, h("tbody", {}, runs.map(r => h("tr", {},
         h("td", {}, h("a", { href: `#/run/${r.id}` }, `run ${r.id}`)), h("td", {}, r.state), h("td", {}, `${r.sample_count} samples`),
-        h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))) : h("p", { class: "muted" }, "No runs yet."));
+        h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))) : h("p", { class: "muted" }, "No runs yet."),
+      h("h3", {}, "Clinical scales"), scalesBox,
+      h("h3", {}, "Report"),
+      h("p", {}, "Everything of this session, one section to a page, as it is filed (blinded blocks stay blinded): ",
+        h("button", { testid: "report-pdf", onclick: () => download(`/sessions/${id}/report?format=pdf`, `session-${id}-${subj.code}.pdf`) }, "Download the report (PDF)"), " ",
+        h("button", { testid: "report-html", onclick: () => download(`/sessions/${id}/report?format=html`, `session-${id}-${subj.code}.html`) }, "HTML")));
   },
 
   async sets(params) {
@@ -996,7 +1039,7 @@ function consentInputs() {
 
 async function download(path, name) {  // with the Authorization header: the token never goes in a URL
   const r = await fetch(path, { headers: { "Authorization": `Bearer ${S.token}` } });
-  if (!r.ok) { status(`export failed: ${detail(await r.json())}`, true); return; }
+  if (!r.ok) { status(`${name}: ${detail(await r.json())}`, true); return; }
   const a = h("a", { href: URL.createObjectURL(await r.blob()), download: name });
   a.click();
   URL.revokeObjectURL(a.href);

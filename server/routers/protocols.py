@@ -21,7 +21,7 @@ from server.mat_export import write_protocol_mat
 from server.protocols import ProtocolError, ProtocolExecutor
 from server.streaming import file_blocks, streamed_chunks
 
-__all__ = ["blinded_for", "redact_run", "router"]
+__all__ = ["blinded_for", "protocol_public", "redact_run", "router"]
 
 router = APIRouter(prefix="/protocols", tags=["protocols"])
 
@@ -40,7 +40,7 @@ def blinded_for(p: Protocol, who: Principal) -> bool:
     return bool(p.blind) and not ProtocolState(p.state).ended and p.unblinded_by is None and not role_at_least(who.role, "admin")
 
 
-def _public(p: Protocol, who: Principal, prompt: str | None = None, rest_until: float | None = None) -> ProtocolPublic:
+def protocol_public(p: Protocol, who: Principal, prompt: str | None = None, rest_until: float | None = None) -> ProtocolPublic:
     hide = blinded_for(p, who)
     assert p.id is not None
     blocks = [
@@ -81,7 +81,7 @@ def create_protocol(body: ProtocolCreate, ex: Executor, who: Operator) -> Protoc
     """A protocol (state created): its blocks in the order they will run — drawn from
     ``randomize.seed`` by permuted blocks when given, as listed otherwise. ``POST
     /protocols/{id}/start`` runs it."""
-    return _public(ex.create(body, by=who.name), who)
+    return protocol_public(ex.create(body, by=who.name), who)
 
 
 @router.get("", response_model=list[ProtocolPublic])
@@ -89,7 +89,7 @@ def list_protocols(db: DbSession, who: Viewer, session_id: QueryId = None) -> li
     q = select(Protocol).order_by(col(Protocol.id))
     if session_id is not None:
         q = q.where(Protocol.session_id == session_id)
-    return [_public(p, who) for p in db.exec(q).all()]
+    return [protocol_public(p, who) for p in db.exec(q).all()]
 
 
 @router.get("/{protocol_id}", response_model=ProtocolPublic, responses=errors(404))
@@ -100,7 +100,7 @@ def get_protocol(protocol_id: PathId, ex: Executor, who: Viewer) -> ProtocolPubl
         p, prompt, rest = ex.status(protocol_id)
     except LookupError:
         raise HTTPException(404, f"no protocol {protocol_id}") from None
-    return _public(p, who, prompt, rest)
+    return protocol_public(p, who, prompt, rest)
 
 
 @router.post("/{protocol_id}/unblind", response_model=ProtocolPublic, responses=errors(404))
@@ -108,7 +108,7 @@ def unblind(protocol_id: PathId, request: Request, ex: Executor, who: Admin) -> 
     """Show the conditions to everyone before the protocol ends (admins; audited)."""
     request.state.audit_detail = f"protocol {protocol_id} unblinded by {who.name!r}"
     try:
-        return _public(ex.unblind(protocol_id, by=who.name), who)
+        return protocol_public(ex.unblind(protocol_id, by=who.name), who)
     except LookupError:
         raise HTTPException(404, f"no protocol {protocol_id}") from None
 
@@ -127,7 +127,7 @@ def command(
         raise HTTPException(404, f"no protocol {protocol_id}") from None
     except ProtocolError as err:
         raise HTTPException(409, str(err)) from None
-    return _public(p, who, prompt, rest)
+    return protocol_public(p, who, prompt, rest)
 
 
 @router.get(
@@ -151,7 +151,7 @@ def export(
         raise HTTPException(404, f"no protocol {protocol_id}") from None
     if blinded_for(p, who):
         raise HTTPException(409, "the protocol is blinded until it ends: its export would show the conditions")
-    public = _public(p, who).model_dump(mode="json")
+    public = protocol_public(p, who).model_dump(mode="json")
     with Session(request.app.state.db) as s:
         runs = {b["run_id"]: s.get(Run, b["run_id"]) for b in p.blocks if b.get("run_id") is not None}
         rows = {k: RunPublic.model_validate(r).model_dump(mode="json") for k, r in runs.items() if r is not None}

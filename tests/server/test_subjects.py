@@ -27,6 +27,7 @@ from db.models import (
     RunState,
     SafetyLimitsSet,
     SampleChunk,
+    ScaleRating,
     SelfTest,
     Subject,
 )
@@ -158,6 +159,8 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     live, _ = stored_run(c, ses[1], 10, seed=4, state=RunState.RUNNING)
     # the session's checklist and a self-test are the subject's too
     assert c.put(f"/sessions/{ses[0]}/checklist/skin", json={"note": "no marks"}, headers=h()).status_code == 200
+    form = {"scale": "ftm_ul", "timepoint": "before", "scores": {"postural_right": 2}}
+    assert c.post(f"/sessions/{ses[1]}/scales", json=form, headers=h()).status_code == 201
     with Session(db) as s:
         s.add(SelfTest(session_id=ses[0], state="passed", started_by="admin", problems=[]))
         s.commit()
@@ -183,6 +186,7 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     assert len(doc["safety_limits"]) == 1 and [x["notes"] for x in doc["sessions"]] == ["visit 1", "visit 2"]
     assert [(x["item"], x["note"], x["session_id"]) for x in doc["checklist"]] == [("skin", "no marks", ses[0])]
     assert [x["state"] for x in doc["selftests"]] == ["passed"]
+    assert [(x["scale"], x["scores"], x["session_id"]) for x in doc["scales"]] == [("ftm_ul", {"postural_right": 2}, ses[1])]
     assert [x["id"] for x in doc["runs"]] == [runs[0][0], runs[1][0], live]
     assert [e["cause"] for e in doc["runs"][0]["events"]] == ["start", "postural"]
     for (rid, rows), entry in zip(runs, doc["runs"], strict=False):
@@ -199,7 +203,7 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     r = c.post(f"/subjects/{gone['id']}/withdraw", json={"reason": "asked to"}, headers=h())
     assert r.status_code == 200, r.text
     want = {"consents": 1, "safety_limits": 1, "sessions": 2, "protocols": 0, "runs": 3, "sample_chunks": 6, "events": 6}
-    want |= {"checklist": 1, "selftests": 1}
+    want |= {"checklist": 1, "selftests": 1, "scales": 1}
     assert r.json() == {"subject_id": gone["id"], "code": "PD-07", "deleted": want}
     assert c.get(f"/subjects/{gone['id']}", headers=h()).status_code == 404
     with Session(db) as s:
@@ -210,6 +214,7 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
         assert not s.exec(select(Protocol).where(col(Protocol.session_id).in_(ses))).all()
         assert not s.exec(select(ChecklistEntry).where(col(ChecklistEntry.session_id).in_(ses))).all()
         assert not s.exec(select(SelfTest).where(col(SelfTest.session_id).in_(ses))).all()
+        assert not s.exec(select(ScaleRating).where(col(ScaleRating.session_id).in_(ses))).all()
         assert not s.exec(select(Run).where(col(Run.id).in_(ids))).all()
         assert not s.exec(select(Event).where(col(Event.run_id).in_(ids))).all()
         assert not s.exec(select(SampleChunk).where(col(SampleChunk.run_id).in_(ids))).all()
@@ -221,6 +226,6 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     assert entries[("GET", "export", 200)] == "subject PD-07 exported: 2 sessions, 3 runs"
     assert entries[("POST", "withdraw", 200)] == (
         "subject PD-07 withdrawn: deleted 1 consents, 1 safety_limits, 2 sessions, 0 protocols, 3 runs, 6 sample_chunks,"
-        " 6 events, 1 checklist, 1 selftests (reason: asked to)"
+        " 6 events, 1 checklist, 1 selftests, 1 scales (reason: asked to)"
     )
     assert ("POST", "withdraw", 409) in entries  # the refusal is on record too

@@ -555,16 +555,19 @@ def test_a_clinician_completes_the_checklist_before_the_device_is_armed(base_url
     skin = next(i for i in api(base_url, f"/sessions/{sid}/checklist")["items"] if i["item"] == "skin")  # type: ignore[index]
     assert skin["note"] == "intact, no redness" and skin["done"]
     expect(page.locator("#status")).to_have_text("")  # the arm refusal stayed on its own page
-    # the self-test: a few emulated bus cycles can time out on this VM beside other tests
-    # (tests/tawe_cli/test_cli.py): then it failed for that alone, and it is run once more
-    for attempt in range(2):
+    # the self-test: on this VM, beside the suite's background passes, the emulated bus can
+    # stall for tens of ms (a few cycles time out, or a status read fails all its retries:
+    # "no status packet", seen once in the full suite); then it failed for that alone and is run
+    # again, up to three times. Anything else (a fault undetected, a wrong model) fails at once.
+    transient = ("servo bus cycles failed", "There is no status packet!")
+    for attempt in range(3):
         page.get_by_test_id("run-selftest").click()
         expect(page.get_by_test_id("run-selftest")).to_have_text("Self-test running…")
         expect(page.get_by_test_id("run-selftest")).to_have_text("Run the self-test", timeout=150_000)
         summary = page.get_by_test_id("selftest-result").locator("summary").inner_text()
         if ": passed" in summary:
             break
-        assert attempt == 0 and ": failed — " in summary and summary.endswith("servo bus cycles failed"), summary
+        assert attempt < 2 and summary.endswith(transient), summary
     expect(page.get_by_test_id("item-selftest")).to_contain_text("✓")
     expect(page.get_by_test_id("checklist-verdict")).to_have_text("Complete: runs of this session can be armed.")
     page.get_by_test_id("selftest-result").locator("summary").click()
@@ -577,4 +580,51 @@ def test_a_clinician_completes_the_checklist_before_the_device_is_armed(base_url
     expect(page.get_by_test_id("run-state")).to_have_text("armed", timeout=10_000)
     page.get_by_test_id("stop").click()
     expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=15_000)
+    page.close()
+
+
+def test_a_clinician_enters_the_scales_before_and_after(base_url: str, browser: object) -> None:
+    """Issue #24's clinical scales on the session's page: TETRAS's upper-limb items before and
+    after (one item the subject could not do left unrated), the totals and the change over the
+    items rated at both as the API computes them; an empty form refused with the service's
+    message."""
+    subj = api(base_url, "/subjects", {"code": "ET-WEB-SC", "diagnosis": "essential_tremor", "consent": CONSENT})
+    ses = api(base_url, "/sessions", {"subject_id": subj["id"], "medication_state": "on"})  # type: ignore[index]
+    page = signed_in_page(browser, base_url, TOKEN)
+    page.goto(f"{base_url}/ui/#/session/{ses['id']}")  # type: ignore[index]
+    tetras = next(d for d in api(base_url, "/scales") if d["scale"] == "tetras_ul")  # type: ignore[attr-defined]
+    keys = [i["key"] for i in tetras["items"]]
+    before = {k: "3" for k in keys} | {"postural_forward_right": "3.5"}
+    after = {k: "2" for k in keys if k != "handwriting"} | {"spiral_left": "1.5"}
+    for tp, scores in (("before", before), ("after", after)):
+        for k, v in scores.items():
+            page.get_by_test_id(f"score-tetras_ul-{tp}-{k}").select_option(v)
+        page.get_by_test_id(f"save-tetras_ul-{tp}").click()
+        expect(page.get_by_test_id(f"scale-total-tetras_ul-{tp}")).to_contain_text(" · admin ")
+    expect(page.get_by_test_id("scale-total-tetras_ul-before")).to_contain_text("33.5 / 44")
+    expect(page.get_by_test_id("scale-total-tetras_ul-after")).to_contain_text("19.5 / 44 (10 of 11 items)")
+    doc = api(base_url, f"/sessions/{ses['id']}/scales")  # type: ignore[index]
+    ch = doc["changes"][0]  # type: ignore[index]
+    assert ch == {"scale": "tetras_ul", "items": 10, "before": 30.5, "after": 19.5, "change": -11.0}
+    expect(page.get_by_test_id("scale-change-tetras_ul")).to_have_text(
+        "Change after − before: -11 (30.5 → 19.5, over the 10 items rated at both)"
+    )
+    # the form as entered is what the page shows again
+    page.reload()
+    expect(page.get_by_test_id("score-tetras_ul-before-postural_forward_right")).to_have_value("3.5")
+    expect(page.get_by_test_id("score-tetras_ul-after-handwriting")).to_have_value("")
+    page.get_by_test_id("save-ftm_ul-before").click()
+    expect(page.get_by_test_id("scale-error-ftm_ul")).to_have_text(
+        "the form: no item rated: rate at least one (leave out only those the subject could not do)"
+    )
+    # the report from the same page: a PDF, its scales page with these totals (read back in
+    # tests/web/test_session_report_pdf.py)
+    with page.expect_download() as dl:
+        page.get_by_test_id("report-pdf").click()
+    assert dl.value.suggested_filename == f"session-{ses['id']}-ET-WEB-SC.pdf"  # type: ignore[index]
+    assert Path(dl.value.path()).read_bytes().startswith(b"%PDF-")
+    page.evaluate("window.scrollTo(0, 0)")  # the sticky header at the top of the full-page shot
+    page.screenshot(path=str(SHOTS / "session_scales.png"), full_page=True)
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "session_scales.png"), full_page=True)
     page.close()

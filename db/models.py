@@ -32,6 +32,9 @@ __all__ = [
     "ROLES",
     "SCALE_TIMEPOINTS",
     "SELFTEST_ITEM",
+    "ActuatorCheck",
+    "ActuatorCheckCreate",
+    "ActuatorCheckPublic",
     "ApiToken",
     "AuditLog",
     "ChecklistEntry",
@@ -362,6 +365,49 @@ class SelfTestPublic(SQLModel):
     problems: list[str]
     result: dict[str, Any]
     error: str
+
+
+class ActuatorCheck(SQLModel, table=True):
+    """The actuator check of a session (server.actuator_check): the 3-12 Hz power of the wrist
+    at rest with the exoskeleton on (``run_id``: a passive or transparent run) over that of the
+    subject's exo-off rest recording (``off_run_id``), per DOF, against ``max_ratio``."""
+
+    id: int | None = Field(default=None, primary_key=True)
+    session_id: int = Field(foreign_key="session.id", index=True)
+    run_id: int = Field(foreign_key="run.id")
+    off_run_id: int = Field(foreign_key="run.id")
+    ratio: list[float] = Field(sa_column=Column(JSON, nullable=False))  # [wfe, rud]
+    max_ratio: float
+    passed: bool
+    message: str = ""
+    by: str = ""
+    at: datetime = Field(default_factory=utcnow)
+
+
+class ActuatorCheckCreate(SQLModel):
+    run_id: int = Field(ge=1, le=MAX_ID, description="the run at rest with the exoskeleton on (passive or transparent)")
+    off_run_id: int | None = Field(
+        default=None, ge=1, le=MAX_ID, description="the exo-off rest recording (default: the subject's newest before it)"
+    )
+    max_ratio: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=10.0,
+        description="the largest 3-12 Hz power ratio, exo on / exo off, that passes (1: the device adds none)",
+    )
+
+
+class ActuatorCheckPublic(SQLModel):
+    id: int
+    session_id: int
+    run_id: int
+    off_run_id: int
+    ratio: list[float] = Field(description="[wfe, rud]: 3-12 Hz power with the exoskeleton on / off, at rest")
+    max_ratio: float
+    passed: bool
+    message: str
+    by: str
+    at: datetime
 
 
 # the time points of a session a clinical scale is entered at (server.scales)

@@ -36,6 +36,7 @@ from server.guard import THROTTLE_FAILURES, FailedAuth, Guard, default_allowed_h
 from server.passwords import Passwords
 from server.protocols import ProtocolExecutor
 from server.routers import (
+    actuator_checks,
     auth,
     checklists,
     estop_relay,
@@ -156,6 +157,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         subjects,
         sessions,
         checklists,
+        actuator_checks,
         scales,
         reports,
         sets,

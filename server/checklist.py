@@ -8,10 +8,13 @@ tick can be taken back); the self-test is the newest self-test of the session ha
 Until all five hold, arming a run of the session (``POST /runs/{id}/arm``) and starting a
 protocol (which arms its blocks) answer 409 with what is missing, unless an admin has overridden
 the checklist for the session, with a reason, which the audit log keeps. A bench subject (a
-simulated subject, the device on a test stand) has no checklist to complete.
+simulated subject, the device on a test stand) has no checklist to complete. A run with the active
+term on also needs the session's actuator check passed (server.actuator_check).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from sqlmodel import Session, col, select
 
@@ -27,6 +30,7 @@ from db.models import (
     Subject,
 )
 from db.models import Session as LabSession
+from server.actuator_check import actuator_refusal, uses_active_term
 
 __all__ = ["SELFTEST_LABEL", "arm_refusal", "checklist"]
 
@@ -76,11 +80,13 @@ def checklist(db: Session, session_id: int) -> ChecklistPublic:
     )
 
 
-def arm_refusal(db: Session, session_id: int) -> str | None:
-    """Why no run of the session may be armed (its checklist incomplete), or None."""
+def arm_refusal(db: Session, session_id: int, scenario: dict[str, Any] | None = None) -> str | None:
+    """Why a run of the session with ``scenario`` may not be armed, or None: the checklist
+    incomplete (any run), or no passed actuator check (a run with the active term on,
+    server.actuator_check)."""
     state = checklist(db, session_id)
     if state.armable:
-        return None
+        return actuator_refusal(db, session_id) if uses_active_term(scenario) else None
     return (
         f"the pre-session checklist of session {session_id} is incomplete ({', '.join(state.missing)}):"
         f" complete it on the session's page (or an admin overrides it: POST /sessions/{session_id}/checklist/override)"

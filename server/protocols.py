@@ -59,6 +59,12 @@ from tawe_lab.scenario import ScenarioError, parse_scenario
 
 __all__ = ["PROTOCOL_TRANSITIONS", "ProtocolError", "ProtocolExecutor"]
 
+
+def _has_active(p: Protocol) -> bool:
+    """The protocol has a block with the active term on (it needs the actuator check passed)."""
+    return any(str(b["condition"]) == "active" for b in p.blocks)
+
+
 log = logging.getLogger(__name__)
 S = ProtocolState
 PROTOCOL_TRANSITIONS: dict[str, dict[ProtocolState, ProtocolState]] = {
@@ -195,7 +201,8 @@ class ProtocolExecutor:
                     )
                 with Session(self.db) as s:  # its blocks would each be refused: say so before the first
                     ses = s.get(LabSession, p.session_id)
-                    refusal = None if ses is None else consent_refusal(s, ses.subject_id) or arm_refusal(s, p.session_id)
+                    active = {"controller": {"kind": "iorac", "active": True}} if _has_active(p) else None
+                    refusal = None if ses is None else consent_refusal(s, ses.subject_id) or arm_refusal(s, p.session_id, active)
                 if refusal is not None:
                     raise ProtocolError(refusal)
                 self._save(protocol_id, lambda q: _start(q, name))
@@ -323,9 +330,9 @@ class ProtocolExecutor:
         body = RunCreate(
             session_id=p.session_id, scenario=sc, parameter_set_id=block.get("parameter_set_id"), safety_limits_id=safety_id
         )
-        if cond != "off":  # armed: the checklist must still hold (a tick taken back since the start)
+        if cond != "off":  # armed: the checklist (and for an active block the actuator check) must still hold
             with Session(self.db) as s:
-                refusal = arm_refusal(s, p.session_id)
+                refusal = arm_refusal(s, p.session_id, sc)
             if refusal is not None:
                 why_not = f"block {i + 1} could not start: {refusal}"
                 self._save(pid, lambda q: _end(q, "abort", why_not))

@@ -23,7 +23,15 @@ from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import analysed_rows, block_metrics, reduction
 
-__all__ = ["RunSeries", "controller_kind", "newest_off_run", "reduction_vs", "run_metrics", "run_series"]
+__all__ = [
+    "RunSeries",
+    "controller_kind",
+    "newest_off_run",
+    "reduction_vs",
+    "run_metrics",
+    "run_metrics_against_off",
+    "run_series",
+]
 
 
 @dataclass(frozen=True)
@@ -31,7 +39,8 @@ class RunSeries:
     """A stored run's rows as its metrics judge them: ``t_s`` (n,) engine time; ``started`` (n,)
     the controller running; ``angle`` (n, 2) [wfe, rud] rad, the true wrist angle in simulation,
     the measured y on the device; ``u_nm`` (n, 2); ``intended`` (n, 2) the voluntary movement
-    (simulation) or None; ``rate_hz``; ``simulated``."""
+    (simulation) or None; ``rate_hz``; ``simulated``; ``measured`` (n, 2) the measured wrist
+    angle y, what the engine's limits act on, in either mode."""
 
     t_s: np.ndarray
     started: np.ndarray
@@ -40,6 +49,7 @@ class RunSeries:
     intended: np.ndarray | None
     rate_hz: float
     simulated: bool
+    measured: np.ndarray
 
     @property
     def analysed(self) -> np.ndarray:
@@ -53,7 +63,7 @@ def run_series(db: Engine, run_id: int) -> RunSeries:
     with Session(db) as s:
         parts = list(iter_chunks(s, run_id))
     if not parts:
-        return RunSeries(np.empty(0), np.empty(0, bool), np.empty((0, 2)), np.empty((0, 2)), None, 250.0, False)
+        return RunSeries(np.empty(0), np.empty(0, bool), np.empty((0, 2)), np.empty((0, 2)), None, 250.0, False, np.empty((0, 2)))
     a = np.vstack(parts)
     t = a[:, sl["t_s"]][:, 0]
     rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 250.0
@@ -62,7 +72,7 @@ def run_series(db: Engine, run_id: int) -> RunSeries:
     simulated = bool(np.any(np.isfinite(true)))
     angle = true if simulated else a[:, sl["rho_rad"]]
     intended = a[:, sl["sim_rho_intended_rad"]] if simulated else None
-    return RunSeries(t, started, angle, a[:, sl["u_out_nm"]], intended, rate, simulated)
+    return RunSeries(t, started, angle, a[:, sl["u_out_nm"]], intended, rate, simulated, a[:, sl["rho_rad"]])
 
 
 def run_metrics(db: Engine, run_id: int) -> dict[str, Any]:
@@ -100,3 +110,19 @@ def reduction_vs(metrics: dict[str, Any], off: dict[str, Any]) -> dict[str, floa
         return None
     wfe, rud = reduction(list(metrics["tremor_band_power_rad2"]), list(p_off))
     return None if wfe is None or rud is None else {"wfe": wfe, "rud": rud}
+
+
+def run_metrics_against_off(db: Engine, s: Session, run: Run, off: Run | None = None) -> dict[str, Any]:
+    """``{"metrics", "off_run_id", "off_metrics", "reduction_vs_off"}`` of ``run``: its metrics and
+    the reduction against ``off`` (default: :func:`newest_off_run`; none there, all None). The one
+    reading of ``GET /runs/{id}/metrics`` and of the session report."""
+    assert run.id is not None
+    off = newest_off_run(s, run) if off is None else off
+    m = run_metrics(db, run.id)
+    m_off = None if off is None or off.id is None else run_metrics(db, off.id)
+    return {
+        "metrics": m,
+        "off_run_id": None if off is None else off.id,
+        "off_metrics": m_off,
+        "reduction_vs_off": None if m_off is None else reduction_vs(m, m_off),
+    }

@@ -2,7 +2,7 @@
 
 What a clinician files after a visit, one section to a page: the subject (code and profile, no
 name) and the consent on file; the pre-session checklist with the self-tests and any override;
-the safety limits in force (each version the session's runs used, with its values and hash); the
+the actuator checks; the safety limits in force (each version the session's runs used, with its values and hash); the
 protocols and their blocks, and every run; the tremor metrics table (the numbers of ``GET
 /runs/{id}/metrics``: one computation, server.run_metrics); the spectra and the time series of
 the runs; the clinical scales before and after; every trip, E-STOP and override; the software
@@ -37,12 +37,24 @@ import numpy as np
 from sqlalchemy.engine import Engine
 from sqlmodel import Session, col, select
 
-from db.models import ChecklistEntry, Consent, Event, Protocol, Run, SafetyLimitsSet, ScaleRating, SelfTest, Subject, utcnow
+from db.models import (
+    ActuatorCheck,
+    ChecklistEntry,
+    Consent,
+    Event,
+    Protocol,
+    Run,
+    SafetyLimitsSet,
+    ScaleRating,
+    SelfTest,
+    Subject,
+    utcnow,
+)
 from db.models import Session as LabSession
 from server.auth import Principal
 from server.checklist import checklist
 from server.routers.protocols import blinded_for, protocol_public
-from server.run_metrics import RunSeries, controller_kind, newest_off_run, reduction_vs, run_metrics, run_series
+from server.run_metrics import RunSeries, controller_kind, run_metrics_against_off, run_series
 from server.scales import SCALES, changes, current, rating_public
 from tawe_engine.signals import welch_psd
 from tawe_lab.machine import software_version
@@ -77,6 +89,9 @@ def report_data(engine: Engine, s: Session, session_id: int, who: Principal) -> 
     assert subj is not None
     consents = list(s.exec(select(Consent).where(Consent.subject_id == subj.id).order_by(col(Consent.id))).all())
     tests = list(s.exec(select(SelfTest).where(SelfTest.session_id == session_id).order_by(col(SelfTest.id))).all())
+    checks = list(
+        s.exec(select(ActuatorCheck).where(ActuatorCheck.session_id == session_id).order_by(col(ActuatorCheck.id))).all()
+    )
     overrides = list(
         s.exec(
             select(ChecklistEntry)
@@ -125,14 +140,8 @@ def report_data(engine: Engine, s: Session, session_id: int, who: Principal) -> 
             "reduction_vs_off": None,
         }
         if not blind and r.sample_count > 0:
-            m = run_metrics(engine, r.id)
-            off = newest_off_run(s, r) if controller_kind(r) != "off" else None
-            m_off = None if off is None or off.id is None else run_metrics(engine, off.id)
-            entry |= {
-                "metrics": m,
-                "off_run_id": None if off is None else off.id,
-                "reduction_vs_off": None if m_off is None else reduction_vs(m, m_off),
-            }
+            got = run_metrics_against_off(engine, s, r)
+            entry |= {k: got[k] for k in ("metrics", "off_run_id", "reduction_vs_off")}
         runs.append(entry)
     run_ids = [r.id for r in runs_rows if r.id is not None]
     events = []
@@ -196,6 +205,20 @@ def report_data(engine: Engine, s: Session, session_id: int, who: Principal) -> 
             for t in tests
         ],
         "overrides": [{"done": o.done, "by": o.by, "at": _iso(o.at), "reason": o.note} for o in overrides],
+        "actuator_checks": [
+            {
+                "id": a.id,
+                "run_id": a.run_id,
+                "off_run_id": a.off_run_id,
+                "ratio": a.ratio,
+                "max_ratio": a.max_ratio,
+                "passed": a.passed,
+                "message": a.message,
+                "by": a.by,
+                "at": _iso(a.at),
+            }
+            for a in checks
+        ],
         "limits": list(limits.values()),
         "protocols": [protocol_public(p, who).model_dump(mode="json") for p in protocols],
         "runs": runs,
@@ -420,6 +443,29 @@ def render_html(data: dict[str, Any], engine: Engine) -> str:
             )
             if data["selftests"]
             else '<p class="muted">None run.</p>'
+        )
+        + "<h3>Actuator checks (at rest, exoskeleton on against off)</h3>"
+        + (
+            _table(
+                ["check", "run", "off run", "WFE ratio", "RUD ratio", "at most", "verdict", "by", "at"],
+                [
+                    [
+                        a["id"],
+                        a["run_id"],
+                        a["off_run_id"],
+                        f"{a['ratio'][0]:.2f}",
+                        f"{a['ratio'][1]:.2f}",
+                        f"{a['max_ratio']:g}",
+                        "passed" if a["passed"] else "FAILED",
+                        a["by"],
+                        a["at"],
+                    ]
+                    for a in data["actuator_checks"]
+                ],
+                {3, 4, 5},
+            )
+            if data["actuator_checks"]
+            else '<p class="muted">None made (runs with the active term are not armed without one that passed).</p>'
         )
         + "</section>"
     )

@@ -21,6 +21,7 @@ from sqlalchemy import Engine, delete, update
 from sqlmodel import Session, col, select
 
 from db.models import (
+    ActuatorCheck,
     ChecklistEntry,
     Consent,
     Event,
@@ -72,6 +73,7 @@ SESSION_OWNED: tuple[tuple[str, Any], ...] = (
     ("checklist", ChecklistEntry),
     ("selftests", SelfTest),
     ("scales", ScaleRating),
+    ("actuator_checks", ActuatorCheck),
 )
 
 
@@ -165,6 +167,11 @@ def withdraw_subject(db: Session, rows: SubjectRows) -> dict[str, int]:
     run_ids, ses_ids = rows.run_ids, [s.id for s in rows.sessions]
     counts = {"consents": len(rows.consents), "safety_limits": len(rows.limits), "sessions": len(ses_ids)}
     counts["protocols"], counts["runs"] = len(rows.protocols), len(run_ids)
+    # the session-owned rows first: some point at runs (an actuator check at its two runs)
+    owned = {
+        name: _deleted(db, delete(table).where(col(table.session_id).in_(ses_ids))) if ses_ids else 0
+        for name, table in SESSION_OWNED
+    }
     if run_ids:
         counts["sample_chunks"] = _deleted(db, delete(SampleChunk).where(col(SampleChunk.run_id).in_(run_ids)))
         counts["events"] = _deleted(db, delete(Event).where(col(Event.run_id).in_(run_ids)))
@@ -172,8 +179,7 @@ def withdraw_subject(db: Session, rows: SubjectRows) -> dict[str, int]:
         db.execute(delete(Run).where(col(Run.id).in_(run_ids)))
     else:
         counts["sample_chunks"] = counts["events"] = 0
-    for name, table in SESSION_OWNED:
-        counts[name] = _deleted(db, delete(table).where(col(table.session_id).in_(ses_ids))) if ses_ids else 0
+    counts |= owned
     if ses_ids:
         db.execute(delete(Protocol).where(col(Protocol.session_id).in_(ses_ids)))
         db.execute(delete(LabSession).where(col(LabSession.id).in_(ses_ids)))

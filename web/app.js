@@ -870,6 +870,71 @@ const views = {
       }), doc.superseded ? h("p", { class: "muted" }, `${doc.superseded} earlier form(s) superseded, kept in the record.`) : "");
     };
     showScales(scaleDoc);
+    // the range-of-motion test (server/rom.py): a run with the exoskeleton transparent, its
+    // proposal on a plot, adjusted in degrees and accepted as the subject's next limits version
+    const kindOf = r => (r.scenario.controller || {}).kind || "off";
+    const ended = runs.filter(r => r.final && r.sample_count > 0);
+    const romBox = h("div", { testid: "rom" });
+    const romRuns = ended.filter(r => ["transparent", "off"].includes(kindOf(r)));
+    const romPick = h("select", { testid: "rom-run" }, romRuns.slice().reverse().map(r => h("option", { value: r.id }, `run ${r.id} (${kindOf(r)}, ${r.sample_count} samples)`)));
+    const margin = h("input", { type: "number", min: 0, max: 20, step: 0.5, value: 5, size: 4, testid: "rom-margin" });
+    const romErr = h("div", { class: "error", testid: "rom-error" });
+    const propose = async () => {
+      romErr.textContent = "";
+      let p;
+      try { p = await api("GET", `/runs/${romPick.value}/rom?margin_deg=${margin.value}`); } catch (e) { romErr.textContent = e.message; return; }
+      const names = [["soft", 0, 0], ["soft", 0, 1], ["hard", 0, 0], ["hard", 0, 1], ["soft", 1, 0], ["soft", 1, 1], ["hard", 1, 0], ["hard", 1, 1]];
+      const inputs = names.map(([kind, j, k]) => h("input", { type: "number", step: 0.5, size: 6, value: p[`${kind}_deg`][j][k], testid: `rom-${kind}-${j ? "rud" : "wfe"}-${k ? "hi" : "lo"}` }));
+      const value = (kind, j, k) => Number(inputs[names.findIndex(n => n[0] === kind && n[1] === j && n[2] === k)].value);
+      const plotEl = h("div", { class: "chart", testid: "rom-plot" });
+      const line = (kind, j, k) => p.plot.t_s.map(() => value(kind, j, k));
+      const draw = () => {
+        plotEl.replaceChildren();
+        const lines = [];
+        for (const j of [0, 1]) for (const kind of ["soft", "hard"]) for (const k of [0, 1]) lines.push([`${["WFE", "RUD"][j]} ${kind}`, ["#1f77b4", "#ff7f0e"][j], kind === "soft" ? [6, 3] : [2, 2], line(kind, j, k)]);
+        new uPlot({ width: Math.min(1000, document.body.clientWidth - 80), height: 260, scales: { x: { time: false } }, axes: [{ label: "s" }, { label: "deg" }],
+          series: [{}, { label: "WFE y", stroke: "#1f77b4" }, { label: "RUD y", stroke: "#ff7f0e" }, ...lines.map(([label, stroke, dash]) => ({ label, stroke, dash, width: 1, points: { show: false } }))] },
+        [p.plot.t_s, p.plot.wfe_deg, p.plot.rud_deg, ...lines.map(l => l[3])], plotEl);
+      };
+      inputs.forEach(el => el.addEventListener("change", draw));
+      const accErr = h("div", { class: "error", testid: "rom-accept-error" });
+      const accept = async () => {
+        accErr.textContent = "";
+        const rad = v => v * Math.PI / 180;
+        const pair = (kind, j) => [rad(value(kind, j, 0)), rad(value(kind, j, 1))];
+        const limits = { ...((p.current || {}).limits || {}), rom_soft_rad: [pair("soft", 0), pair("soft", 1)], rom_hard_rad: [pair("hard", 0), pair("hard", 1)] };
+        try {
+          const v = await api("POST", "/safety-limits", { subject_id: p.subject_id, limits }, true);
+          romBox.replaceChildren(h("p", { testid: "rom-accepted" }, `Accepted as ${subj.code}'s safety limits v${v.version}: soft WFE ${value("soft", 0, 0)}…${value("soft", 0, 1)}°, RUD ${value("soft", 1, 0)}…${value("soft", 1, 1)}°; hard WFE ${value("hard", 0, 0)}…${value("hard", 0, 1)}°, RUD ${value("hard", 1, 0)}…${value("hard", 1, 1)}°.`));
+        } catch (e) { accErr.textContent = e.detail ? e.detail.map(x => `${(x.loc || []).slice(2).join(".")}: ${x.msg}`).join("; ") : e.message; }
+      };
+      const cell = (kind, j) => [inputs[names.findIndex(n => n[0] === kind && n[1] === j && n[2] === 0)], " … ", inputs[names.findIndex(n => n[0] === kind && n[1] === j && n[2] === 1)]];
+      romBox.replaceChildren(
+        h("p", {}, `Observed over ${p.analysed_s.toFixed(0)} s: WFE ${p.observed_deg[0][0]}…${p.observed_deg[0][1]}°, RUD ${p.observed_deg[1][0]}…${p.observed_deg[1][1]}°.`,
+          p.current ? ` In force now: v${p.current.version}.` : " In force now: the defaults."),
+        plotEl,
+        h("table", { class: "scale-form" }, h("thead", {}, h("tr", {}, h("th", {}, "degrees"), h("th", {}, "soft (output beyond is removed)"), h("th", {}, "hard (torque off beyond)"))),
+          h("tbody", {}, [0, 1].map(j => h("tr", {}, h("td", {}, ["WFE", "RUD"][j]), h("td", {}, cell("soft", j)), h("td", {}, cell("hard", j)))))),
+        h("p", {}, h("button", { testid: "rom-accept", disabled: !canWrite(), onclick: accept }, "Accept as the subject's new safety limits")), accErr);
+      draw();
+    };
+    const romForm = romRuns.length
+      ? h("p", {}, "From ", romPick, ", hard limits ", margin, "° outside the observed range: ", h("button", { testid: "rom-propose", onclick: propose }, "Propose limits"))
+      : h("p", { class: "muted" }, "No ended run with the exoskeleton transparent yet: start one from \"New run\" with the rom_test example while the subject moves slowly through their comfortable range.");
+    // the actuator check (server/actuator_check.py): exo on at rest against the exo-off recording
+    const checks = await api("GET", `/sessions/${id}/actuator-checks`);
+    const onRuns = ended.filter(r => kindOf(r) !== "off" && !(r.scenario.controller || {}).active);
+    const acPick = h("select", { testid: "ac-run" }, onRuns.slice().reverse().map(r => h("option", { value: r.id }, `run ${r.id} (${kindOf(r)})`)));
+    const acMax = h("input", { type: "number", min: 0.1, max: 10, step: 0.05, value: 1, size: 4, testid: "ac-max-ratio" });
+    const acErr = h("div", { class: "error", testid: "ac-error" });
+    const acList = h("ul", { testid: "ac-list" }, checks.map(a => h("li", { class: a.passed ? "" : "error" }, `check ${a.id} (run ${a.run_id} against off run ${a.off_run_id}, ${a.by} ${when(a.at)}): ${a.passed ? "passed" : "FAILED"} — ${a.message}`)));
+    const acForm = onRuns.length ? h("p", {}, "Check ", acPick, " at most ", acMax, "× the exo-off 3-12 Hz power: ",
+      h("button", { testid: "ac-check", disabled: !canWrite(), onclick: async () => {
+        acErr.textContent = "";
+        try { await api("POST", `/sessions/${id}/actuator-checks`, { run_id: Number(acPick.value), max_ratio: Number(acMax.value) }); location.reload(); }
+        catch (e) { acErr.textContent = e.message; }
+      } }, "Check"))
+      : h("p", { class: "muted" }, "No ended run at rest with the exoskeleton on (passive) yet: record one, and an exo-off one, in this session.");
     return h("section", {}, h("h2", {}, `Session ${ses.id}`),
       h("p", { testid: "session-head" }, "Subject ", h("a", { href: `#/subject/${subj.id}` }, subj.code), ` · ${when(ses.created_at)} · medication ${ses.medication_state}`,
         ses.notes ? ` · ${ses.notes}` : ""),
@@ -878,6 +943,9 @@ const views = {
       runs.length ? h("table", {}, h("tbody", {}, runs.map(r => h("tr", {},
         h("td", {}, h("a", { href: `#/run/${r.id}` }, `run ${r.id}`)), h("td", {}, r.state), h("td", {}, `${r.sample_count} samples`),
         h("td", {}, (r.scenario.controller || {}).kind || ""), h("td", {}, r.reason))))) : h("p", { class: "muted" }, "No runs yet."),
+      h("h3", {}, "Range of motion"), romForm, romErr, romBox,
+      h("h3", {}, "Actuator check"), h("p", { class: "muted" }, "At rest, the exoskeleton on must not add oscillation: until a check has passed, runs with the active term are not armed."),
+      acForm, acErr, acList,
       h("h3", {}, "Clinical scales"), scalesBox,
       h("h3", {}, "Report"),
       h("p", {}, "Everything of this session, one section to a page, as it is filed (blinded blocks stay blinded): ",

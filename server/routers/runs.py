@@ -17,7 +17,7 @@ from pydantic import BaseModel, Field
 from sqlalchemy.exc import SQLAlchemyError
 from sqlmodel import Session, col, select
 
-from db.models import MAX_ID, Event, Protocol, Run, RunCreate, RunPublic, RunState
+from db.models import MAX_ID, Event, Protocol, Run, RunCreate, RunPublic, RunState, SafetyLimitsSet
 from db.models import Session as LabSession
 from db.records import layout_mismatch
 from db.samples import iter_chunks
@@ -27,9 +27,10 @@ from server.deps import Admin, DbSession, Operator, OperatorOnLoop, PathId, Quer
 from server.errors import errors
 from server.mat_export import write_run_mat
 from server.replays import ReplayError, new_replay_row, start_replay_process
+from server.rom import ROM_CONTROLLERS, RomError, propose_rom
 from server.routers.protocols import blinded_for, redact_run
 from server.run_factory import code_version, new_run
-from server.run_metrics import controller_kind, newest_off_run, reduction_vs, run_metrics
+from server.run_metrics import controller_kind, run_metrics_against_off, run_series
 from server.streaming import file_blocks, streamed_chunks, write_parquet
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
@@ -131,9 +132,10 @@ def replay_run(run_id: PathId, request: Request, db: DbSession, who: Operator, b
 @router.post("/{run_id}/arm", response_model=RunPublic, responses=errors(404, 409))
 def arm(run_id: PathId, db: DbSession, sup: Sup, who: Operator) -> Run:
     """Arm: torque on at zero output. A person's run needs the session's pre-session checklist
-    complete (or overridden by an admin): 409 saying what is missing (server.checklist)."""
+    complete (or overridden by an admin), and with the active term on a passed actuator check:
+    409 saying what is missing (server.checklist, server.actuator_check)."""
     run = db.get(Run, run_id)
-    refusal = None if run is None or run.mode == "replay" else arm_refusal(db, run.session_id)
+    refusal = None if run is None or run.mode == "replay" else arm_refusal(db, run.session_id, run.scenario)
     if refusal is not None:
         raise HTTPException(409, refusal)
     return _command(run_id, db, who, lambda: sup.command(run_id, "arm", by=who.name))[0]
@@ -389,26 +391,67 @@ def metrics(
         proto = db.get(Protocol, run.protocol_id)
         if proto is not None and blinded_for(proto, who):
             raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its metrics wait for the end")
-    off: Run | None
+    off: Run | None = None
     if against is not None:
         off = run_row(db, against)
         same = db.get(LabSession, off.session_id), db.get(LabSession, run.session_id)
         if same[0] is None or same[1] is None or same[0].subject_id != same[1].subject_id:
             raise HTTPException(409, f"run {against} is another subject's: a reduction is read against the same subject")
         _same_layout(off)
-    else:
-        off = newest_off_run(db, run)
-    engine = request.app.state.db
-    m = run_metrics(engine, run_id)
-    m_off = None if off is None or off.id is None else run_metrics(engine, off.id)
-    return {
-        "run_id": run_id,
-        "controller": controller_kind(run),
-        "metrics": m,
-        "off_run_id": None if off is None else off.id,
-        "off_metrics": m_off,
-        "reduction_vs_off": None if m_off is None else reduction_vs(m, m_off),
-    }
+    return {"run_id": run_id, "controller": controller_kind(run), **run_metrics_against_off(request.app.state.db, db, run, off)}
+
+
+class RomProposal(BaseModel):
+    run_id: int
+    subject_id: int
+    controller: str
+    observed_deg: list[list[float]] = Field(description="[[lo, hi] WFE, [lo, hi] RUD]: 0.5th-99.5th percentiles of y")
+    soft_deg: list[list[float]] = Field(description="the proposed soft limits: the observed range")
+    hard_deg: list[list[float]] = Field(description="the proposed hard limits: the observed range widened by the margin")
+    soft_rad: list[list[float]]
+    hard_rad: list[list[float]]
+    margin_deg: float
+    analysed_s: float
+    current: dict[str, Any] | None = Field(
+        description='the subject\'s newest safety limits: {"id", "version", "limits"}, or null (the defaults apply)'
+    )
+    plot: dict[str, list[float | None]] = Field(description='{"t_s", "wfe_deg", "rud_deg"}: y, decimated')
+
+
+@router.get("/{run_id}/rom", response_model=RomProposal, responses=errors(404, 409))
+def rom(
+    run_id: PathId,
+    request: Request,
+    db: DbSession,
+    _: Viewer,
+    margin_deg: Annotated[float, Query(ge=0.0, le=20.0, description="hard limits this far outside the observed range")] = 5.0,
+) -> dict[str, Any]:
+    """The range-of-motion test's proposal (server.rom) from a run with the exoskeleton
+    transparent (controller transparent or off) in which the subject moved slowly through their
+    comfortable range: soft limits at the observed range, hard limits a margin outside it, with
+    the subject's limits in force now. Accept it (adjusted) with ``POST /safety-limits``."""
+    run = run_row(db, run_id)
+    _same_layout(run)
+    kind = controller_kind(run)
+    if kind not in ROM_CONTROLLERS:
+        raise HTTPException(
+            409,
+            f"run {run_id} ran the controller {kind}: a ROM test is a run with the exoskeleton transparent (controller"
+            " transparent or off), where the subject's own motion sets the range",
+        )
+    if not RunState(run.state).final:
+        raise HTTPException(409, f"run {run_id} is {run.state}: the proposal is made once it has ended")
+    try:
+        out = propose_rom(run_series(request.app.state.db, run_id), margin_deg)
+    except RomError as err:
+        raise HTTPException(409, f"run {run_id}: {err}") from None
+    ses = db.get(LabSession, run.session_id)
+    assert ses is not None
+    cur = db.exec(
+        select(SafetyLimitsSet).where(SafetyLimitsSet.subject_id == ses.subject_id).order_by(col(SafetyLimitsSet.version).desc())
+    ).first()
+    current = None if cur is None else {"id": cur.id, "version": cur.version, "limits": cur.limits}
+    return {"run_id": run_id, "subject_id": ses.subject_id, "controller": kind, "current": current, **out}
 
 
 @router.get(

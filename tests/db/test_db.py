@@ -14,7 +14,7 @@ from db.models import Run, Subject
 from db.models import Session as LabSession
 from db.samples import ChunkWriter, iter_chunks
 
-HEAD = "0010"
+HEAD = "0011"
 
 
 def test_migrations_create_exactly_the_models_schema(db_url: str) -> None:

@@ -18,6 +18,7 @@ from db.models import AuditLog, SelfTest
 from server.app import Settings, create_app
 from server.auth import issue_token
 from tawe_lab.protocols import SHARED_HOST_SAFETY
+from tests.support.clinical import tremor_run
 from tests.support.service import CONSENT, local_client
 
 pytestmark = pytest.mark.realtime  # runs are armed: real engine workers on the wall clock
@@ -133,6 +134,41 @@ def test_an_admin_override_lets_the_session_arm_and_is_audited(client: TestClien
     p = c.post("/protocols", json={"session_id": ses, "blocks": [{"condition": "passive", "duration_s": 5.0}]}, headers=h(op))
     r = c.post(f"/protocols/{p.json()['id']}/start", headers=h(op))
     assert r.status_code == 409 and r.json()["detail"].startswith(f"the pre-session checklist of session {ses} is incomplete")
+
+
+def test_the_active_term_is_armed_only_after_a_passed_actuator_check(client: TestClient) -> None:
+    """A complete checklist arms a passive run; a run with the BMFLC on (``controller.active``)
+    also needs the session's actuator check passed (server/actuator_check.py), and a protocol
+    with an active block is refused at its start for want of it."""
+    c = client
+    ses = person_session(c, "ET-CL-AC")
+    for item in MANUAL:
+        c.put(f"/sessions/{ses}/checklist/{item}", json={}, headers=h())
+    self_test_row(c, ses, "passed")
+    active_sc = {**SCENARIO, "controller": {**SCENARIO["controller"], "active": True}}
+    run = c.post("/runs", json={"session_id": ses, "scenario": active_sc}, headers=h()).json()
+    r = c.post(f"/runs/{run['id']}/arm", headers=h())
+    assert r.status_code == 409 and r.json()["detail"].startswith(
+        f"the actuator check of session {ses} has not passed (none has been made): record the subject at rest with"
+        " the exoskeleton on (passive)"
+    )
+    stop(c, run["id"])
+    passive = c.post("/runs", json={"session_id": ses, "scenario": SCENARIO}, headers=h()).json()
+    assert c.post(f"/runs/{passive['id']}/arm", headers=h()).json()["state"] == "armed"  # passive: not gated
+    stop(c, passive["id"])
+    p = c.post("/protocols", json={"session_id": ses, "blocks": [{"condition": "off", "duration_s": 5.0},
+                                                                 {"condition": "active", "duration_s": 5.0}]}, headers=h())  # fmt: skip
+    r = c.post(f"/protocols/{p.json()['id']}/start", headers=h())
+    assert r.status_code == 409 and r.json()["detail"].startswith(f"the actuator check of session {ses} has not passed")
+    # the rest recordings, off and with the exoskeleton on, and the check: now the active run arms
+    tremor_run(c, ses, "off", (2.0, 1.0), seed=11)
+    on = tremor_run(c, ses, "iorac", (0.6, 0.4), seed=12)
+    r = c.post(f"/sessions/{ses}/actuator-checks", json={"run_id": on}, headers=h())
+    assert r.status_code == 201 and r.json()["passed"], r.text
+    run = c.post("/runs", json={"session_id": ses, "scenario": active_sc}, headers=h()).json()
+    r = c.post(f"/runs/{run['id']}/arm", headers=h())
+    assert r.status_code == 200 and r.json()["state"] == "armed", r.text
+    stop(c, run["id"])
 
 
 def test_a_bench_subject_needs_no_checklist(client: TestClient) -> None:

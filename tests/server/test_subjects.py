@@ -18,6 +18,7 @@ from fastapi.testclient import TestClient
 from sqlmodel import Session, col, func, select
 
 from db.models import (
+    ActuatorCheck,
     AuditLog,
     ChecklistEntry,
     Consent,
@@ -163,6 +164,12 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     assert c.post(f"/sessions/{ses[1]}/scales", json=form, headers=h()).status_code == 201
     with Session(db) as s:
         s.add(SelfTest(session_id=ses[0], state="passed", started_by="admin", problems=[]))
+        # an actuator check points at two of the runs: deleted before them (PostgreSQL keeps the key)
+        s.add(
+            ActuatorCheck(
+                session_id=ses[1], run_id=runs[1][0], off_run_id=runs[0][0], ratio=[0.2, 0.3], max_ratio=1.0, passed=True
+            )
+        )
         s.commit()
 
     # a run of theirs not ended: refused, nothing deleted
@@ -186,6 +193,7 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     assert len(doc["safety_limits"]) == 1 and [x["notes"] for x in doc["sessions"]] == ["visit 1", "visit 2"]
     assert [(x["item"], x["note"], x["session_id"]) for x in doc["checklist"]] == [("skin", "no marks", ses[0])]
     assert [x["state"] for x in doc["selftests"]] == ["passed"]
+    assert [(x["run_id"], x["passed"]) for x in doc["actuator_checks"]] == [(runs[1][0], True)]
     assert [(x["scale"], x["scores"], x["session_id"]) for x in doc["scales"]] == [("ftm_ul", {"postural_right": 2}, ses[1])]
     assert [x["id"] for x in doc["runs"]] == [runs[0][0], runs[1][0], live]
     assert [e["cause"] for e in doc["runs"][0]["events"]] == ["start", "postural"]
@@ -203,7 +211,7 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     r = c.post(f"/subjects/{gone['id']}/withdraw", json={"reason": "asked to"}, headers=h())
     assert r.status_code == 200, r.text
     want = {"consents": 1, "safety_limits": 1, "sessions": 2, "protocols": 0, "runs": 3, "sample_chunks": 6, "events": 6}
-    want |= {"checklist": 1, "selftests": 1, "scales": 1}
+    want |= {"checklist": 1, "selftests": 1, "scales": 1, "actuator_checks": 1}
     assert r.json() == {"subject_id": gone["id"], "code": "PD-07", "deleted": want}
     assert c.get(f"/subjects/{gone['id']}", headers=h()).status_code == 404
     with Session(db) as s:
@@ -226,6 +234,6 @@ def test_the_export_holds_everything_and_a_withdrawal_leaves_only_the_audit_entr
     assert entries[("GET", "export", 200)] == "subject PD-07 exported: 2 sessions, 3 runs"
     assert entries[("POST", "withdraw", 200)] == (
         "subject PD-07 withdrawn: deleted 1 consents, 1 safety_limits, 2 sessions, 0 protocols, 3 runs, 6 sample_chunks,"
-        " 6 events, 1 checklist, 1 selftests, 1 scales (reason: asked to)"
+        " 6 events, 1 checklist, 1 selftests, 1 scales, 1 actuator_checks (reason: asked to)"
     )
     assert ("POST", "withdraw", 409) in entries  # the refusal is on record too

@@ -34,9 +34,13 @@ def tremor_run(
     seed: int,
     seconds: float = 12.0,
     protocol: tuple[int, int] | None = None,
+    active: bool = False,
+    sweep_deg: tuple[tuple[float, float], tuple[float, float]] | None = None,
 ) -> int:
     """A completed simulated run whose true wrist angle is a 5.5 Hz (WFE) and 6.5 Hz (RUD) tremor
-    of ``amplitude_deg`` plus a little noise, the controller running from t = 1 s."""
+    of ``amplitude_deg`` plus a little noise, the controller running from t = 1 s (``active``: the
+    BMFLC on). ``sweep_deg`` [[lo, hi] WFE, [lo, hi] RUD]: a slow voluntary sweep (0.1 Hz, 0.13 Hz)
+    through that range under the tremor, as in a range-of-motion test."""
     db = c.app.state.db  # type: ignore[attr-defined]
     n = int(seconds * RATE)
     t = np.arange(n) / RATE
@@ -49,6 +53,9 @@ def tremor_run(
     true = np.column_stack(
         [np.radians(a) * np.sin(2 * np.pi * f * t) for a, f in zip(amplitude_deg, (5.5, 6.5), strict=True)]
     ) + rng.normal(0.0, 1e-4, (n, 2))
+    if sweep_deg is not None:
+        for j, ((lo, hi), f) in enumerate(zip(sweep_deg, (0.1, 0.13), strict=True)):
+            true[:, j] += np.radians((lo + hi) / 2 + (hi - lo) / 2 * np.sin(2 * np.pi * f * t))
     rows[:, sl["sim_rho_true_rad"]] = true
     rows[:, sl["sim_rho_intended_rad"]] = 0.0
     rows[:, sl["rho_rad"]] = true
@@ -56,7 +63,11 @@ def tremor_run(
     with Session(db) as s:
         run = Run(
             session_id=session_id,
-            scenario={"run": {"duration_s": seconds}, "controller": {"kind": controller}, "safety": {"torque_max_nm": 1.5}},
+            scenario={
+                "run": {"duration_s": seconds},
+                "controller": {"kind": controller, "active": active},
+                "safety": {"torque_max_nm": 1.5},
+            },
             snapshot={"parameters": {}, "mode": "sim", "safety_limits": {"source": "scenario", "id": None, "version": None}},
             state=RunState.COMPLETED,
             sample_count=n,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import urllib.error
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,8 +20,8 @@ from playwright.sync_api import Page, expect, sync_playwright
 from benchmarks.browser import launch, sign_in
 from benchmarks.estop import ATTRS as ESTOP_ATTRS
 from server.process import service_process
+from server.session_report import fmt
 from tawe_lab.protocols import SHARED_HOST_SAFETY
-from tests.support.service import CONSENT
 
 pytestmark = [pytest.mark.browser, pytest.mark.realtime]  # Chromium against the service and its workers
 
@@ -500,15 +501,62 @@ def test_a_clinician_adds_a_subject_with_consent_exports_and_withdraws_them(base
     page.close()
 
 
-def test_a_clinician_completes_the_checklist_before_the_device_is_armed(base_url: str, browser: object) -> None:
-    """Issue #24's pre-session checklist in the browser: a new session from the subject's page; a
-    run of it refuses to arm (the reason shown), and while it holds the devices the self-test is
-    refused too (the reason shown); that run stopped, the four items ticked and the device
-    self-test run from the session's page (the real one, against the emulated devices); the
-    verdict then says complete and a new run of the session arms."""
-    subj = api(base_url, "/subjects", {"code": "ET-WEB-CL", "diagnosis": "essential_tremor", "consent": CONSENT})
+def _run_from_the_page(
+    page: Page, base_url: str, sid: int, example: str, seconds: float, edit: dict[str, object] | None = None
+) -> int:
+    """A run of session ``sid`` made on the new-run page (``example``, ``seconds`` long, with the
+    scenario's keys in ``edit`` replaced), armed and started from its console; returns its id
+    once it has completed (a run with the controller off: stopped after ``seconds``)."""
+    page.goto(f"{base_url}/ui/#/session/{sid}")
+    page.get_by_test_id("session-new-run").click()
+    expect(page.get_by_test_id("run-session")).to_have_value(str(sid))
+    page.get_by_test_id("run-example").select_option(example)
+    sc = json.loads(page.get_by_test_id("scenario-json").input_value())
+    sc["run"]["duration_s"] = seconds
+    for key, value in (edit or {}).items():
+        sec, name = key.split(".")
+        sc.setdefault(sec, {})[name] = value
+    page.get_by_test_id("scenario-json").fill(json.dumps(sc, indent=2))
+    page.get_by_test_id("create-run").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
+    rid = int(page.url.rsplit("/", 1)[1])
+    if sc["controller"]["kind"] == "off":  # nothing to arm: it records from its creation, as a protocol's off block
+        page.wait_for_timeout(seconds * 1000)
+        page.get_by_test_id("stop").click()
+        expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=15_000)
+        return rid
+    page.get_by_test_id("arm").click()
+    try:
+        expect(page.get_by_test_id("run-state")).to_have_text("armed", timeout=30_000)
+    except AssertionError:
+        raise AssertionError(f"run {rid} ({example}) not armed: {page.locator('#status').inner_text()}") from None
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=(seconds + 30) * 1000)
+    return rid
+
+
+def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_path: Path) -> None:
+    """Issue #24's acceptance, as a clinician goes through a visit on the dashboard: the subject
+    (pseudonymous) with a signed consent; a session (medication off) whose runs refuse to arm until
+    its checklist is complete, the device self-test run from the page (refused while a run holds
+    the devices); the range-of-motion test, its proposal adjusted and accepted as the subject's
+    next limits version; rest recordings off and on and the actuator check; a protocol (off,
+    passive, active); the scales before and after; the report downloaded as a PDF, its pages
+    rendered to PNG and its text read back: the metrics table against ``GET /runs/{id}/metrics``,
+    the per-run numbers (``/tremor`` is the run history's 2 s windows, not a table's figures)."""
     page = signed_in_page(browser, base_url, TOKEN)
-    page.goto(f"{base_url}/ui/#/subject/{subj['id']}")  # type: ignore[index]
+    page.goto(f"{base_url}/ui/#/subjects")
+    page.get_by_test_id("subject-code").fill("ET-WALK-1")
+    page.get_by_test_id("subject-diagnosis").select_option("essential_tremor")
+    page.get_by_test_id("consent-version").fill("ICF-3.0")
+    page.get_by_test_id("consent-date").fill("2026-12-20")
+    page.get_by_test_id("add-subject").click()
+    expect(page.get_by_test_id("consent-ET-WALK-1")).to_contain_text("ICF-3.0, signed 2026-12-20")
+    subj = next(x for x in api(base_url, "/subjects") if x["code"] == "ET-WALK-1")  # type: ignore[attr-defined]
+    # the lab's limits for this VM's stalls (the heartbeat and overrun relaxations only; the forms
+    # are tested above): the ROM test's limits are accepted on top of them
+    api(base_url, "/safety-limits", {"subject_id": subj["id"], "limits": dict(SHARED_HOST_SAFETY)})
+    page.goto(f"{base_url}/ui/#/subject/{subj['id']}")
     page.get_by_test_id("session-medication").select_option("off")
     page.get_by_test_id("new-session").click()
     expect(page.get_by_test_id("session-head")).to_contain_text("medication off")
@@ -518,29 +566,16 @@ def test_a_clinician_completes_the_checklist_before_the_device_is_armed(base_url
         " subject briefed."
     )
 
-    def new_run_of_the_session() -> str:
-        page.goto(f"{base_url}/ui/#/session/{sid}")
-        page.get_by_test_id("session-new-run").click()
-        expect(page.get_by_test_id("run-session")).to_have_value(str(sid))
-        sc = json.loads(page.get_by_test_id("scenario-json").input_value())
-        sc["safety"] = {**sc.get("safety", {}), **SHARED_HOST_SAFETY}
-        page.get_by_test_id("scenario-json").fill(json.dumps(sc, indent=2))
-        page.get_by_test_id("create-run").click()
-        expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
-        return page.url
-
-    # a run of this session: created (consent is on file), not armed
-    new_run_of_the_session()
+    # -- the checklist: a run refuses to arm and holds the devices; the items; the self-test
+    page.get_by_test_id("session-new-run").click()
+    page.get_by_test_id("create-run").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
+    run_id = int(page.url.rsplit("/", 1)[1])
     page.get_by_test_id("arm").click()
     expect(page.locator("#status")).to_contain_text(f"the pre-session checklist of session {sid} is incomplete")
-    expect(page.get_by_test_id("run-state")).to_have_text("created")
-    run_id = int(page.url.rsplit("/", 1)[1])
-    # the checklist, on the session's page; the self-test is refused while that run holds the devices
     page.goto(f"{base_url}/ui/#/session/{sid}")
     page.get_by_test_id("run-selftest").click()
-    expect(page.get_by_test_id("checklist-error")).to_contain_text(
-        f"run {run_id} is created: the devices are its own until it has ended"
-    )
+    expect(page.get_by_test_id("checklist-error")).to_contain_text(f"run {run_id} is created: the devices are its own")
     page.goto(f"{base_url}/ui/#/run/{run_id}")
     page.get_by_test_id("stop").click()
     expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=15_000)
@@ -549,16 +584,14 @@ def test_a_clinician_completes_the_checklist_before_the_device_is_armed(base_url
     for item in ("straps_fit", "skin", "estop_tested", "briefed"):
         page.get_by_test_id(f"tick-{item}").click()
         expect(page.get_by_test_id(f"item-{item}")).to_contain_text("✓")
-    expect(page.get_by_test_id("item-skin")).to_contain_text("admin")
-    # the note typed before the other items were ticked was kept, and saved with its item
-    expect(page.get_by_test_id("note-skin")).to_have_value("intact, no redness")
+    expect(page.get_by_test_id("note-skin")).to_have_value("intact, no redness")  # typed first, kept, saved
     skin = next(i for i in api(base_url, f"/sessions/{sid}/checklist")["items"] if i["item"] == "skin")  # type: ignore[index]
-    assert skin["note"] == "intact, no redness" and skin["done"]
+    assert skin["note"] == "intact, no redness" and skin["by"] == "admin"
     expect(page.locator("#status")).to_have_text("")  # the arm refusal stayed on its own page
-    # the self-test: on this VM, beside the suite's background passes, the emulated bus can
-    # stall for tens of ms (a few cycles time out, or a status read fails all its retries:
-    # "no status packet", seen once in the full suite); then it failed for that alone and is run
-    # again, up to three times. Anything else (a fault undetected, a wrong model) fails at once.
+    # the real self-test against the emulated devices. On this VM, beside the suite's background
+    # passes, the emulated bus can stall for tens of ms (a few cycles time out, or a status read
+    # fails all its retries: seen once in the full suite); then it failed for that alone and is
+    # run again, up to three times. Anything else (a fault undetected, a wrong model) fails at once.
     transient = ("servo bus cycles failed", "There is no status packet!")
     for attempt in range(3):
         page.get_by_test_id("run-selftest").click()
@@ -568,32 +601,64 @@ def test_a_clinician_completes_the_checklist_before_the_device_is_armed(base_url
         if ": passed" in summary:
             break
         assert attempt < 2 and summary.endswith(transient), summary
-    expect(page.get_by_test_id("item-selftest")).to_contain_text("✓")
     expect(page.get_by_test_id("checklist-verdict")).to_have_text("Complete: runs of this session can be armed.")
     page.get_by_test_id("selftest-result").locator("summary").click()
     expect(page.get_by_test_id("selftest-result")).to_contain_text("faults detected 10 of 10")
+    page.evaluate("window.scrollTo(0, 0)")
     page.screenshot(path=str(SHOTS / "session_checklist.png"), full_page=True)
     if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
         page.screenshot(path=str(ROOT / "docs" / "img" / "session_checklist.png"), full_page=True)
-    new_run_of_the_session()
-    page.get_by_test_id("arm").click()
-    expect(page.get_by_test_id("run-state")).to_have_text("armed", timeout=10_000)
-    page.get_by_test_id("stop").click()
-    expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=15_000)
-    page.close()
 
+    # -- the range-of-motion test: transparent, slow sweeps; the proposal adjusted and accepted
+    rom = _run_from_the_page(page, base_url, sid, "rom_test", 16.0, {"voluntary.freq_hz": [[0.15], [0.2]]})
+    page.goto(f"{base_url}/ui/#/session/{sid}")
+    page.get_by_test_id("rom-run").select_option(str(rom))
+    page.get_by_test_id("rom-propose").click()
+    expect(page.get_by_test_id("rom-plot").locator("canvas")).to_have_count(1)
+    proposal = api(base_url, f"/runs/{rom}/rom?margin_deg=5")
+    assert isinstance(proposal, dict)
+    wfe_lo, wfe_hi = proposal["observed_deg"][0]
+    assert -50 < wfe_lo < -38 and 38 < wfe_hi < 50, proposal["observed_deg"]  # ±0.8 rad (46°) of voluntary sweep
+    expect(page.get_by_test_id("rom-soft-wfe-lo")).to_have_value(str(proposal["soft_deg"][0][0]))
+    page.get_by_test_id("rom-soft-wfe-hi").fill(str(round(wfe_hi - 3.0, 1)))  # the clinician keeps 3° more flexion back
+    page.get_by_test_id("rom-soft-wfe-hi").dispatch_event("change")  # the plot redrawn with it
+    page.get_by_test_id("rom").scroll_into_view_if_needed()
+    page.screenshot(path=str(SHOTS / "session_rom.png"))
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "session_rom.png"))
+    page.get_by_test_id("rom-accept").click()
+    expect(page.get_by_test_id("rom-accepted")).to_contain_text("Accepted as ET-WALK-1's safety limits v2")
+    v2 = api(base_url, f"/safety-limits?subject_id={subj['id']}")[-1]  # type: ignore[index]
+    assert v2["version"] == 2 and v2["limits"]["overrun_limit"] == SHARED_HOST_SAFETY["overrun_limit"]
+    assert np.degrees(v2["limits"]["rom_soft_rad"][0][1]) == pytest.approx(round(wfe_hi - 3.0, 1), abs=1e-6)
+    assert np.degrees(v2["limits"]["rom_hard_rad"][1]).tolist() == pytest.approx(proposal["hard_deg"][1], abs=1e-6)
 
-def test_a_clinician_enters_the_scales_before_and_after(base_url: str, browser: object) -> None:
-    """Issue #24's clinical scales on the session's page: TETRAS's upper-limb items before and
-    after (one item the subject could not do left unrated), the totals and the change over the
-    items rated at both as the API computes them; an empty form refused with the service's
-    message."""
-    subj = api(base_url, "/subjects", {"code": "ET-WEB-SC", "diagnosis": "essential_tremor", "consent": CONSENT})
-    ses = api(base_url, "/sessions", {"subject_id": subj["id"], "medication_state": "on"})  # type: ignore[index]
-    page = signed_in_page(browser, base_url, TOKEN)
-    page.goto(f"{base_url}/ui/#/session/{ses['id']}")  # type: ignore[index]
-    tetras = next(d for d in api(base_url, "/scales") if d["scale"] == "tetras_ul")  # type: ignore[attr-defined]
-    keys = [i["key"] for i in tetras["items"]]
+    # -- the actuator check: at rest, off then passive, the 3-12 Hz power compared
+    _run_from_the_page(page, base_url, sid, "default", 10.0, {"voluntary.amplitude_rad": [0.0, 0.0]})
+    on = _run_from_the_page(
+        page, base_url, sid, "passive", 10.0, {"voluntary.amplitude_rad": [0.0, 0.0], "controller.exo_on_s": 1.0}
+    )
+    page.goto(f"{base_url}/ui/#/session/{sid}")
+    page.get_by_test_id("ac-run").select_option(str(on))
+    page.get_by_test_id("ac-check").click()
+    expect(page.get_by_test_id("ac-list")).to_contain_text(f"(run {on} against off run")
+    expect(page.get_by_test_id("ac-list")).to_contain_text("passed — no oscillation added")
+
+    # -- the protocol: off, passive, active (its active block needs the check that passed)
+    page.get_by_test_id("session-new-run").click()
+    page.get_by_test_id("protocol-block-s").fill("6")
+    page.get_by_test_id("protocol-pairs").fill("1")
+    page.get_by_test_id("protocol-rest-s").fill("0")
+    page.get_by_test_id("protocol-prompt").fill("")
+    page.get_by_test_id("start-protocol").click()
+    expect(page.get_by_test_id("protocol-state")).to_contain_text("complete", timeout=120_000)
+    pid = int(page.url.rsplit("/", 1)[1])
+    proto = api(base_url, f"/protocols/{pid}")
+    assert isinstance(proto, dict) and [b["state"] for b in proto["blocks"]] == ["stopped", "completed", "completed"]
+
+    # -- the scales: TETRAS before and after (handwriting not done after); an empty form refused
+    page.goto(f"{base_url}/ui/#/session/{sid}")
+    keys = [i["key"] for i in next(d for d in api(base_url, "/scales") if d["scale"] == "tetras_ul")["items"]]  # type: ignore[attr-defined]
     before = {k: "3" for k in keys} | {"postural_forward_right": "3.5"}
     after = {k: "2" for k in keys if k != "handwriting"} | {"spiral_left": "1.5"}
     for tp, scores in (("before", before), ("after", after)):
@@ -603,28 +668,42 @@ def test_a_clinician_enters_the_scales_before_and_after(base_url: str, browser: 
         expect(page.get_by_test_id(f"scale-total-tetras_ul-{tp}")).to_contain_text(" · admin ")
     expect(page.get_by_test_id("scale-total-tetras_ul-before")).to_contain_text("33.5 / 44")
     expect(page.get_by_test_id("scale-total-tetras_ul-after")).to_contain_text("19.5 / 44 (10 of 11 items)")
-    doc = api(base_url, f"/sessions/{ses['id']}/scales")  # type: ignore[index]
-    ch = doc["changes"][0]  # type: ignore[index]
-    assert ch == {"scale": "tetras_ul", "items": 10, "before": 30.5, "after": 19.5, "change": -11.0}
-    expect(page.get_by_test_id("scale-change-tetras_ul")).to_have_text(
-        "Change after − before: -11 (30.5 → 19.5, over the 10 items rated at both)"
-    )
-    # the form as entered is what the page shows again
-    page.reload()
-    expect(page.get_by_test_id("score-tetras_ul-before-postural_forward_right")).to_have_value("3.5")
-    expect(page.get_by_test_id("score-tetras_ul-after-handwriting")).to_have_value("")
+    change = "Change after − before: -11 (30.5 → 19.5, over the 10 items rated at both)"
+    expect(page.get_by_test_id("scale-change-tetras_ul")).to_have_text(change)
     page.get_by_test_id("save-ftm_ul-before").click()
     expect(page.get_by_test_id("scale-error-ftm_ul")).to_have_text(
         "the form: no item rated: rate at least one (leave out only those the subject could not do)"
     )
-    # the report from the same page: a PDF, its scales page with these totals (read back in
-    # tests/web/test_session_report_pdf.py)
+    page.reload()
+    expect(page.get_by_test_id("score-tetras_ul-before-postural_forward_right")).to_have_value("3.5")
+    expect(page.get_by_test_id("score-tetras_ul-after-handwriting")).to_have_value("")
+    page.evaluate("window.scrollTo(0, 0)")  # the sticky header at the top of a full-page shot
+    page.screenshot(path=str(SHOTS / "session_page.png"), full_page=True)
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
+        page.screenshot(path=str(ROOT / "docs" / "img" / "session_page.png"), full_page=True)
+
+    # -- the report: downloaded from the page; every page to PNG; its metrics table read back
     with page.expect_download() as dl:
         page.get_by_test_id("report-pdf").click()
-    assert dl.value.suggested_filename == f"session-{ses['id']}-ET-WEB-SC.pdf"  # type: ignore[index]
-    assert Path(dl.value.path()).read_bytes().startswith(b"%PDF-")
-    page.evaluate("window.scrollTo(0, 0)")  # the sticky header at the top of the full-page shot
-    page.screenshot(path=str(SHOTS / "session_scales.png"), full_page=True)
-    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
-        page.screenshot(path=str(ROOT / "docs" / "img" / "session_scales.png"), full_page=True)
+    assert dl.value.suggested_filename == f"session-{sid}-ET-WALK-1.pdf"
+    pdf = tmp_path / "report.pdf"
+    dl.value.save_as(pdf)
+    assert pdf.read_bytes().startswith(b"%PDF-")
+    subprocess.run(["pdftoppm", "-png", "-r", "50", str(pdf), str(tmp_path / "page")], check=True)
+    pages = sorted(tmp_path.glob("page-*.png"))
+    assert len(pages) >= 10
+    text = subprocess.run(["pdftotext", "-layout", str(pdf), "-"], capture_output=True, text=True, check=True).stdout
+    assert "ET-WALK-1" in text and "ICF-3.0, signed 2026-12-20" in text and change in text
+    assert "subject's v2" in text  # the limits the protocol ran with: the ROM test's version
+    runs = [b["run_id"] for b in proto["blocks"]] + [on]
+    for rid in runs:
+        m = api(base_url, f"/runs/{rid}/metrics")
+        assert isinstance(m, dict)
+        line = next(ln for ln in text.splitlines() if ln.strip().startswith(f"run {rid} "))
+        peak = [fmt(v, ".2f") for v in m["metrics"]["peak_hz"]]
+        rms = [fmt(v, ".3f") for v in m["metrics"]["tremor_rms_deg"]]
+        power = [fmt(v, ".3e") for v in m["metrics"]["tremor_band_power_rad2"]]
+        red = m["reduction_vs_off"]
+        reduction = ["—", "—"] if red is None else [fmt(100 * red[k], ".1f") for k in ("wfe", "rud")]
+        assert line.split()[3:] == [*peak, *rms, *power, *reduction, fmt(m["metrics"]["max_abs_u_nm"], ".3f")], line
     page.close()

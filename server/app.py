@@ -283,7 +283,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     next_frame = max(next_frame + period, now)
                     rows, _ = reader.read()
                     if rows.shape[0]:  # the newest frame only: a slow client skips frames
-                        await ws.send_text(_frame_json(run_id, rows[-1], names, sup.live_band_power(run_id)))
+                        await ws.send_text(_frame_json(run_id, rows[-1], names, sup.live_tremor(run_id)))
                 await asyncio.sleep(min(period, TOKEN_RECHECK_S, max(0.0, next_frame - time.monotonic())))
         except WebSocketDisconnect:
             return
@@ -314,8 +314,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 def _frame_json(run_id: int, row: Any, names: list[str], band: Any = None) -> str:
     """One telemetry frame as JSON, {channel: value or list}, NaN as null — built with one
     json.dumps of plain lists (cheap: the service process also carries the engine's heartbeat).
-    ``band``: the supervisor's live tremor-band power, sent as ``tremor_band_power_rad2`` (of y)
-    and ``true_tremor_band_power_rad2`` (simulation)."""
+    ``band``: the supervisor's live tremor (RunSupervisor.live_tremor), sent as
+    ``tremor_band_power_rad2`` and ``tremor_peak_hz`` (of y) and ``true_tremor_band_power_rad2``
+    and ``true_tremor_peak_hz`` (simulation)."""
     vals = row.tolist()
     frame = {}
     for n in names:
@@ -324,7 +325,8 @@ def _frame_json(run_id: int, row: Any, names: list[str], band: Any = None) -> st
         frame[n] = v[0] if len(v) == 1 else v
     if band is not None:
         b = band.tolist()
-        frame["tremor_band_power_rad2"], frame["true_tremor_band_power_rad2"] = b[:2], b[2:]
+        frame["tremor_band_power_rad2"], frame["true_tremor_band_power_rad2"] = b[:2], b[2:4]
+        frame["tremor_peak_hz"], frame["true_tremor_peak_hz"] = b[4:6], b[6:8]
     return json.dumps({"run_id": run_id, "active": True, "frame": frame}, allow_nan=True).replace("NaN", "null")
 
 

@@ -1,5 +1,5 @@
 """The live view of a run: what the console and the 3D view show while it runs — the tremor-band
-power of the wrist angles over the last LIVE_BAND_S (from the rows the recorder reads) and the
+power and peak frequency of the wrist angles over the last LIVE_BAND_S (from the rows the recorder reads) and the
 newest telemetry row for the 3D view (from a ring reader of its own)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tawe_engine.signals import band_power
+from tawe_engine.signals import band_power, peak_frequency
 from tawe_engine.telemetry import TELEMETRY
 
 __all__ = ["LIVE_BAND_S", "LiveView"]
@@ -23,6 +23,7 @@ class LiveView:
         # the last LIVE_BAND_S of [y wfe, y rud, true wfe, true rud] and their 3-12 Hz power
         self.recent: NDArray[np.float64] = np.full((round(LIVE_BAND_S * rate_hz), 4), np.nan)
         self.band_power: NDArray[np.float64] = np.full(4, np.nan)
+        self.peak_hz: NDArray[np.float64] = np.full(4, np.nan)  # the 3-12 Hz peak of each (resolution 1 / LIVE_BAND_S)
         self._view_reader: Any = None
         self._view_row: NDArray[np.float64] | None = None
 
@@ -35,7 +36,9 @@ class LiveView:
         self.recent = np.vstack([self.recent[new.shape[0] :], new])
         for j in range(4):
             col = self.recent[:, j]
-            self.band_power[j] = band_power(col, self.rate_hz) if np.all(np.isfinite(col)) else np.nan
+            ok = bool(np.all(np.isfinite(col)))
+            self.band_power[j] = band_power(col, self.rate_hz) if ok else np.nan
+            self.peak_hz[j] = peak_frequency(col, self.rate_hz) if ok else np.nan
 
     def view_row(self, ring: Any) -> NDArray[np.float64] | None:
         """The newest row of ``ring`` (the worker's telemetry ring; None: not yet any)."""

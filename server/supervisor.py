@@ -526,13 +526,14 @@ class RunSupervisor:
         """The recorder stores what is new; the live view gets the rows."""
         act.live.add(act.recorder.drain(final=final))
 
-    def live_band_power(self, run_id: int) -> np.ndarray | None:
-        """[y wfe, y rud, true wfe, true rud] tremor-band power (rad²) over the last LIVE_BAND_S
-        of the live run (NaN until that much is recorded; the true angles in simulation only)."""
+    def live_tremor(self, run_id: int) -> np.ndarray | None:
+        """(8,): the tremor-band power (rad²) of [y wfe, y rud, true wfe, true rud] over the last
+        LIVE_BAND_S of the live run, then their 3-12 Hz peak frequencies (Hz) (NaN until that
+        much is recorded; the true angles in simulation only)."""
         act = self.active
         if act is None or act.run_id != run_id:
             return None
-        return act.live.band_power.copy()
+        return np.concatenate([act.live.band_power, act.live.peak_hz])
 
     def _update_run(self, run_id: int, **fields: Any) -> None:
         with Session(self.db) as s:

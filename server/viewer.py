@@ -1,4 +1,5 @@
-"""The live 3D view (viser): forearm, hand and the six exoskeleton links from forward kinematics at
+"""The live 3D view (viser): the forearm and the hand (meshes made from the model's geometry,
+server.body_meshes), the six exoskeleton links, its servos and cuffs, from forward kinematics at
 the live state, with frame toggles; in simulation the identified wrist frame W1 against the true
 one. Owned by the app's lifespan; a thread reads the newest telemetry row of the active run from
 the engine's ring (not the 5 Hz writer), computes the poses once and draws them for every client
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from server.body_meshes import Mesh, box, forearm, hand, placed
 from tawe_engine.geometry import quat_mul, quat_normalize
 from tawe_engine.kinematics.tawe_chain import build_tawe_tree
 from tawe_engine.kinematics.tree import TreeData, TreeModel, tree_kinematics
@@ -97,6 +99,43 @@ def _z_to(d: Array) -> Array:
     return np.asarray(q / np.linalg.norm(q), dtype=np.float64)
 
 
+SKIN = (224, 172, 138)
+HAND_FRAME = "arm_dev_flex"  # the hand's frame: origin at the wrist centre, turned by the wrist angles
+SERVO_M = (0.0285, 0.0465, 0.034)  # a Dynamixel XM430's case (m)
+
+
+@dataclass
+class _Body:
+    """The meshes every client's scene is given (server.body_meshes), from the device tree at
+    rest: the forearm in the world, the hand in HAND_FRAME, and the exoskeleton's parts in their
+    frames as (frame, mesh, colour): the two servos at the first two joints, the cuffs on the
+    forearm and the hand."""
+
+    forearm: Mesh
+    hand: Mesh
+    exo_parts: list[tuple[str, Mesh, tuple[int, int, int]]]
+
+    @classmethod
+    def at_rest(cls, pose: _Pose) -> _Body:
+        d, ix = pose.data, pose.tree.index
+        wrist = d.p[ix[HAND_FRAME]]
+        com_local = d.R[ix[HAND_FRAME]].T @ (d.p[ix["hand_com"]] - wrist)
+        servo, dark = box(*SERVO_M), (40, 40, 46)
+        cuff, light = box(0.07, 0.05, 0.004), (120, 160, 210)
+        return cls(
+            forearm=forearm(wrist.copy()),
+            hand=hand(com_local),
+            exo_parts=[
+                # servo 1 on the base under the first (pan, z) joint, servo 2 on the pan stage
+                # beside the second (x) joint, each case against its joint's axis
+                ("exo_med", placed(servo, np.eye(3), (0.0, 0.0, -0.5 * SERVO_M[2] - 0.002)), dark),
+                ("exo_pan", placed(servo, np.eye(3), (-0.5 * SERVO_M[0] - 0.002, 0.0, 0.0)), dark),
+                ("exo_imu1", cuff, light),
+                ("exo_attach", box(0.05, 0.04, 0.004), light),
+            ],
+        )
+
+
 MAX_CLIENTS = 8  # browsers on the 3D view at once (each gets its own scene: bounded work)
 
 
@@ -115,7 +154,7 @@ class _Drawn:
 class _ClientView:
     """One browser's scene and controls (viser's per-client API)."""
 
-    def __init__(self, client: Any, eye: Array, centre: Array) -> None:
+    def __init__(self, client: Any, eye: Array, centre: Array, body: _Body) -> None:
         self.client = client
         client.camera.fov = np.radians(50.0)
         client.camera.position = tuple(eye)
@@ -123,12 +162,21 @@ class _ClientView:
         g, sc = client.gui, client.scene
         sc.set_up_direction("+z")
         self.show_arm = g.add_checkbox("forearm and hand", True)
-        self.show_exo = g.add_checkbox("exoskeleton links", True)
+        self.show_exo = g.add_checkbox("exoskeleton", True)
         self.show_frames = g.add_checkbox("frames (A1, W1, A2, E2)", True)
         self.show_truth = g.add_checkbox("simulation: true kinematics", True)
         self.status = g.add_markdown("no active run")
-        self.arm = _Links(sc, "/arm", ARM, (70, 70, 70), 0.006)
-        self.exo = _Links(sc, "/exo", EXO, (25, 118, 210), 0.004)
+        self.body = body
+        v, f = body.forearm
+        self.forearm = sc.add_mesh_simple("/body/forearm", v, f, color=SKIN)
+        v, f = body.hand
+        self.hand = sc.add_mesh_simple("/body/hand", v, f, color=SKIN)
+        self.hand_true = sc.add_mesh_simple("/truth/hand", v, f, color=(200, 200, 200), opacity=0.35)
+        self.exo = _Links(sc, "/exo", EXO, (25, 118, 210), 0.005)
+        self.exo_parts = [
+            (name, sc.add_mesh_simple(f"/exo_parts/{name}_{k}", *mesh, color=colour))
+            for k, (name, mesh, colour) in enumerate(body.exo_parts)
+        ]
         self.arm_true = _Links(sc, "/truth/arm", ARM, (190, 190, 190), 0.003)
         self.frames = {n: sc.add_frame(f"/frames/{n}", axes_length=0.025, axes_radius=0.0015) for n in FRAMES}
         self.w1_id = sc.add_frame("/frames/W1_identified", axes_length=0.035, axes_radius=0.002)
@@ -137,10 +185,15 @@ class _ClientView:
     def draw(self, f: _Drawn) -> None:
         d = f.pose.data
         with self.client.atomic():
-            self.arm.visible = self.show_arm.value
             self.exo.visible = self.show_exo.value
-            self.arm.update(f.pose)
             self.exo.update(f.pose)
+            self.forearm.visible = self.hand.visible = self.show_arm.value
+            i = f.pose.tree.index[HAND_FRAME]
+            self.hand.position, self.hand.wxyz = d.p[i], d.quat[i]
+            for name, h in self.exo_parts:
+                j = f.pose.tree.index[name]
+                h.position, h.wxyz = d.p[j], d.quat[j]
+                h.visible = self.show_exo.value
             for n, fr in self.frames.items():
                 i = f.pose.tree.index[n]
                 fr.position, fr.wxyz = d.p[i], d.quat[i]
@@ -150,10 +203,12 @@ class _ClientView:
             self.w1_id.visible = f.w1_id is not None and self.show_frames.value
             if f.truth is not None and f.w1_true is not None:
                 self.w1_true.position, self.w1_true.wxyz = f.w1_true
-                self.arm_true.visible = self.w1_true.visible = self.show_truth.value
+                self.arm_true.visible = self.w1_true.visible = self.hand_true.visible = self.show_truth.value
                 self.arm_true.update(f.truth)
+                k = f.truth.tree.index[HAND_FRAME]
+                self.hand_true.position, self.hand_true.wxyz = f.truth.data.p[k], f.truth.data.quat[k]
             else:
-                self.w1_true.visible = False
+                self.w1_true.visible = self.hand_true.visible = False
         self.status.content = f.status
 
 
@@ -187,13 +242,19 @@ class LiveViewer:
         # the camera starts on the model: it looks at the centre of the arm and the linkage at
         # rest (~0.17 m across) from ~0.27 m, a 50° field of view, slightly from above and the side
         rest = self.pose.at(np.zeros(self.pose.tree.n_q))
+        body = _Body.at_rest(self.pose)
+        # what a browser sees before (and between) runs: the device at rest
+        rest_pose = _Pose(self.pose.tree)
+        rest_pose.at(np.zeros(self.pose.tree.n_q))
+        at_rest = _Drawn(rest_pose, None, None, None, "no active run: the device at rest")
         pts = rest.p[[self.pose.tree.index[n] for n in ARM + EXO]]
         centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
         eye = centre + np.array([0.16, -0.19, 0.11])
 
         @srv.on_client_connect
         def _(client: Any) -> None:
-            view = _ClientView(client, eye, centre)
+            view = _ClientView(client, eye, centre, body)
+            view.draw(at_rest)
             with self._lock:  # drawn from the next tick on
                 self._clients[client.client_id] = view
 

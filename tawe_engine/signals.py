@@ -22,6 +22,7 @@ __all__ = [
     "band_power",
     "band_rms",
     "median_psd",
+    "peak_frequency",
     "quasi_periodic",
     "welch_psd",
     "windowed_band_power",
@@ -154,6 +155,20 @@ def band_rms(x: Array, fs: float, band: tuple[float, float], segment_s: float = 
     keep = (f >= band[0]) & (f <= band[1])
     df = float(f[1] - f[0]) if f.size > 1 else fs
     return float(np.sqrt(np.sum(p[keep]) * df))
+
+
+def peak_frequency(x: Array, fs: float, band: tuple[float, float] = TREMOR_BAND_HZ) -> float:
+    """The frequency (Hz) of the largest Hann-windowed periodogram bin of x (n,) within ``band``
+    (mean removed; resolution fs / n)."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1 or x.size < 8:
+        raise ConfigError("need a 1-D signal of at least 8 samples", field="peak_frequency")
+    f = np.fft.rfftfreq(x.size, 1.0 / fs)
+    X = np.abs(np.fft.rfft((x - x.mean()) * np.hanning(x.size)))
+    sel = (f >= band[0]) & (f <= band[1])
+    if not np.any(sel):
+        raise ConfigError(f"no frequency bin in {band} Hz at this length", field="peak_frequency")
+    return float(f[sel][np.argmax(X[sel])])
 
 
 def windowed_band_power(x: Array, fs: float, window_s: float, band: tuple[float, float] = TREMOR_BAND_HZ) -> tuple[Array, Array]:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tawe_engine.signals import TREMOR_BAND_HZ, band_power
+from tawe_engine.signals import band_power, peak_frequency
 from tawe_lab.example_scenarios import load_example
 
 __all__ = [
@@ -138,14 +138,7 @@ def block_metrics(
     a = np.asarray(angle, dtype=float)[seg]
     ok = a.shape[0] >= 64 and bool(np.all(np.isfinite(a)))
     powers = [band_power(a[:, j], rate_hz) for j in range(2)] if ok else [None, None]
-    peaks: list[float | None] = [None, None]
-    if ok:
-        for j in range(2):
-            x = a[:, j] - a[:, j].mean()
-            f = np.fft.rfftfreq(x.size, 1.0 / rate_hz)
-            X = np.abs(np.fft.rfft(x * np.hanning(x.size)))
-            band = (f >= TREMOR_BAND_HZ[0]) & (f <= TREMOR_BAND_HZ[1])
-            peaks[j] = float(f[band][np.argmax(X[band])])
+    peaks: list[float | None] = [peak_frequency(a[:, j], rate_hz) for j in range(2)] if ok else [None, None]
     tracking = None
     if intended is not None and ok:
         d = a - np.asarray(intended, dtype=float)[seg]

@@ -73,6 +73,11 @@ PG_TESTS = [
     "--deselect=tests/server/test_estop_relay.py::test_revoking_a_token_closes_its_relay_socket_within_a_second",
     "--deselect=tests/server/test_supervisor.py::test_the_live_band_power_follows_the_control_rate",
     "--deselect=tests/server/test_api.py::test_me_examples_and_schema_for_the_dashboard",
+    # the checklist's and the actuator check's rows are written on PostgreSQL by their
+    # engine-free tests (test_clinical_checks, test_subjects); these add an engine's arm to them
+    "--deselect=tests/server/test_checklist.py::test_a_persons_run_is_armed_only_once_every_item_holds",
+    "--deselect=tests/server/test_checklist.py::test_the_active_term_is_armed_only_after_a_passed_actuator_check",
+    "--deselect=tests/server/test_checklist.py::test_the_device_self_test_runs_from_the_api_and_holds_the_devices",
 ]
 LOGS = ROOT / "results" / "test-logs"
 

@@ -608,6 +608,27 @@ const views = {
     const marker = h("input", { placeholder: "marker label", testid: "marker-label" });
     const charts = h("div", { class: "charts", testid: "live-chart", "data-mode": live ? "live" : "history" });
     const timing = h("span", { testid: "timing" });
+    // the tremor as numbers (issue #24): live, the last 2 s of each frame (the supervisor's
+    // band power and peak, server/live_view.py); a finished run, GET /runs/{id}/metrics; both
+    // against the subject's exo-off recording when there is one (a blinded block: no reduction)
+    const tremorNow = h("p", { testid: "tremor-now", class: "tremor-now" }, "Tremor: —");
+    let metricsDoc = null;
+    try { metricsDoc = await api("GET", `/runs/${id}/metrics`); } catch (e) { metricsDoc = null; }
+    const pct = v => `${(-100 * v).toFixed(0)} %`;
+    const offPower = metricsDoc && metricsDoc.off_metrics ? metricsDoc.off_metrics.tremor_band_power_rad2 : null;
+    const against = p => offPower && p.every(v => v != null) ? ` · power against the exo-off recording (run ${metricsDoc.off_run_id}): WFE ${pct(1 - p[0] / offPower[0])}, RUD ${pct(1 - p[1] / offPower[1])}` : "";
+    const tremorText = (what, p, peak) => p.every(v => v != null)
+      ? `${what}: WFE ${rmsDeg(p[0]).toFixed(2)}° RMS, peak ${peak[0] == null ? "—" : peak[0].toFixed(1)} Hz · RUD ${rmsDeg(p[1]).toFixed(2)}° RMS, peak ${peak[1] == null ? "—" : peak[1].toFixed(1)} Hz${against(p)}`
+      : `${what}: —`;
+    const showTremor = f => {
+      const sim = f.true_tremor_band_power_rad2 && f.true_tremor_band_power_rad2[0] != null;
+      const p = sim ? f.true_tremor_band_power_rad2 : f.tremor_band_power_rad2;
+      if (p) tremorNow.textContent = tremorText(`Tremor now (3-12 Hz, the last 2 s${sim ? ", true angle" : ""})`, p, (sim ? f.true_tremor_peak_hz : f.tremor_peak_hz) || [null, null]);
+    };
+    if (!live && metricsDoc) {
+      const m = metricsDoc.metrics;
+      tremorNow.textContent = tremorText(`The whole run (3-12 Hz over ${m.analysed_s.toFixed(0)} s)`, m.tremor_band_power_rad2, m.peak_hz);
+    }
     const events = h("div", { id: "events", testid: "events" });
     const hl = await (await fetch("/health")).json();
     // the 3D view is loaded on request: without a GPU its software WebGL costs a core or more,
@@ -660,7 +681,7 @@ const views = {
         } }, marker, h("button", { disabled: !canWrite() }, "Mark")),
         h("p", { class: "muted" }, sets, " · ", timing), exportBtn("csv"), " ", exportBtn("parquet"), " ", exportBtn("mat"), clearBox,
         replayBox),
-      h("section", {}, h("h3", {}, live ? "Live (the last 10 s, 30 frames a second)" : "The whole run (recorded samples; markers and trips as vertical lines)"), charts),
+      h("section", {}, h("h3", {}, live ? "Live (the last 10 s, 30 frames a second)" : "The whole run (recorded samples; markers and trips as vertical lines)"), tremorNow, charts),
       h("section", {}, h("h3", {}, "3D view: forearm, hand and the exoskeleton at the live state (viser)"), viewer),
       h("section", {}, h("h3", {}, "Events"), events));
 
@@ -676,7 +697,7 @@ const views = {
     if (live) {
       ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/runs/${id}/telemetry?hz=30`);
       ws.onopen = () => ws.send(JSON.stringify({ token: S.token }));
-      ws.onmessage = m => { const d = JSON.parse(m.data); if (d.frame) { plots.push(d.frame); showTiming(d.frame); } };
+      ws.onmessage = m => { const d = JSON.parse(m.data); if (d.frame) { plots.push(d.frame); showTiming(d.frame); showTremor(d.frame); } };
     } else {  // a finished run: all of it, decimated to ≤ 3000 points, with its tremor power and events
       const every = Math.max(1, Math.ceil(run.sample_count / 3000));
       const [s, tp, ev, orig] = await Promise.all([api("GET", `/runs/${id}/samples?every=${every}`),

@@ -18,7 +18,7 @@ from db.records import new_run_row, stored_summary
 from db.samples import iter_chunks
 from server.supervisor import RunSupervisor
 from tawe_engine.runtime.worker import EngineWorker, WorkerConfig
-from tawe_engine.signals import band_power
+from tawe_engine.signals import band_power, peak_frequency
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.example_scenarios import load_example
 from tawe_lab.sim import engine_for_scenario
@@ -59,15 +59,17 @@ def test_a_run_of_n_simulated_cycles_stores_exactly_n_samples(db_url: str) -> No
     assert (run["state"], run["reason"]) == ("completed", "the engine ran its 3000 cycles")
     assert back["stored"] == run["sample_count"] == 3000 and back["gaps"] == 0
     assert run["timing"]["samples_dropped"] == 0 and run["timing"]["cycles"] == 3000
-    # the live tremor-band power is that of the last 2 s stored, for y and the true angles
+    # the live tremor-band power and peak frequency are those of the last 2 s stored, for y and
+    # the true angles
     with Session(db) as s:
         rows = np.vstack(list(iter_chunks(s, run_id)))[-500:]
     sl = TELEMETRY.slices
     last = np.hstack([rows[:, sl["rho_rad"]], rows[:, sl["sim_rho_true_rad"]]])
-    live = sup.live_band_power(run_id)
+    live = sup.live_tremor(run_id)
     assert live is not None
-    np.testing.assert_allclose(live, [band_power(last[:, j], 250.0) for j in range(4)], rtol=1e-12)
-    assert np.all(live > 0)
+    np.testing.assert_allclose(live[:4], [band_power(last[:, j], 250.0) for j in range(4)], rtol=1e-12)
+    np.testing.assert_array_equal(live[4:], [peak_frequency(last[:, j], 250.0) for j in range(4)])
+    assert np.all(live[:4] > 0) and np.all((live[4:] >= 3.0) & (live[4:] <= 12.0))
     db.dispose()
 
 
@@ -81,9 +83,9 @@ def test_the_live_band_power_follows_the_control_rate(db_url: str) -> None:
     sl = TELEMETRY.slices
     assert np.allclose(np.diff(rows[:, sl["t_s"]].ravel()), 1.0 / 125.0)
     last = np.hstack([rows[:, sl["rho_rad"]], rows[:, sl["sim_rho_true_rad"]]])[-250:]
-    live = sup.live_band_power(run_id)
+    live = sup.live_tremor(run_id)
     assert live is not None
-    np.testing.assert_allclose(live, [band_power(last[:, j], 125.0) for j in range(4)], rtol=1e-12)
+    np.testing.assert_allclose(live[:4], [band_power(last[:, j], 125.0) for j in range(4)], rtol=1e-12)
     db.dispose()
 
 

@@ -172,7 +172,7 @@ def test_every_browser_has_its_own_controls(client: TestClient) -> None:
             ws.receive_bytes()
             ws.send_bytes(CAMERA)
         va, vb = connected(c, 2)
-        assert va.show_arm is not vb.show_arm and va.arm is not vb.arm
+        assert va.show_arm is not vb.show_arm and va.hand is not vb.hand and va.forearm is not vb.forearm
         uuid_a = va.show_arm._impl.uuid
         assert uuid_a != vb.show_arm._impl.uuid
 

@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from tawe_engine.errors import ConfigError
-from tawe_engine.signals import band_power, band_rms, median_psd, quasi_periodic, welch_psd, windowed_band_power
+from tawe_engine.signals import (
+    band_power,
+    band_rms,
+    median_psd,
+    peak_frequency,
+    quasi_periodic,
+    welch_psd,
+    windowed_band_power,
+)
 
 
 def test_band_power_of_a_sinusoid() -> None:
@@ -75,3 +83,16 @@ def test_welch_psd_equals_scipy(n: int, fs: float, segment_s: float) -> None:
     f, p = welch_psd(x, fs, segment_s)
     assert np.array_equal(f, f0)
     np.testing.assert_allclose(p, p0, rtol=1e-12, atol=0.0)
+
+
+def test_peak_frequency_finds_the_largest_component_in_the_band() -> None:
+    fs = 250.0
+    t = np.arange(2000) / fs  # 8 s: 0.125 Hz bins
+    rng = np.random.default_rng(4)
+    x = 0.4 * np.sin(2 * np.pi * 0.3 * t) + 2e-3 * np.sin(2 * np.pi * 5.25 * t) + 1e-3 * np.sin(2 * np.pi * 8.5 * t)
+    x += rng.normal(0.0, 1e-4, t.size)
+    assert peak_frequency(x, fs) == 5.25  # the voluntary 0.3 Hz is outside the band, however large
+    assert peak_frequency(x, fs, (7.0, 12.0)) == 8.5
+    assert peak_frequency(x[:500], fs) == 5.0  # 2 s: 0.5 Hz bins, the nearest
+    with pytest.raises(ConfigError):
+        peak_frequency(x[:4], fs)

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
+import time
 import urllib.error
 from collections.abc import Iterator
 from pathlib import Path
@@ -131,6 +133,15 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     page.wait_for_function(
         f"() => Number(document.querySelector('[data-testid=live-chart]').dataset.frames) > {n1 + 10}", timeout=10_000
     )
+    # the tremor as numbers, live (the last 2 s of the true angle: this is a simulation)
+    now = page.get_by_test_id("tremor-now")
+    expect(now).to_have_text(
+        re.compile(
+            r"^Tremor now \(3-12 Hz, the last 2 s, true angle\): WFE \d+\.\d\d° RMS, peak \d+\.\d Hz · RUD \d+\.\d\d° RMS,"
+        )
+    )
+    peak = float(re.findall(r"peak (\d+\.\d) Hz", now.inner_text())[0])
+    assert 3.0 <= peak <= 12.0
     page.screenshot(path=str(SHOTS / "live_console.png"))
     if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":
         page.screenshot(path=str(ROOT / "docs" / "img" / "live_console.png"))
@@ -160,9 +171,12 @@ def test_a_run_from_the_browser_with_a_keyboard_estop(base_url: str, browser: ob
     page.get_by_test_id("viewer").scroll_into_view_if_needed()
     viewer = page.frame_locator('[data-testid="viewer"]')
     expect(viewer.locator("canvas").first).to_be_visible(timeout=20_000)
-    expect(viewer.get_by_text("exoskeleton links")).to_be_attached(timeout=20_000)  # its GUI: connected
+    expect(viewer.get_by_text("exoskeleton", exact=True)).to_be_attached(timeout=20_000)  # its GUI: connected
+    expect(viewer.get_by_text("no active run: the device at rest")).to_be_attached(timeout=10_000)  # drawn at once
     page.wait_for_timeout(1500)
     page.screenshot(path=str(SHOTS / "viewer_3d.png"))
+    if os.environ.get("TAWE_DOCS_SCREENSHOT") == "1":  # the forearm, hand and exoskeleton meshes
+        page.get_by_test_id("viewer").screenshot(path=str(ROOT / "docs" / "img" / "viewer_3d.png"))
     page.close()
     assert CSP_VIOLATIONS == []  # the charts, the relay's socket, the 3D view's frame: all allowed
 
@@ -544,6 +558,9 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
     passive, active); the scales before and after; the report downloaded as a PDF, its pages
     rendered to PNG and its text read back: the metrics table against ``GET /runs/{id}/metrics``,
     the per-run numbers (``/tremor`` is the run history's 2 s windows, not a table's figures)."""
+    health = api(base_url, "/health")  # an E-STOP latched by an earlier test: no run could be created
+    if isinstance(health, dict) and health.get("estop_latched"):
+        api(base_url, f"/runs/{health['estop_latched']['run_id']}/clear-estop", {})
     page = signed_in_page(browser, base_url, TOKEN)
     page.goto(f"{base_url}/ui/#/subjects")
     page.get_by_test_id("subject-code").fill("ET-WALK-1")
@@ -566,17 +583,24 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
         " subject briefed."
     )
 
-    # -- the checklist: a run refuses to arm and holds the devices; the items; the self-test
+    # -- the exo-off rest recording first (no torque: it needs no checklist); while it holds the
+    # devices its arm is refused for the checklist and the self-test cannot start
     page.get_by_test_id("session-new-run").click()
+    page.get_by_test_id("run-example").select_option("default")
+    sc = json.loads(page.get_by_test_id("scenario-json").input_value())
+    sc["run"]["duration_s"], sc["voluntary"]["amplitude_rad"] = 60.0, [0.0, 0.0]
+    page.get_by_test_id("scenario-json").fill(json.dumps(sc, indent=2))
     page.get_by_test_id("create-run").click()
     expect(page.get_by_test_id("run-state")).to_have_text("created", timeout=30_000)
-    run_id = int(page.url.rsplit("/", 1)[1])
+    recording_since = time.monotonic()
+    off_rest = int(page.url.rsplit("/", 1)[1])
     page.get_by_test_id("arm").click()
     expect(page.locator("#status")).to_contain_text(f"the pre-session checklist of session {sid} is incomplete")
     page.goto(f"{base_url}/ui/#/session/{sid}")
     page.get_by_test_id("run-selftest").click()
-    expect(page.get_by_test_id("checklist-error")).to_contain_text(f"run {run_id} is created: the devices are its own")
-    page.goto(f"{base_url}/ui/#/run/{run_id}")
+    expect(page.get_by_test_id("checklist-error")).to_contain_text(f"run {off_rest} is created: the devices are its own")
+    page.goto(f"{base_url}/ui/#/run/{off_rest}")
+    page.wait_for_timeout(max(0.0, 7.0 - (time.monotonic() - recording_since)) * 1000)  # 7 s of rest recorded
     page.get_by_test_id("stop").click()
     expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=15_000)
     page.goto(f"{base_url}/ui/#/session/{sid}")
@@ -610,7 +634,7 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
         page.screenshot(path=str(ROOT / "docs" / "img" / "session_checklist.png"), full_page=True)
 
     # -- the range-of-motion test: transparent, slow sweeps; the proposal adjusted and accepted
-    rom = _run_from_the_page(page, base_url, sid, "rom_test", 16.0, {"voluntary.freq_hz": [[0.15], [0.2]]})
+    rom = _run_from_the_page(page, base_url, sid, "rom_test", 10.0, {"voluntary.freq_hz": [[0.25], [0.3]]})
     page.goto(f"{base_url}/ui/#/session/{sid}")
     page.get_by_test_id("rom-run").select_option(str(rom))
     page.get_by_test_id("rom-propose").click()
@@ -633,20 +657,22 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
     assert np.degrees(v2["limits"]["rom_soft_rad"][0][1]) == pytest.approx(round(wfe_hi - 3.0, 1), abs=1e-6)
     assert np.degrees(v2["limits"]["rom_hard_rad"][1]).tolist() == pytest.approx(proposal["hard_deg"][1], abs=1e-6)
 
-    # -- the actuator check: at rest, off then passive, the 3-12 Hz power compared
-    _run_from_the_page(page, base_url, sid, "default", 10.0, {"voluntary.amplitude_rad": [0.0, 0.0]})
+    # -- the actuator check: at rest with the exoskeleton on (passive) against the off recording
     on = _run_from_the_page(
-        page, base_url, sid, "passive", 10.0, {"voluntary.amplitude_rad": [0.0, 0.0], "controller.exo_on_s": 1.0}
+        page, base_url, sid, "passive", 7.0, {"voluntary.amplitude_rad": [0.0, 0.0], "controller.exo_on_s": 1.0}
     )
+    page.reload()  # its console as a finished run: the whole run's numbers, against the off recording
+    expect(page.get_by_test_id("tremor-now")).to_contain_text("The whole run (3-12 Hz over ")
+    expect(page.get_by_test_id("tremor-now")).to_contain_text("power against the exo-off recording (run ")
     page.goto(f"{base_url}/ui/#/session/{sid}")
     page.get_by_test_id("ac-run").select_option(str(on))
     page.get_by_test_id("ac-check").click()
-    expect(page.get_by_test_id("ac-list")).to_contain_text(f"(run {on} against off run")
+    expect(page.get_by_test_id("ac-list")).to_contain_text(f"(run {on} against off run {off_rest},")
     expect(page.get_by_test_id("ac-list")).to_contain_text("passed — no oscillation added")
 
     # -- the protocol: off, passive, active (its active block needs the check that passed)
     page.get_by_test_id("session-new-run").click()
-    page.get_by_test_id("protocol-block-s").fill("6")
+    page.get_by_test_id("protocol-block-s").fill("5")
     page.get_by_test_id("protocol-pairs").fill("1")
     page.get_by_test_id("protocol-rest-s").fill("0")
     page.get_by_test_id("protocol-prompt").fill("")

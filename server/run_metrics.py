@@ -19,6 +19,7 @@ from sqlmodel import Session, col, select
 from db.models import Run, RunState
 from db.models import Session as LabSession
 from db.samples import iter_chunks
+from tawe_engine.signals import welch_psd
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.protocols import analysed_rows, block_metrics, reduction
@@ -31,6 +32,7 @@ __all__ = [
     "run_metrics",
     "run_metrics_against_off",
     "run_series",
+    "run_spectrum",
 ]
 
 
@@ -126,3 +128,16 @@ def run_metrics_against_off(db: Engine, s: Session, run: Run, off: Run | None = 
         "off_metrics": m_off,
         "reduction_vs_off": None if m_off is None else reduction_vs(m, m_off),
     }
+
+
+def run_spectrum(series: RunSeries, f_max_hz: float = 20.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """The Welch PSD (4 s half-overlapping Hann segments, tawe_engine.signals.welch_psd) of the
+    judged wrist angle over the analysed rows, in degrees: (f (m,) Hz up to ``f_max_hz``, psd
+    (2, m) deg²/Hz [wfe, rud]); None when fewer than 64 finite rows are analysed."""
+    a = series.angle[series.analysed]
+    if a.shape[0] < 64 or not np.all(np.isfinite(a)):
+        return None
+    parts = [welch_psd(np.degrees(a[:, j]), series.rate_hz) for j in range(2)]
+    f = parts[0][0]
+    keep = f <= f_max_hz
+    return f[keep], np.vstack([p[keep] for _, p in parts])

@@ -54,9 +54,8 @@ from db.models import Session as LabSession
 from server.auth import Principal
 from server.checklist import checklist
 from server.routers.protocols import blinded_for, protocol_public
-from server.run_metrics import RunSeries, controller_kind, run_metrics_against_off, run_series
+from server.run_metrics import RunSeries, controller_kind, run_metrics_against_off, run_series, run_spectrum
 from server.scales import SCALES, changes, current, rating_public
-from tawe_engine.signals import welch_psd
 from tawe_lab.machine import software_version
 
 __all__ = ["PDF_TIMEOUT_S", "ReportError", "html_to_pdf", "render_html", "report_data"]
@@ -250,15 +249,14 @@ def _figures(series: dict[int, RunSeries], labels: dict[int, str]) -> tuple[str,
         return "", ""
     spec = Figure(figsize=(7.2, 6.0), layout="constrained")
     axes = spec.subplots(2, 1, sharex=True)
+    spectra_of = {rid: run_spectrum(r) for rid, r in series.items()}
     for j, ax in enumerate(axes):
-        for rid, r in series.items():
-            seg = r.analysed
-            x = r.angle[seg, j]
-            if x.size < 64 or not np.all(np.isfinite(x)):
+        for rid, sp in spectra_of.items():
+            if sp is None:
                 continue
-            f, p = welch_psd(np.degrees(x), r.rate_hz)
-            keep = (f > 0) & (f <= 20.0)
-            ax.semilogy(f[keep], p[keep], lw=1.1, label=labels[rid])
+            f, p = sp
+            keep = f > 0
+            ax.semilogy(f[keep], p[j, keep], lw=1.1, label=labels[rid])
         ax.axvspan(3.0, 12.0, color="0.9", zorder=0)
         ax.set_ylabel(f"{DOFS[j]} PSD (deg²/Hz)")
         ax.grid(True, which="both", lw=0.3)

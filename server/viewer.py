@@ -81,7 +81,9 @@ class _Links:
             for k, (a, b) in enumerate(itertools.pairwise(idx)):
                 length = float(np.linalg.norm(p[b] - p[a]))
                 if length > 1e-4:
-                    h = self.scene.add_cylinder(f"{self.name}/{k}", radius=self.radius, height=length, color=self.color)
+                    h = self.scene.add_cylinder(
+                        f"{self.name}/{k}", radius=self.radius, height=length, color=self.color, **NO_SHADOWS
+                    )
                     self.handles.append((a, b, h))
         for a, b, h in self.handles:
             d = p[b] - p[a]
@@ -100,6 +102,9 @@ def _z_to(d: Array) -> Array:
 
 
 SKIN = (224, 172, 138)
+# no shadow maps: without a GPU (software WebGL) they are most of a frame's cost, and the view's
+# depth reads from the shading alone
+NO_SHADOWS: dict[str, Any] = {"cast_shadow": False, "receive_shadow": False}
 HAND_FRAME = "arm_dev_flex"  # the hand's frame: origin at the wrist centre, turned by the wrist angles
 SERVO_M = (0.0285, 0.0465, 0.034)  # a Dynamixel XM430's case (m)
 
@@ -168,13 +173,13 @@ class _ClientView:
         self.status = g.add_markdown("no active run")
         self.body = body
         v, f = body.forearm
-        self.forearm = sc.add_mesh_simple("/body/forearm", v, f, color=SKIN)
+        self.forearm = sc.add_mesh_simple("/body/forearm", v, f, color=SKIN, **NO_SHADOWS)
         v, f = body.hand
-        self.hand = sc.add_mesh_simple("/body/hand", v, f, color=SKIN)
-        self.hand_true = sc.add_mesh_simple("/truth/hand", v, f, color=(200, 200, 200), opacity=0.35)
+        self.hand = sc.add_mesh_simple("/body/hand", v, f, color=SKIN, **NO_SHADOWS)
+        self.hand_true = sc.add_mesh_simple("/truth/hand", v, f, color=(200, 200, 200), opacity=0.35, **NO_SHADOWS)
         self.exo = _Links(sc, "/exo", EXO, (25, 118, 210), 0.005)
         self.exo_parts = [
-            (name, sc.add_mesh_simple(f"/exo_parts/{name}_{k}", *mesh, color=colour))
+            (name, sc.add_mesh_simple(f"/exo_parts/{name}_{k}", *mesh, color=colour, **NO_SHADOWS))
             for k, (name, mesh, colour) in enumerate(body.exo_parts)
         ]
         self.arm_true = _Links(sc, "/truth/arm", ARM, (190, 190, 190), 0.003)

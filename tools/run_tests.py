@@ -77,7 +77,6 @@ PG_TESTS = [
     # engine-free tests (test_clinical_checks, test_subjects); these add an engine's arm to them
     "--deselect=tests/server/test_checklist.py::test_a_persons_run_is_armed_only_once_every_item_holds",
     "--deselect=tests/server/test_checklist.py::test_the_active_term_is_armed_only_after_a_passed_actuator_check",
-    "--deselect=tests/server/test_checklist.py::test_the_device_self_test_runs_from_the_api_and_holds_the_devices",
 ]
 LOGS = ROOT / "results" / "test-logs"
 

@@ -612,6 +612,7 @@ const views = {
     // band power and peak, server/live_view.py); a finished run, GET /runs/{id}/metrics; both
     // against the subject's exo-off recording when there is one (a blinded block: no reduction)
     const tremorNow = h("p", { testid: "tremor-now", class: "tremor-now" }, "Tremor: —");
+    const spectrumBox = h("div", {});
     let metricsDoc = null;
     try { metricsDoc = await api("GET", `/runs/${id}/metrics`); } catch (e) { metricsDoc = null; }
     const pct = v => `${(-100 * v).toFixed(0)} %`;
@@ -681,7 +682,7 @@ const views = {
         } }, marker, h("button", { disabled: !canWrite() }, "Mark")),
         h("p", { class: "muted" }, sets, " · ", timing), exportBtn("csv"), " ", exportBtn("parquet"), " ", exportBtn("mat"), clearBox,
         replayBox),
-      h("section", {}, h("h3", {}, live ? "Live (the last 10 s, 30 frames a second)" : "The whole run (recorded samples; markers and trips as vertical lines)"), tremorNow, charts),
+      h("section", {}, h("h3", {}, live ? "Live (the last 10 s, 30 frames a second)" : "The whole run (recorded samples; markers and trips as vertical lines)"), tremorNow, spectrumBox, charts),
       h("section", {}, h("h3", {}, "3D view: forearm, hand and the exoskeleton at the live state (viser)"), viewer),
       h("section", {}, h("h3", {}, "Events"), events));
 
@@ -725,6 +726,23 @@ const views = {
         plots.push(f);
       }
       plots.marks(ev.filter(e => e.kind === "marker" || e.kind === "trip" || (e.kind === "command" && ["start", "stop"].includes(e.cause))));
+      // the tremor spectrum the metrics judge, against the subject's exo-off recording
+      try {
+        const sp = await api("GET", `/runs/${id}/spectrum`);
+        const el = h("div", { testid: "spectrum-chart", class: "chart" }, h("div", { class: "chart-title" },
+          `Spectrum of the wrist angles over the analysed rows (deg²/Hz, log scale)${sp.off_run_id ? `, dashed: the exo-off recording (run ${sp.off_run_id})` : ""}; the tremor band is 3-12 Hz`));
+        spectrumBox.replaceChildren(el);
+        const f0 = sp.f_hz.map((f, i) => i).filter(i => sp.f_hz[i] > 0);
+        const pick = a => f0.map(i => Math.max(a[i], 1e-12));
+        const series = [{}, { label: "WFE", stroke: "#1f77b4" }, { label: "RUD", stroke: "#d62728" }];
+        const data = [f0.map(i => sp.f_hz[i]), pick(sp.psd_deg2_hz[0]), pick(sp.psd_deg2_hz[1])];
+        if (sp.off_psd_deg2_hz) {
+          series.push({ label: "WFE off", stroke: "#1f77b4", dash: [4, 4], width: 1 }, { label: "RUD off", stroke: "#d62728", dash: [4, 4], width: 1 });
+          data.push(pick(sp.off_psd_deg2_hz[0]), pick(sp.off_psd_deg2_hz[1]));
+        }
+        new uPlot({ width: Math.min(1100, document.body.clientWidth - 80), height: 220, scales: { x: { time: false }, y: { distr: 3 } },
+          axes: [{ label: "Hz" }, { label: "deg²/Hz" }], series }, data, el);
+      } catch (e) { spectrumBox.replaceChildren(h("p", { class: "muted" }, `No spectrum: ${e.message}`)); }
       if (s.rows.length) showTiming(Object.fromEntries(s.columns.map((c, i) => [c, s.rows[s.rows.length - 1][i]])));
     }
     const poll = async () => {

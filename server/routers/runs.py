@@ -30,7 +30,7 @@ from server.replays import ReplayError, new_replay_row, start_replay_process
 from server.rom import ROM_CONTROLLERS, RomError, propose_rom
 from server.routers.protocols import blinded_for, redact_run
 from server.run_factory import code_version, new_run
-from server.run_metrics import controller_kind, run_metrics_against_off, run_series
+from server.run_metrics import controller_kind, newest_off_run, run_metrics_against_off, run_series, run_spectrum
 from server.streaming import file_blocks, streamed_chunks, write_parquet
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
@@ -399,6 +399,46 @@ def metrics(
             raise HTTPException(409, f"run {against} is another subject's: a reduction is read against the same subject")
         _same_layout(off)
     return {"run_id": run_id, "controller": controller_kind(run), **run_metrics_against_off(request.app.state.db, db, run, off)}
+
+
+class Spectrum(BaseModel):
+    run_id: int
+    f_hz: list[float] = Field(description="frequencies up to 20 Hz (0.25 Hz apart: 4 s Welch segments)")
+    psd_deg2_hz: list[list[float]] = Field(
+        description="[wfe, rud]: the judged wrist angle's PSD (deg²/Hz) over the analysed rows"
+    )
+    off_run_id: int | None = Field(description="the exo-off recording its reduction is read against (null: none)")
+    off_psd_deg2_hz: list[list[float]] | None = Field(
+        description="the same of that recording, interpolated at this run's frequencies"
+    )
+
+
+@router.get("/{run_id}/spectrum", response_model=Spectrum, responses=errors(404, 409))
+def spectrum(run_id: PathId, request: Request, db: DbSession, who: Viewer) -> dict[str, Any]:
+    """The run's tremor spectrum as the metrics judge it (the true wrist angle in simulation, the
+    measured one on the device, from 2 s after the controller starts), with the subject's exo-off
+    recording's for comparison. 409 while blinded to you, and with fewer than 64 analysed rows."""
+    run = run_row(db, run_id)
+    _same_layout(run)
+    if run.protocol_id is not None:
+        proto = db.get(Protocol, run.protocol_id)
+        if proto is not None and blinded_for(proto, who):
+            raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its spectrum waits for the end")
+    engine = request.app.state.db
+    sp = run_spectrum(run_series(engine, run_id))
+    if sp is None:
+        raise HTTPException(409, f"run {run_id} has fewer than 64 analysed rows: no spectrum")
+    off = newest_off_run(db, run)
+    off_sp = None if off is None or off.id is None else run_spectrum(run_series(engine, off.id))
+    # the off recording's PSD at this run's frequencies (a shorter recording has coarser bins)
+    off_psd = None if off_sp is None else [np.interp(sp[0], off_sp[0], off_sp[1][j]).tolist() for j in range(2)]
+    return {
+        "run_id": run_id,
+        "f_hz": sp[0].tolist(),
+        "psd_deg2_hz": sp[1].tolist(),
+        "off_run_id": None if off_psd is None or off is None else off.id,
+        "off_psd_deg2_hz": off_psd,
+    }
 
 
 class RomProposal(BaseModel):

@@ -303,7 +303,8 @@ def test_run_completes_after_its_duration_and_telemetry_streams(client: TestClie
         f1 = ws.receive_json()["frame"]
         f2 = ws.receive_json()["frame"]
         assert f2["cycle"] > f1["cycle"]
-        assert set(f1) == {ch.name for ch in TELEMETRY.channels} | {"tremor_band_power_rad2", "true_tremor_band_power_rad2"}
+        live = {"tremor_band_power_rad2", "true_tremor_band_power_rad2", "tremor_peak_hz", "true_tremor_peak_hz"}
+        assert set(f1) == {ch.name for ch in TELEMETRY.channels} | live
     c.post(f"/runs/{rid}/arm", headers=h())
     c.post(f"/runs/{rid}/start", headers=h())
     final = ("stopped", "completed", "aborted", "failed")

@@ -1,12 +1,12 @@
 """The pre-session checklist as an arm gate (issue #24, server/checklist.py): a person's run is
 not armed until the five items hold for its session (the device self-test passed, straps and
 fit, skin, E-STOP tested, subject briefed) or an admin has overridden it, with a reason kept in
-the audit log. The self-test rows here are written as the self-test process writes them, but for
-the last test, which runs the real one from the API."""
+the audit log. The self-test rows here are written as the self-test process writes them; the real
+self-test run from the API (and the page), holding the devices while it runs, is walked in
+tests/web/test_dashboard.py's clinical session, and its checks are tests/tawe_cli's."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -181,39 +181,3 @@ def test_a_bench_subject_needs_no_checklist(client: TestClient) -> None:
     assert c.post(f"/runs/{run['id']}/arm", headers=h()).json()["state"] == "armed"
     stop(c, run["id"])
     assert c.get("/sessions/999/checklist", headers=h()).status_code == 404
-
-
-def test_the_device_self_test_runs_from_the_api_and_holds_the_devices(client: TestClient) -> None:
-    """The real quick self-test against the emulated devices (sim mode), in its own process.
-    While it runs no run can be created and no second self-test starts. On this 2-core VM a few
-    emulated bus cycles can time out beside other tests (tests/tawe_cli/test_cli.py's selftest
-    test): then it is ``failed`` with only that problem, and the item stays not done."""
-    c = client
-    ses = person_session(c, "ET-CL-3")
-    r = c.post(f"/sessions/{ses}/selftests", headers=h())
-    assert r.status_code == 202 and r.json()["state"] == "running" and r.json()["emulated"] is True
-    tid = r.json()["id"]
-    r = c.post(f"/sessions/{ses}/selftests", headers=h())
-    assert r.status_code == 409 and "self-test is running" in r.json()["detail"]
-    r = c.post("/runs", json={"session_id": ses, "scenario": SCENARIO}, headers=h())
-    assert r.status_code == 409 and "devices are in use by a device self-test" in r.json()["detail"]
-    end = time.monotonic() + 150.0
-    while (got := c.get(f"/sessions/{ses}/selftests/{tid}", headers=h()).json())["state"] == "running":
-        assert time.monotonic() < end, "the self-test did not end"
-        time.sleep(0.5)
-    item = c.get(f"/sessions/{ses}/checklist", headers=h()).json()["items"][0]
-    assert item["item"] == "selftest" and item["note"].startswith(f"self-test {tid}: {got['state']}")
-    if got["state"] == "passed":
-        assert got["problems"] == [] and got["result"]["faults_all_detected"] is True and item["done"]
-    else:
-        assert got["state"] == "failed" and all(p.endswith("servo bus cycles failed") for p in got["problems"]), (
-            got["error"],
-            got,
-        )
-        assert not item["done"]
-    assert got["result"]["servos"] == {"1": "XM430-W350", "2": "XM430-W350"}
-    assert [x["id"] for x in c.get(f"/sessions/{ses}/selftests", headers=h()).json()] == [tid]
-    # the devices are released: a run can be created again
-    r = c.post("/runs", json={"session_id": ses, "scenario": SCENARIO}, headers=h())
-    assert r.status_code == 201, r.text
-    stop(c, r.json()["id"])

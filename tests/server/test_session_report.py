@@ -9,6 +9,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlmodel import Session, col, select
@@ -123,3 +124,23 @@ def test_without_chromium_the_pdf_is_a_503_that_says_so(client: TestClient, monk
     monkeypatch.setenv("PATH", "/nonexistent")
     r = c.get(f"/sessions/{x['session']}/report?format=pdf", headers=h())
     assert r.status_code == 503 and "which is not installed here" in r.json()["detail"]
+
+
+def test_a_runs_spectrum_is_the_one_its_metrics_judge(client: TestClient) -> None:
+    c = client
+    x = clinical_session(c, ADMIN)
+    sp = c.get(f"/runs/{x['active']}/spectrum", headers=h()).json()
+    f, psd = np.asarray(sp["f_hz"]), np.asarray(sp["psd_deg2_hz"])
+    assert f.max() <= 20.0 and f[1] - f[0] == pytest.approx(0.25)  # 4 s Welch segments
+    assert f[np.argmax(psd[0])] == pytest.approx(5.5) and f[np.argmax(psd[1])] == pytest.approx(6.5)
+    # its 3-12 Hz integral is the metrics' band power (in deg²), to the estimators' difference
+    m = c.get(f"/runs/{x['active']}/metrics", headers=h()).json()["metrics"]
+    band = (f >= 3.0) & (f <= 12.0)
+    for j in range(2):
+        assert float(psd[j, band].sum() * 0.25) == pytest.approx(np.degrees(np.degrees(m["tremor_band_power_rad2"][j])), rel=0.05)
+    assert sp["off_run_id"] == x["off"] and np.asarray(sp["off_psd_deg2_hz"]).shape == psd.shape
+    off = np.asarray(sp["off_psd_deg2_hz"])
+    assert off[0][np.argmax(psd[0])] > 10 * psd[0].max()  # (2 / 0.5)² = 16 × the power at the peak
+    op = issue_token(c.app.state.db, "olga", "operator")  # type: ignore[attr-defined]
+    r = c.get(f"/runs/{x['blinded']}/spectrum", headers=h(op))
+    assert r.status_code == 409 and "blinded protocol" in r.json()["detail"]

@@ -71,6 +71,15 @@ def api(base_url: str, path: str, body: dict[str, object] | None = None) -> obje
     return json.loads(urllib.request.urlopen(req).read())
 
 
+def refusal(base_url: str, path: str, body: dict[str, object]) -> tuple[int, str]:
+    """POST ``body`` to ``path`` expecting a refusal: (status, the service's detail)."""
+    try:
+        api(base_url, path, body)
+    except urllib.error.HTTPError as err:
+        return err.code, str(json.loads(err.read()).get("detail", ""))
+    raise AssertionError(f"POST {path} was not refused")
+
+
 def signed_in_page(browser: object, base_url: str, token: str) -> Page:
     """A new page signed in with ``token``, its console watched for CSP violations."""
     page: Page = browser.new_page(viewport={"width": 1280, "height": 1000})  # type: ignore[attr-defined]
@@ -620,11 +629,22 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
     for attempt in range(3):
         page.get_by_test_id("run-selftest").click()
         expect(page.get_by_test_id("run-selftest")).to_have_text("Self-test running…")
+        if attempt == 0:  # while it runs it holds the devices: no second self-test, no run
+            assert refusal(base_url, f"/sessions/{sid}/selftests", {}) == (
+                409,
+                "a device self-test is running: wait for it to end",
+            )
+            code, why = refusal(base_url, "/runs", {"session_id": sid, "scenario": {}})
+            assert code == 409 and "the devices are in use by a device self-test" in why, why
         expect(page.get_by_test_id("run-selftest")).to_have_text("Run the self-test", timeout=150_000)
         summary = page.get_by_test_id("selftest-result").locator("summary").inner_text()
         if ": passed" in summary:
             break
         assert attempt < 2 and summary.endswith(transient), summary
+    tests = api(base_url, f"/sessions/{sid}/selftests")
+    assert isinstance(tests, list) and tests[-1]["state"] == "passed" and tests[-1]["emulated"] is True
+    assert tests[-1]["result"]["faults_all_detected"] is True and tests[-1]["problems"] == []
+    assert tests[-1]["result"]["servos"] == {"1": "XM430-W350", "2": "XM430-W350"}
     expect(page.get_by_test_id("checklist-verdict")).to_have_text("Complete: runs of this session can be armed.")
     page.get_by_test_id("selftest-result").locator("summary").click()
     expect(page.get_by_test_id("selftest-result")).to_contain_text("faults detected 10 of 10")
@@ -664,6 +684,8 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
     page.reload()  # its console as a finished run: the whole run's numbers, against the off recording
     expect(page.get_by_test_id("tremor-now")).to_contain_text("The whole run (3-12 Hz over ")
     expect(page.get_by_test_id("tremor-now")).to_contain_text("power against the exo-off recording (run ")
+    expect(page.get_by_test_id("spectrum-chart")).to_contain_text(f"dashed: the exo-off recording (run {off_rest})")
+    expect(page.get_by_test_id("spectrum-chart").locator("canvas")).to_have_count(1)
     page.goto(f"{base_url}/ui/#/session/{sid}")
     page.get_by_test_id("ac-run").select_option(str(on))
     page.get_by_test_id("ac-check").click()

@@ -166,6 +166,11 @@ class _ClientView:
         client.camera.look_at = tuple(centre)
         g, sc = client.gui, client.scene
         sc.set_up_direction("+z")
+        # the cheapest lighting that still shows depth: the default lights without their shadow
+        # maps and no environment map (an HDRI lookup per pixel): without a GPU the browser
+        # renders the scene in software on the CPU the engine and the page also need
+        sc.configure_default_lights(True, cast_shadow=False)
+        sc.configure_environment_map(None)
         self.show_arm = g.add_checkbox("forearm and hand", True)
         self.show_exo = g.add_checkbox("exoskeleton", True)
         self.show_frames = g.add_checkbox("frames (A1, W1, A2, E2)", True)

@@ -131,7 +131,10 @@ def report_data(engine: Engine, s: Session, session_id: int, who: Principal) -> 
             "started_at": _iso(r.started_at),
             "ended_at": _iso(r.ended_at),
             "code_version": r.code_version,
-            "parameters_sha256": _hash({"scenario": r.scenario, "parameters": r.snapshot.get("parameters", {})}),
+            # a blinded block's hash would group the blocks by condition: hidden with it
+            "parameters_sha256": "blinded"
+            if blind
+            else _hash({"scenario": r.scenario, "parameters": r.snapshot.get("parameters", {})}),
             "safety_limits": label,
             "blinded": blind,
             "metrics": None,

@@ -81,6 +81,7 @@ def test_a_blinded_block_stays_blinded_in_the_report(client: TestClient) -> None
         "blinded", "blinded", None, None, True
     )  # fmt: skip
     assert data["protocols"][0]["blinded"] and data["protocols"][0]["blocks"][0]["condition"] == "blinded"
+    assert b["parameters_sha256"] == "blinded"  # equal hashes would group the blocks by condition
     assert runs[x["active"]]["metrics"] is not None  # the others are not hidden
     page = c.get(f"/sessions/{x['session']}/report", headers=h(op)).text
     row = re.search(rf"<tr><td[^>]*>run {x['blinded']}</td>.*?</tr>", page)

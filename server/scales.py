@@ -25,6 +25,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+from sqlmodel import Session, col, select
+
 from db.models import (
     SCALE_TIMEPOINTS,
     ScaleChange,
@@ -32,9 +34,10 @@ from db.models import (
     ScaleItemPublic,
     ScaleRating,
     ScaleRatingPublic,
+    SessionScales,
 )
 
-__all__ = ["SCALES", "Scale", "ScaleItem", "changes", "problems", "public", "rating_public"]
+__all__ = ["SCALES", "Scale", "ScaleItem", "changes", "problems", "public", "rating_public", "session_scales"]
 
 
 @dataclass(frozen=True)
@@ -176,3 +179,12 @@ def changes(ratings: list[ScaleRatingPublic]) -> list[ScaleChange]:
         a = float(sum(after.scores[k] for k in paired))
         out.append(ScaleChange(scale=key, items=len(paired), before=b, after=a, change=a - b))
     return out
+
+
+def session_scales(s: Session, session_id: int) -> SessionScales:
+    """The forms in force for the session, their before-after changes, and how many were
+    superseded (``GET /sessions/{id}/scales`` and the session report)."""
+    q = select(ScaleRating).where(ScaleRating.session_id == session_id).order_by(col(ScaleRating.id))
+    rows = list(s.exec(q).all())
+    ratings = [rating_public(r) for r in current(rows)]
+    return SessionScales(session_id=session_id, ratings=ratings, changes=changes(ratings), superseded=len(rows) - len(ratings))

@@ -45,7 +45,6 @@ from db.models import (
     Protocol,
     Run,
     SafetyLimitsSet,
-    ScaleRating,
     SelfTest,
     Subject,
     utcnow,
@@ -55,7 +54,7 @@ from server.auth import Principal
 from server.checklist import checklist
 from server.routers.protocols import blinded_for, protocol_public
 from server.run_metrics import RunSeries, controller_kind, run_metrics_against_off, run_series, run_spectrum
-from server.scales import SCALES, changes, current, rating_public
+from server.scales import SCALES, session_scales
 from tawe_lab.machine import software_version
 
 __all__ = ["PDF_TIMEOUT_S", "ReportError", "html_to_pdf", "render_html", "report_data"]
@@ -151,8 +150,7 @@ def report_data(engine: Engine, s: Session, session_id: int, who: Principal) -> 
         for e in s.exec(select(Event).where(col(Event.run_id).in_(run_ids)).order_by(col(Event.run_id), col(Event.id))):
             if e.kind in _EVENT_KINDS_SHOWN or (e.kind == "command" and e.cause in _COMMANDS_SHOWN):
                 events.append({"run_id": e.run_id, "t_s": e.t_s, "kind": e.kind, "cause": e.cause, "values": e.values})
-    scale_rows = list(s.exec(select(ScaleRating).where(ScaleRating.session_id == session_id).order_by(col(ScaleRating.id))).all())
-    ratings = [rating_public(x) for x in current(scale_rows)]
+    scales = session_scales(s, session_id)
     if not limits:  # no run yet: what a run would be given
         newest = s.exec(
             select(SafetyLimitsSet).where(SafetyLimitsSet.subject_id == subj.id).order_by(col(SafetyLimitsSet.version).desc())
@@ -224,11 +222,7 @@ def report_data(engine: Engine, s: Session, session_id: int, who: Principal) -> 
         "limits": list(limits.values()),
         "protocols": [protocol_public(p, who).model_dump(mode="json") for p in protocols],
         "runs": runs,
-        "scales": {
-            "ratings": [x.model_dump(mode="json") for x in ratings],
-            "changes": [x.model_dump(mode="json") for x in changes(ratings)],
-            "superseded": len(scale_rows) - len(ratings),
-        },
+        "scales": scales.model_dump(mode="json", exclude={"session_id"}),
         "events": events,
     }
 

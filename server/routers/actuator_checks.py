@@ -7,10 +7,10 @@ from fastapi import APIRouter, HTTPException, Request
 from sqlmodel import col, select
 
 from db.models import ActuatorCheck, ActuatorCheckCreate, ActuatorCheckPublic
-from db.models import Session as LabSession
 from server.actuator_check import ActuatorCheckError, check_actuators
 from server.deps import DbSession, Operator, PathId, Viewer
 from server.errors import errors
+from server.routers.sessions import session_row
 
 router = APIRouter(prefix="/sessions", tags=["actuator checks"])
 
@@ -22,8 +22,7 @@ def check(session_id: PathId, body: ActuatorCheckCreate, request: Request, db: D
     Stored whether it passes or not (``passed``, ``message`` says why); until the session's newest
     check has passed, a run with the active term is not armed. 409 when the runs cannot make a
     check (saying why)."""
-    if db.get(LabSession, session_id) is None:
-        raise HTTPException(404, f"no session {session_id}")
+    session_row(db, session_id)
     try:
         row = check_actuators(request.app.state.db, db, session_id, body.run_id, body.off_run_id, body.max_ratio, by=who.name)
     except ActuatorCheckError as err:
@@ -34,7 +33,6 @@ def check(session_id: PathId, body: ActuatorCheckCreate, request: Request, db: D
 
 @router.get("/{session_id}/actuator-checks", response_model=list[ActuatorCheckPublic], responses=errors(404))
 def list_checks(session_id: PathId, db: DbSession, _: Viewer) -> list[ActuatorCheck]:
-    if db.get(LabSession, session_id) is None:
-        raise HTTPException(404, f"no session {session_id}")
+    session_row(db, session_id)
     q = select(ActuatorCheck).where(ActuatorCheck.session_id == session_id).order_by(col(ActuatorCheck.id))
     return list(db.exec(q).all())

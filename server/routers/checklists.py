@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Request
-from sqlmodel import Session, col, select
+from sqlmodel import col, select
 
 from db.models import (
     CHECK_ITEMS,
@@ -19,10 +19,10 @@ from db.models import (
     SelfTest,
     SelfTestPublic,
 )
-from db.models import Session as LabSession
 from server.checklist import checklist
 from server.deps import Admin, DbSession, Operator, PathId, Viewer
 from server.errors import errors
+from server.routers.sessions import session_row
 from server.selftests import SelfTestBusy, SelfTestRunner
 
 router = APIRouter(prefix="/sessions", tags=["checklist"])
@@ -38,16 +38,9 @@ async def get_selftests(request: Request) -> SelfTestRunner:
 SelfTests = Annotated[SelfTestRunner, Depends(get_selftests)]
 
 
-def _session(db: Session, session_id: int) -> LabSession:
-    ses = db.get(LabSession, session_id)
-    if ses is None:
-        raise HTTPException(404, f"no session {session_id}")
-    return ses
-
-
 @router.get("/{session_id}/checklist", response_model=ChecklistPublic, responses=errors(404))
 def get_checklist(session_id: PathId, db: DbSession, _: Viewer) -> ChecklistPublic:
-    _session(db, session_id)
+    session_row(db, session_id)
     return checklist(db, session_id)
 
 
@@ -61,7 +54,7 @@ def tick(
     request: Request,
 ) -> ChecklistPublic:
     """Tick an item (or take the tick back with ``done: false``); who and when are kept."""
-    _session(db, session_id)
+    session_row(db, session_id)
     db.add(ChecklistEntry(session_id=session_id, item=item, done=body.done, note=body.note, by=who.name))
     db.commit()
     request.state.audit_detail = f"checklist of session {session_id}: {CHECK_ITEMS[item]} {'done' if body.done else 'taken back'}"
@@ -72,7 +65,7 @@ def tick(
 def override(session_id: PathId, body: ChecklistOverride, db: DbSession, who: Admin, request: Request) -> ChecklistPublic:
     """An admin lets the session's runs be armed with the checklist incomplete; the reason and
     what was missing go into the audit log."""
-    _session(db, session_id)
+    session_row(db, session_id)
     missing = checklist(db, session_id).missing
     db.add(ChecklistEntry(session_id=session_id, item=OVERRIDE_ITEM, done=True, note=body.reason, by=who.name))
     db.commit()
@@ -85,7 +78,7 @@ def override(session_id: PathId, body: ChecklistOverride, db: DbSession, who: Ad
 
 @router.delete("/{session_id}/checklist/override", response_model=ChecklistPublic, responses=errors(404))
 def withdraw_override(session_id: PathId, db: DbSession, who: Admin, request: Request) -> ChecklistPublic:
-    _session(db, session_id)
+    session_row(db, session_id)
     db.add(ChecklistEntry(session_id=session_id, item=OVERRIDE_ITEM, done=False, by=who.name))
     db.commit()
     request.state.audit_detail = f"override of session {session_id}'s checklist withdrawn by {who.name!r}"
@@ -97,7 +90,7 @@ def start_selftest(session_id: PathId, db: DbSession, who: Operator, runner: Sel
     """Run the device self-test for the session (quick: about 15-20 s): the emulated devices in
     sim mode, the service's ports in hardware mode. 409 while a run is live or another self-test
     runs. Poll ``GET /sessions/{id}/selftests/{test_id}`` for its end."""
-    _session(db, session_id)
+    session_row(db, session_id)
     try:
         test_id = runner.start(session_id, by=who.name)
     except SelfTestBusy as err:
@@ -109,7 +102,7 @@ def start_selftest(session_id: PathId, db: DbSession, who: Operator, runner: Sel
 
 @router.get("/{session_id}/selftests", response_model=list[SelfTestPublic], responses=errors(404))
 def list_selftests(session_id: PathId, db: DbSession, _: Viewer) -> list[SelfTest]:
-    _session(db, session_id)
+    session_row(db, session_id)
     return list(db.exec(select(SelfTest).where(SelfTest.session_id == session_id).order_by(col(SelfTest.id))).all())
 
 

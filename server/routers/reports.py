@@ -9,9 +9,9 @@ from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from db.models import AuditLog, Subject
-from db.models import Session as LabSession
 from server.deps import DbSession, PathId, Viewer
 from server.errors import ErrorBody, errors
+from server.routers.sessions import session_row
 from server.session_report import ReportError, html_to_pdf, render_html, report_data
 
 router = APIRouter(prefix="/sessions", tags=["reports"])
@@ -38,9 +38,7 @@ def report(
     protocols and runs, the tremor metrics table, spectra and time series, the scales, every trip,
     E-STOP and override, software version and parameter hashes. Blinded blocks stay blinded for
     a reader they are hidden from. Audited (it carries the subject's data)."""
-    ses = db.get(LabSession, session_id)
-    if ses is None:
-        raise HTTPException(404, f"no session {session_id}")
+    ses = session_row(db, session_id)
     engine = request.app.state.db
     data = report_data(engine, db, session_id, who)
     subj = db.get(Subject, ses.subject_id)

@@ -80,11 +80,14 @@ def run_row(db: Session, run_id: int) -> Run:
     return run
 
 
+def _blinding(db: Session, run: Run, who: Principal) -> Protocol | None:
+    """The protocol whose blinding hides this run's condition from ``who`` now, or None."""
+    proto = None if run.protocol_id is None else db.get(Protocol, run.protocol_id)
+    return proto if proto is not None and blinded_for(proto, who) else None
+
+
 def _as_shown(db: Session, run: Run, who: Principal) -> Run | RunPublic:
-    if run.protocol_id is None:
-        return run
-    proto = db.get(Protocol, run.protocol_id)
-    if proto is None or not blinded_for(proto, who):
+    if _blinding(db, run, who) is None:
         return run
     return RunPublic.model_validate(
         run, update={"scenario": redact_run(run.scenario), "snapshot": {**run.snapshot, "parameters": {"blinded": True}}}
@@ -387,10 +390,8 @@ def metrics(
     (409: its reduction would tell its condition)."""
     run = run_row(db, run_id)
     _same_layout(run)
-    if run.protocol_id is not None:
-        proto = db.get(Protocol, run.protocol_id)
-        if proto is not None and blinded_for(proto, who):
-            raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its metrics wait for the end")
+    if (proto := _blinding(db, run, who)) is not None:
+        raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its metrics wait for the end")
     off: Run | None = None
     if against is not None:
         off = run_row(db, against)
@@ -420,10 +421,8 @@ def spectrum(run_id: PathId, request: Request, db: DbSession, who: Viewer) -> di
     recording's for comparison. 409 while blinded to you, and with fewer than 64 analysed rows."""
     run = run_row(db, run_id)
     _same_layout(run)
-    if run.protocol_id is not None:
-        proto = db.get(Protocol, run.protocol_id)
-        if proto is not None and blinded_for(proto, who):
-            raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its spectrum waits for the end")
+    if (proto := _blinding(db, run, who)) is not None:
+        raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its spectrum waits for the end")
     engine = request.app.state.db
     sp = run_spectrum(run_series(engine, run_id))
     if sp is None:

@@ -3,8 +3,7 @@ a session, before and after (server.scales)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Request
-from sqlmodel import col, select
+from fastapi import APIRouter, Request
 
 from db.models import (
     ScaleDefinitionPublic,
@@ -13,10 +12,10 @@ from db.models import (
     ScaleRatingPublic,
     SessionScales,
 )
-from db.models import Session as LabSession
 from server.deps import DbSession, Operator, PathId, Viewer
 from server.errors import errors, invalid_many
-from server.scales import SCALES, changes, current, problems, public, rating_public
+from server.routers.sessions import session_row
+from server.scales import SCALES, problems, public, rating_public, session_scales
 
 router = APIRouter(tags=["scales"])
 
@@ -28,18 +27,9 @@ def definitions(_: Viewer) -> list[ScaleDefinitionPublic]:
     return public()
 
 
-def session_scales(db: DbSession, session_id: int) -> SessionScales:
-    """The forms in force for the session, their before-after changes, and how many were
-    superseded (shared with the session report)."""
-    rows = list(db.exec(select(ScaleRating).where(ScaleRating.session_id == session_id).order_by(col(ScaleRating.id))).all())
-    ratings = [rating_public(r) for r in current(rows)]
-    return SessionScales(session_id=session_id, ratings=ratings, changes=changes(ratings), superseded=len(rows) - len(ratings))
-
-
 @router.get("/sessions/{session_id}/scales", response_model=SessionScales, responses=errors(404))
 def get_scales(session_id: PathId, db: DbSession, _: Viewer) -> SessionScales:
-    if db.get(LabSession, session_id) is None:
-        raise HTTPException(404, f"no session {session_id}")
+    session_row(db, session_id)
     return session_scales(db, session_id)
 
 
@@ -48,8 +38,7 @@ def enter_scale(session_id: PathId, body: ScaleRatingCreate, db: DbSession, who:
     """A scale's form for the session at a time point: the scores of the items rated (each one
     the scale allows; an item not done is left out). Entered again, it supersedes the earlier
     form, which is kept. 422 names each wrong item."""
-    if db.get(LabSession, session_id) is None:
-        raise HTTPException(404, f"no session {session_id}")
+    session_row(db, session_id)
     bad = problems(SCALES[body.scale], body.scores)
     if bad:
         raise invalid_many([(("body", "scores", *((key,) if key else ())), msg) for key, msg in bad])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
-from sqlmodel import col, select
+from sqlmodel import Session, col, select
 
 from db.models import Session as LabSession
 from db.models import SessionCreate, SessionPublic, SessionUpdate, Subject
@@ -11,6 +11,14 @@ from server.deps import DbSession, Operator, PathId, QueryId, Viewer
 from server.errors import errors, invalid
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
+
+
+def session_row(db: Session, session_id: int) -> LabSession:
+    """The session's row (404 when there is none)."""
+    ses = db.get(LabSession, session_id)
+    if ses is None:
+        raise HTTPException(404, f"no session {session_id}")
+    return ses
 
 
 @router.post("", response_model=SessionPublic, status_code=201)
@@ -34,10 +42,7 @@ def list_sessions(db: DbSession, _: Viewer, subject_id: QueryId = None) -> list[
 
 @router.get("/{session_id}", response_model=SessionPublic, responses=errors(404))
 def get_session(session_id: PathId, db: DbSession, _: Viewer) -> LabSession:
-    ses = db.get(LabSession, session_id)
-    if ses is None:
-        raise HTTPException(404, f"no session {session_id}")
-    return ses
+    return session_row(db, session_id)
 
 
 @router.patch("/{session_id}", response_model=SessionPublic, responses=errors(404))

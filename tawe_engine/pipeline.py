@@ -56,6 +56,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tawe_engine.control.controllers import ControllerConfig, TrackingController
+from tawe_engine.control.loop_model import check_shaped_feedback
 from tawe_engine.control.reference import PrescribedTrajectory, ReferenceConfig, ReferencePlanner, TrajectoryConfig
 from tawe_engine.control.tawe_model import N_HAND_PARAMS, TaweControlModel
 from tawe_engine.dynamics.reduced import neutral_inertia
@@ -178,6 +179,10 @@ class PipelineConfig:
             raise ConfigError("must be below a quarter of the cycle rate", field="pipeline.rho_observer_bandwidth_hz")
         if self.trajectory is not None:
             PrescribedTrajectory(self.trajectory, self.reference)  # validates it against the range of motion
+        if self.controller_kind in ("pd", "smc", "iorac"):  # a shaped feedback must leave the loop its margin
+            hz = self.rho_observer_bandwidth_hz if self.rho_dot_estimator == "observer" else self.rho_dot_cutoff_hz
+            control = replace(self.control, kind=_kind(self.controller_kind))
+            check_shaped_feedback(self.params, WristModel(self.wrist_model), control, self.rho_dot_estimator, hz)
 
 
 class Pipeline:
@@ -484,6 +489,8 @@ class Pipeline:
         self._bad_upstream = 0 if healthy else self._bad_upstream + 1
         paused = self._bad_upstream > self.config.upstream_stale_cycles
         if paused != self.paused and self.controller is not None:
+            if not paused and self.controller.shaping is not None:
+                self.controller.shaping.reset()  # the shaped feedback resumes at rest on the new χ
             self.events.append(
                 Event(self.t, "controller", "paused" if paused else "resumed", {"wki": self._wki_status, "vme_ok": float(vme_ok)})
             )

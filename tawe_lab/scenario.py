@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from tawe_engine.control.controllers import ControllerConfig
+from tawe_engine.control.loop_model import NOMINAL_USER_PID
 from tawe_engine.errors import ConfigError
 from tawe_engine.pipeline import PipelineConfig
 from tawe_engine.safety import XM430_CURRENT_CEILING_A, SafetyLimits
@@ -52,9 +53,9 @@ class RunSection(_Strict):
 class UserPIDSection(_Strict):
     """Hypothetical user PID gains (eq. 4.15) per DOF [wfe, rud]."""
 
-    kp: tuple[NonNegFloat, NonNegFloat] = (5.0, 5.0)
-    ki: tuple[NonNegFloat, NonNegFloat] = (10.0, 10.0)
-    kd: tuple[NonNegFloat, NonNegFloat] = (0.2, 0.2)
+    kp: tuple[NonNegFloat, NonNegFloat] = NOMINAL_USER_PID[0]
+    ki: tuple[NonNegFloat, NonNegFloat] = NOMINAL_USER_PID[1]
+    kd: tuple[NonNegFloat, NonNegFloat] = NOMINAL_USER_PID[2]
 
 
 class SubjectSection(_Strict):
@@ -163,7 +164,9 @@ class _ControllerChoices(_Strict):
 
 
 # The controller's gains and the model refresh rate: declared once, in the engine's configs.
-CONTROLLER_GAINS = ("k_eps", "k_chi", "k_smc", "c_r1", "gamma_inv_bmflc")
+CONTROLLER_GAINS = (
+    "k_eps", "k_chi", "k_smc", "c_r1", "gamma_inv_bmflc", "fb_gain", "fb_peak_hz", "fb_peak_q", "fb_peak_gain_db",
+)  # fmt: skip
 # (to a type checker the generated sections are their bases; read their engine fields with
 # tawe_lab.config_schema.engine_values, which is typed through the dataclass they come from)
 if TYPE_CHECKING:

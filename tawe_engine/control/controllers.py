@@ -38,6 +38,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from tawe_engine.control.feedback_shaping import FeedbackShaping, FeedbackShapingConfig
 from tawe_engine.errors import ConfigError
 from tawe_engine.linalg import solve_square
 from tawe_engine.schema import check_fields, param
@@ -159,6 +160,16 @@ class ControllerConfig:
         doc="box on each BMFLC amplitude (null: none)",
     )  # fmt: skip
     leakage: float = param(0.0, unit="1/s", lo=0.0, hi=1e3, doc="σ-modification: dp̂/dt −= σ (p̂ − p̂₀)")
+    # the feedback's tremor-band shaping, χ_fb = g·PK(z) χ (not in the text; feedback_shaping.py, docs/control.md)
+    fb_gain: float = param(
+        1.0, unit="1", lo=0.0, lo_open=True, hi=10.0,
+        doc="g: the feedback's gain away from the tremor band, relative to the text's (1 with 0 dB: unshaped)",
+    )  # fmt: skip
+    fb_peak_hz: float = param(
+        5.0, unit="Hz", lo=0.0, lo_open=True, hi=50.0, doc="f₀: the centre of the feedback's tremor-band peak"
+    )
+    fb_peak_q: float = param(1.0, unit="1", lo=0.1, hi=20.0, doc="Q of the feedback's tremor-band peak")
+    fb_peak_gain_db: float = param(0.0, unit="dB", lo=-40.0, hi=40.0, doc="G: the feedback's extra gain at f₀ (0: no peak)")
     n_q: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
@@ -175,6 +186,10 @@ class ControllerConfig:
             raise ConfigError("p_lower and p_upper need equal lengths and lower ≤ upper", field="controller.p_lower")
         if len(self.bmflc_phase_inertia) not in (0, n):
             raise ConfigError("needs one value per DOF (or none)", field="controller.bmflc_phase_inertia")
+
+
+# what a live gain change may not touch: p̂'s meaning (kind, DOFs, the BMFLC's band and phase)
+STRUCTURE = ("kind", "n_q", "bmflc_freqs_hz", "bmflc_phase_inertia")
 
 
 class TrackingController:
@@ -206,6 +221,20 @@ class TrackingController:
         self._set_bounds(config)
         self.last: dict[str, Array] = {}
         self._phase: Array | None = self._update_phase(config)
+        self.shaping = self._make_shaping(config)
+
+    @property
+    def bmflc_phase(self) -> Array | None:
+        """(n_q, N): the phase compensation φ of the BMFLC update's regressor (None: none)."""
+        return None if self._phase is None else self._phase.copy()
+
+    @staticmethod
+    def _make_shaping(config: ControllerConfig) -> FeedbackShaping | None:
+        """The feedback shaping's filter (None when unshaped); a new one starts at rest on the next χ."""
+        shaping = FeedbackShapingConfig(
+            1.0 / config.dt, config.fb_gain, config.fb_peak_hz, config.fb_peak_q, config.fb_peak_gain_db
+        )
+        return None if shaping.identity else FeedbackShaping(shaping, config.n_q)
 
     def _set_bounds(self, config: ControllerConfig) -> None:
         n_p, n_all = self.n_p_model, self.p_hat.size
@@ -238,7 +267,7 @@ class TrackingController:
         """Swap gains at a cycle boundary; the structure (kind, DOFs, BMFLC band, phase
         compensation) must stay, so p̂ keeps its meaning."""
         old = self.config
-        for name in ("kind", "n_q", "bmflc_freqs_hz", "bmflc_phase_inertia"):
+        for name in STRUCTURE:
             if getattr(config, name) != getattr(old, name):
                 raise ConfigError("cannot change while the controller exists (it changes p̂)", field=f"controller.{name}")
         if len(config.gamma_inv or ()) not in (0, self.n_p_model):
@@ -252,6 +281,8 @@ class TrackingController:
         self.gamma_inv[self.n_p_model :] = config.gamma_inv_bmflc
         self._phase = self._update_phase(config)
         self._set_bounds(config)
+        if any(getattr(config, k) != getattr(old, k) for k in ("fb_gain", "fb_peak_hz", "fb_peak_q", "fb_peak_gain_db")):
+            self.shaping = self._make_shaping(config)
 
     def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:
         if self.config.kind == "transparent":
@@ -298,8 +329,9 @@ class TrackingController:
             return self._step_reference(t, y, y_dot, r, r_dot, r_ddot, model)
         u_exo = np.zeros(mt.J_u.shape[0])
         phase = self._phase if self._phase is not None else np.zeros((0, 0))
+        chi_fb = b["chi"] if self.shaping is None else self.shaping.step(b["chi"])
         ok = _law_kernel(
-            self._kind_code, t, b["chi"], mt.known, mt.J_p, mt.J_u, mt.J_w, self.K_chi, self.K_smc, c.c_smc, c.c_r1,
+            self._kind_code, t, b["chi"], chi_fb, mt.known, mt.J_p, mt.J_u, mt.J_w, self.K_chi, self.K_smc, c.c_smc, c.c_r1,
             self._w, phase, self.p_hat, self.gamma_inv, c.dt, c.adapt, c.leakage, self.p_hat0, self._lo, self._hi,
             self._bounded, b["u_ff"], b["u_fb"], b["u_y"], u_exo,
         )  # fmt: skip
@@ -324,13 +356,14 @@ class TrackingController:
         J_upd = J_p
         if self.tremor is not None and self._phase is not None:
             J_upd = np.vstack([mt.J_p, self.tremor.jacobian(t, self._phase)])
+        chi_fb = chi if self.shaping is None else self.shaping.step_reference(chi).copy()  # feedback_shaping.py
         if c.kind == "pd":
-            u_fb = -self.K_chi @ chi  # eq. 4.20
+            u_fb = -self.K_chi @ chi_fb  # eq. 4.20
         elif c.kind == "smc":
-            u_fb = -self.K_smc * f_smc(chi, c.c_smc) - self.K_chi @ chi  # eq. 4.20, 4.23
+            u_fb = -self.K_smc * f_smc(chi_fb, c.c_smc) - self.K_chi @ chi_fb  # eq. 4.20, 4.23
         else:
             K_R_inv = mt.J_w.T @ mt.J_w + self.K_chi  # eq. 4.35
-            u_fb = -c.c_r1 * K_R_inv @ chi  # eq. 4.34
+            u_fb = -c.c_r1 * K_R_inv @ chi_fb  # eq. 4.34
         u_y = u_ff + u_fb  # eq. 4.36a
         if c.adapt:
             self.p_hat -= c.dt * self.gamma_inv * (J_upd @ chi)  # eq. 4.25 / 4.36b, explicit Euler
@@ -370,12 +403,13 @@ def _errors_kernel(
 
 @nb.njit(cache=True)
 def _law_kernel(
-    kind: int, t: float, chi: Array, known: Array, J_p: Array, J_u: Array, J_w: Array, K_chi: Array, K_smc: Array,
+    kind: int, t: float, chi: Array, chi_fb: Array, known: Array, J_p: Array, J_u: Array, J_w: Array, K_chi: Array, K_smc: Array,
     c_smc: float, c_r1: float, w: Array, phase: Array, p_hat: Array, gamma: Array, dt: float, adapt: bool,
     leakage: float, p_hat0: Array, lo: Array, hi: Array, bounded: bool,
     u_ff: Array, u_fb: Array, u_y: Array, u_exo: Array,
 ) -> bool:  # fmt: skip
-    """u_ff (eq. 4.24, with the BMFLC term of eq. 4.40-4.41), u_fb (eq. 4.20-4.23, 4.34-4.35),
+    """u_ff (eq. 4.24, with the BMFLC term of eq. 4.40-4.41), u_fb (eq. 4.20-4.23, 4.34-4.35, on the
+    shaped χ_fb; χ_fb is χ when unshaped),
     the parameter update (eq. 4.25, 4.36b; explicit Euler, leakage, box projection) and
     u_exo = J_uᵀ⁻¹ u_y (eq. 4.8, square J_u). False if J_u is singular."""
     n = chi.shape[0]
@@ -394,18 +428,18 @@ def _law_kernel(
     for i in range(n):
         kc = 0.0
         for j in range(n):
-            kc += K_chi[i, j] * chi[j]
+            kc += K_chi[i, j] * chi_fb[j]
         if kind == 0:
             u_fb[i] = -kc
         elif kind == 1:
-            u_fb[i] = -K_smc[i] * np.tanh(0.5 * c_smc * chi[i]) - kc
+            u_fb[i] = -K_smc[i] * np.tanh(0.5 * c_smc * chi_fb[i]) - kc
         else:
             s = kc
             for j in range(n):
                 g = 0.0
                 for m in range(J_w.shape[0]):
                     g += J_w[m, i] * J_w[m, j]
-                s += g * chi[j]
+                s += g * chi_fb[j]
             u_fb[i] = -c_r1 * s
         u_y[i] = u_ff[i] + u_fb[i]
     if adapt:

@@ -152,9 +152,11 @@ def test_bmflc_needs_the_phase_compensated_update() -> None:
 @pytest.mark.cross_cpu
 @pytest.mark.parametrize("kind", ["pd", "smc", "iorac"])
 @pytest.mark.parametrize("bmflc", ["none", "plain", "phase"])
-def test_fast_law_equals_the_reference_step_by_step(kind: str, bmflc: str) -> None:
+@pytest.mark.parametrize("shaped", [False, True])
+def test_fast_law_equals_the_reference_step_by_step(kind: str, bmflc: str, shaped: bool) -> None:
     """The numba control law against the numpy reference: u_exo, χ, u_ff, u_fb and p̂ after
-    every one of 300 steps, with box projection and leakage on."""
+    every one of 300 steps, with box projection and leakage on, unshaped and with the feedback
+    shaping (feedback_shaping.py: its fast and reference forms ride along)."""
     from tawe_engine.control.tawe_model import TaweControlModel
 
     freqs = (3.0, 4.0, 5.0, 6.0) if bmflc != "none" else ()
@@ -168,8 +170,10 @@ def test_fast_law_equals_the_reference_step_by_step(kind: str, bmflc: str) -> No
         p_upper=(0.03,) * 10,
         bmflc_amplitude_max=0.05,
         leakage=0.3,
+        **({"fb_gain": 0.421, "fb_peak_hz": 4.79, "fb_peak_q": 1.36, "fb_peak_gain_db": 17.28} if shaped else {}),
     )
     fast, ref = TrackingController(cfg, 10), TrackingController(cfg, 10, fast=False)
+    assert (fast.shaping is not None) is shaped
     model = TaweControlModel()
     rng = np.random.default_rng(4)
     box_hits = 0

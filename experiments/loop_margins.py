@@ -1,155 +1,126 @@
-"""``tawe experiment loop-margins``: the margins the shipped feedback leaves, per DOF, with each
-way of estimating ẏ (issue #23: "say which design and why, with the phase and gain margins").
+"""``tawe experiment loop-margins``: the margins the feedback leaves, per DOF, with each way of
+estimating ẏ, with the tremor-band shaping, and with the BMFLC term (issue #23: "say which design
+and why, with the phase and gain margins").
 
-A linear, per-DOF model of the closed loop at the neutral pose, from the engine's own numbers
-(the published device, nominal hand; :func:`tawe_engine.dynamics.reduced.neutral_inertia`):
+The linear, per-DOF model of the closed loop at the neutral pose is the engine's
+(:mod:`tawe_engine.control.loop_model`: the published device, nominal hand, the simulated
+subject's PID inside the plant, zero-order hold), with the shipped IO-RAC gains. The encoder
+noise is 1 LSB (the simulated sensor's) at each of the two servo encoders, mapped to y through
+J_u. Reported per design: phase margin and its crossover, gain margin and its frequency, |S| at
+the tremor frequencies (1 − |S|² is the power reduction the loop gives), the peak of |S|, and
+the RMS of u above 15 Hz from the encoder noise (``u_exo_hf_rms_nm`` of ``tawe sim``, noise part).
 
-- plant: M ÿ = −(b + k_d) ẏ − k_p y − k_i ∫y + u, with M the diagonal of M_ct, b the wrist's and
-  the exoskeleton joints' damping seen at y (from g_ct), and the user's PID (eq. 4.15) closing
-  its own loop inside the plant; zero-order hold at the cycle rate;
-- IO-RAC's feedback u_fb = −c_R1 (J_wᵀJ_w + K_χ) (ẏ + K_ε y) (eq. 4.34-4.35), diagonal part;
-- ẏ by the filtered difference (2nd-order Butterworth at ``rho_dot_cutoff_hz``), or by the
-  extended-state observer with the applied torque (tawe_engine.estimation.rho_observer), whose
-  controller from y to u is closed through the observer's own input.
-
-Left out: the feed-forward, the adaptation and the BMFLC (they do not change the feedback loop's
-poles in this linear picture), the coupling between the DOFs (M_ct is diagonal within 2 %), the
-closed-chain kinematics away from neutral. The encoder noise is 1 LSB (the simulated sensor's)
-at each of the two servo encoders, mapped to y through J_u. Reported per design: phase margin
-and its crossover, gain margin and its frequency, |S| at the tremor frequencies (1 − |S|² is the
-power reduction the feedback alone gives), the peak of |S|, and the RMS of u above 15 Hz from
-the encoder noise (``u_exo_hf_rms_nm`` of ``tawe sim``, noise part).
+``with_bmflc``: the same loops with the examples' BMFLC term (3-6.5 Hz, 0.25 Hz steps, the
+controller's own phase compensation) as its exact linear equivalent, a bank of resonators: the
+closed loop's spectral radius (< 1: stable), the peak of |S| and the mean of |S|² over
+3.3-5.8 Hz (what is left of the tremor band's power, between the BMFLC's frequencies too).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from experiments.plotting import plt, save
-from tawe_engine.dynamics.reduced import ControlTargetingModel
-from tawe_engine.estimation.rho_observer import eso_matrices
+from experiments.robustness import VARIANTS
+from tawe_engine.control.controllers import TrackingController
+from tawe_engine.control.feedback_shaping import FeedbackShapingConfig
+from tawe_engine.control.loop_model import BmflcTerm, DofLoop, analyse, dof_loops
+from tawe_engine.dynamics.reduced import ControlTargetingModel, neutral_inertia
+from tawe_engine.kinematics.wrist import WristModel
 from tawe_engine.params import TaweParams
 from tawe_engine.pipeline import DEFAULT_IORAC
-from tawe_lab.scenario import UserPIDSection
 
-__all__ = ["DESIGNS", "loop_model", "margins", "run"]
+__all__ = ["DESIGNS", "run", "shaping", "sigma_y"]
 
-Array = NDArray[np.complex128]
 DOFS = ("wfe", "rud")
 FS = 250.0
-S_AT_HZ = (3.5, 5.8, 8.0, 12.0)
+BAND = (3.3, 5.8)  # the examples' tremor components
 DESIGNS: dict[str, tuple[str, float]] = {  # name: (estimator, cut-off or bandwidth in Hz)
-    "difference_20hz": ("difference", 20.0),  # the shipped default
+    "difference_20hz": ("difference", 20.0),  # the text's feedback (examples/active_*.toml)
+    "shaped_20hz": ("difference", 20.0),  # the same with the tremor-band shaping (examples/shaped_*.toml)
     "difference_10hz": ("difference", 10.0),
     "observer_10hz": ("observer", 10.0),
     "observer_15hz": ("observer", 15.0),
     "observer_20hz": ("observer", 20.0),
     "observer_30hz": ("observer", 30.0),
 }
+# name: (design, Γ⁻¹ of the BMFLC) — the examples' (active_*: 1, shaped_*: 0.1) and the shaped loop at 1
+WITH_BMFLC: dict[str, tuple[str, float]] = {
+    "difference_20hz_bmflc_1": ("difference_20hz", 1.0),
+    "shaped_20hz_bmflc_0.1": ("shaped_20hz", 0.1),
+    "shaped_20hz_bmflc_0.3": ("shaped_20hz", 0.3),
+    "shaped_20hz_bmflc_1": ("shaped_20hz", 1.0),
+}
 
 
-def loop_model(dof: int) -> dict[str, float]:
-    """The per-DOF numbers of the linear model (module docstring)."""
-    p = TaweParams()
-    model = ControlTargetingModel(p)
-    T0 = model.evaluate(np.zeros(2))
-    e = np.zeros(2)
-    e[dof] = 1e-4
-    g_damp = (model.evaluate(np.zeros(2), e).g_ct - T0.g_ct)[dof] / 1e-4  # damping seen at y
-    J_w = 0.5 * T0.J_u_exo  # the published J_w,y = 0.5 J_u,exo,y (docs/control.md)
-    c = DEFAULT_IORAC
-    D = c.c_r1 * (J_w.T @ J_w + np.diag(c.k_chi))[dof, dof]
-    user = UserPIDSection()  # the simulated subject's PID gains (the scenario's defaults)
+def shaping(name: str) -> FeedbackShapingConfig | None:
+    """The feedback shaping of a design: the shaped examples' (robustness's ``shaped`` variant)."""
+    if not name.startswith("shaped"):
+        return None
+    v = VARIANTS["shaped"]
+    return FeedbackShapingConfig(FS, v["fb_gain"], v["fb_peak_hz"], v["fb_peak_q"], v["fb_peak_gain_db"])
+
+
+def sigma_y() -> tuple[float, float]:
+    """1 LSB of each of the two servo encoders at y, per DOF (rad)."""
+    J_u = ControlTargetingModel(TaweParams()).evaluate(np.zeros(2)).J_u_exo
     lsb = 2 * math.pi / 4096
-    sigma_y = lsb * float(np.linalg.norm(np.linalg.solve(T0.J_u_exo, np.eye(2))[dof]))  # two encoders → y
-    return {
-        "M": float(T0.M_ct[dof, dof]),
-        "b": float(g_damp),
-        "kp": user.kp[dof],
-        "ki": user.ki[dof],
-        "kd": user.kd[dof],
-        "D": float(D),
-        "K_eps": c.k_eps[dof],
-        "sigma_y": sigma_y,
-    }
+    inv = np.linalg.solve(J_u, np.eye(2))
+    return (lsb * float(np.linalg.norm(inv[0])), lsb * float(np.linalg.norm(inv[1])))
 
 
-def _plant(m: dict[str, float], z: Array) -> Array:
-    from scipy.signal import cont2discrete  # scipy.signal costs ~2 s to import: only where used
-
-    M = m["M"]
-    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-m["ki"] / M, -m["kp"] / M, -(m["b"] + m["kd"]) / M]])
-    B = np.array([[0.0], [0.0], [1.0 / M]])
-    C = np.array([[0.0, 1.0, 0.0]])
-    Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), 1.0 / FS, "zoh")
-    return np.array([(Cd @ np.linalg.solve(zk * np.eye(3) - Ad, Bd))[0, 0] for zk in z])
-
-
-def _controller(m: dict[str, float], estimator: str, hz: float, f: NDArray[np.float64], z: Array) -> Array:
-    """C(z) with u = −C(z) y (the feedback part)."""
-    h = 1.0 / FS
-    if estimator == "difference":
-        from scipy.signal import butter, freqz
-
-        b, a = butter(2, hz / (FS / 2))
-        _, lp = freqz(b, a, worN=2 * np.pi * f * h)
-        return np.asarray(m["D"] * ((1 - 1 / z) / h * lp + m["K_eps"]))
-    A, B, L = eso_matrices(m["M"], h, hz)
-    Cc = np.array([1.0, 0.0, 0.0])
-    E = (np.eye(3) - np.outer(L, Cc)) @ A
-    G = (np.eye(3) - np.outer(L, Cc)) @ B
-    K = m["D"] * np.array([m["K_eps"], 1.0, 0.0])
-    out = np.empty(z.size, dtype=complex)
-    for k, zk in enumerate(z):  # x̂ = (I − E z⁻¹)⁻¹ (G z⁻¹ u + L y), u = −K x̂
-        R = np.linalg.inv(np.eye(3) - E / zk)
-        out[k] = (K @ R @ L) / (1 + (K @ R @ G) / zk)
-    return out
+def _bmflc(loop_index: int, gamma_inv: float) -> BmflcTerm:
+    """The examples' BMFLC for one DOF, with the phase compensation the controller computes."""
+    freqs = tuple(float(f) for f in np.arange(3.0, 6.5 + 1e-9, 0.25))
+    cfg = replace(
+        DEFAULT_IORAC,
+        bmflc_freqs_hz=freqs,
+        gamma_inv_bmflc=gamma_inv,
+        bmflc_phase_inertia=neutral_inertia(TaweParams(), WristModel("frtw")),
+    )
+    phase = TrackingController(cfg, 10).bmflc_phase
+    assert phase is not None
+    return BmflcTerm(freqs, (gamma_inv,) * len(freqs), tuple(float(p) for p in phase[loop_index]))
 
 
-def margins(m: dict[str, float], estimator: str, hz: float, n: int = 12000) -> dict[str, Any]:
-    f = np.linspace(0.05, FS / 2 - 0.05, n)
-    z = np.exp(2j * np.pi * f / FS)
-    Lz = _controller(m, estimator, hz, f, z) * _plant(m, z)
-    S = 1 / (1 + Lz)
-    mag = np.abs(Lz)
-    cross = np.where(np.diff(np.sign(mag - 1.0)) != 0)[0]
-    k_c = int(cross[-1]) if cross.size else None  # the last crossover: the loop's bandwidth
-    phase = np.angle(Lz)
-    pc = np.where((np.diff(np.sign(np.sin(phase))) != 0) & (np.cos(phase[:-1]) < 0))[0]
-    k_g = int(pc[0]) if pc.size else None
-    Tn = _controller(m, estimator, hz, f, z) * S  # encoder noise → u
-    psd = 2 * m["sigma_y"] ** 2 / FS
-    df = f[1] - f[0]
-    hf = f >= 15.0
-    return {
-        "crossover_hz": float(f[k_c]) if k_c is not None else None,
-        "phase_margin_deg": float(180.0 + math.degrees(phase[k_c])) if k_c is not None else None,
-        "gain_margin_db": float(-20 * math.log10(mag[k_g])) if k_g is not None else None,
-        "phase_crossover_hz": float(f[k_g]) if k_g is not None else None,
-        "abs_S": {f"{hz_:g}": float(abs(S[np.argmin(abs(f - hz_))])) for hz_ in S_AT_HZ},
-        "feedback_power_reduction": {f"{hz_:g}": float(1 - abs(S[np.argmin(abs(f - hz_))]) ** 2) for hz_ in S_AT_HZ},
-        "max_abs_S": float(np.max(np.abs(S))),
-        "f_max_abs_S_hz": float(f[int(np.argmax(np.abs(S)))]),
-        "u_noise_rms_above_15hz_nm": float(math.sqrt(np.sum(np.abs(Tn[hf]) ** 2 * psd) * df)),
-        "_f": f,
-        "_L": Lz,
-        "_S": S,
-    }
+def _band_power_left(r: dict[str, Any]) -> float:
+    f, S = r["_f"], r["_S"]
+    band = (f >= BAND[0]) & (f <= BAND[1])
+    return float(np.mean(np.abs(S[band]) ** 2))
 
 
 def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str, Any]:
     prog = progress or (lambda d, t: None)
     n = 3000 if quick else 12000
-    models = {d: loop_model(j) for j, d in enumerate(DOFS)}
+    loops = dof_loops(TaweParams(), WristModel("frtw"), DEFAULT_IORAC)
+    sig = sigma_y()
+    total = len(DESIGNS) + len(WITH_BMFLC)
     results: dict[str, dict[str, Any]] = {}
     for i, (name, (est, hz)) in enumerate(DESIGNS.items()):
-        results[name] = {d: margins(models[d], est, hz, n) for d in DOFS}
-        prog((i + 1) / len(DESIGNS), 1.0)
+        results[name] = {d: analyse(loops[j], FS, est, hz, shaping(name), sigma_y=sig[j], n=n) for j, d in enumerate(DOFS)}
+        prog((i + 1) / total, 1.0)
+    with_bmflc: dict[str, dict[str, Any]] = {}
+    for i, (name, (design, gi)) in enumerate(WITH_BMFLC.items()):
+        est, hz = DESIGNS[design]
+        per = {}
+        for j, d in enumerate(DOFS):
+            r = analyse(loops[j], FS, est, hz, shaping(design), _bmflc(j, gi), sigma_y=sig[j], n=n)
+            per[d] = {
+                "stable": r["stable"],
+                "spectral_radius": r["spectral_radius"],
+                "max_abs_S": r["max_abs_S"],
+                "f_max_abs_S_hz": r["f_max_abs_S_hz"],
+                "band_power_left": _band_power_left(r),
+                "band_power_left_without": _band_power_left(results[design][d]),
+                "u_noise_rms_above_15hz_nm": r["u_noise_rms_above_15hz_nm"],
+            }
+        with_bmflc[name] = per
+        prog((len(DESIGNS) + i + 1) / total, 1.0)
     plot = _plot(out_dir, results)
     clean = {
         name: {d: {k: v for k, v in r.items() if not k.startswith("_")} for d, r in per.items()} for name, per in results.items()
@@ -157,11 +128,29 @@ def run(out_dir: Path, *, quick: bool = False, progress: Any = None) -> dict[str
     return {
         "experiment": "loop-margins",
         "quick": quick,
-        "model": models,
-        "designs": {name: {"estimator": e, "hz": hz} for name, (e, hz) in DESIGNS.items()},
+        "model": {d: _model_entry(loops[j], sig[j]) for j, d in enumerate(DOFS)},
+        "designs": {
+            name: {"estimator": e, "hz": hz, "shaping": VARIANTS["shaped"] if shaping(name) else None}
+            for name, (e, hz) in DESIGNS.items()
+        },
         "shipped": "difference_20hz",
         "margins": clean,
+        "with_bmflc": with_bmflc,
+        "band_hz": list(BAND),
         "plots": [plot],
+    }
+
+
+def _model_entry(loop: DofLoop, sig: float) -> dict[str, float]:
+    return {
+        "M": loop.inertia,
+        "b": loop.damping,
+        "kp": loop.user_kp,
+        "ki": loop.user_ki,
+        "kd": loop.user_kd,
+        "D": loop.feedback,
+        "K_eps": loop.k_eps,
+        "sigma_y": sig,
     }
 
 
@@ -170,20 +159,21 @@ def _plot(out_dir: Path, results: dict[str, dict[str, Any]]) -> str:
     for name, per in results.items():
         r = per["wfe"]
         f = r["_f"]
-        ls = "-" if name.startswith("observer") else "--"
-        ax[0].semilogx(f, 20 * np.log10(np.abs(r["_L"])), ls, lw=1, label=name)
-        ax[1].semilogx(f, np.degrees(np.unwrap(np.angle(r["_L"]))), ls, lw=1)
-        ax[2].semilogx(f, 20 * np.log10(np.abs(r["_S"])), ls, lw=1)
+        ls = "-" if name.startswith("observer") else ":" if name.startswith("shaped") else "--"
+        lw = 2.0 if name in ("difference_20hz", "shaped_20hz") else 1.0
+        ax[0].semilogx(f, 20 * np.log10(np.abs(r["_L"])), ls, lw=lw, label=name)
+        ax[1].semilogx(f, np.degrees(np.unwrap(np.angle(r["_L"]))), ls, lw=lw)
+        ax[2].semilogx(f, 20 * np.log10(np.abs(r["_S"])), ls, lw=lw)
     ax[0].axhline(0, color="k", lw=0.6)
     ax[0].set_ylabel("|L| (dB)")
     ax[0].legend(fontsize=7, ncol=2)
     ax[1].axhline(-180, color="k", lw=0.6)
     ax[1].set_ylabel("∠L (deg)")
     ax[2].axhline(0, color="k", lw=0.6)
-    ax[2].axvspan(3.0, 6.5, color="0.9")
+    ax[2].axvspan(*BAND, color="0.9")
     ax[2].set_ylabel("|S| (dB)")
     ax[2].set_xlabel("f (Hz)")
     ax[2].set_xlim(0.5, FS / 2)
-    fig.suptitle("WFE loop at the neutral pose: IO-RAC feedback with each ẏ estimator (shaded: the BMFLC band)")
+    fig.suptitle("WFE loop at the neutral pose: IO-RAC feedback with each ẏ estimator and the shaping (shaded: the tremor)")
     fig.tight_layout()
     return save(fig, out_dir / "loop_margins.png")

@@ -18,6 +18,10 @@ feedback acts on it). Each case runs ``tawe sim``'s headless simulation with its
 second fifth's). Goals (issue #23): reduction ≥ 85 % on both DOFs, tracking ≤ 2°, |u| ≤ 2 N·m,
 no divergence over 300 s.
 
+``--variant``: the controller under test is the shipped active configuration (``shipped``), the
+BMFLC over 3-12 Hz (``wide_band``) or the tremor-band-shaped feedback of examples/shaped_*.toml
+(``shaped``; docs/control.md "Shaping the feedback").
+
 300 s per case (20 s with ``--quick``, on a subset: nominal and all-at-once, fixed and high).
 Cases run as tasks on Dask (tawe_lab.study: a LocalCluster of one worker per core, or
 ``--scheduler``); their results do not depend on where they run.
@@ -50,6 +54,7 @@ HIGH_HZ = {"wfe": (8.0, 10.0, 12.0), "rud": (7.5, 9.5, 11.5)}
 WINDOWS = 5
 DRIFT_LIMIT = 1.5
 GOALS = {"reduction_min": 0.85, "tracking_max_deg": 2.0, "u_max_nm": 2.0}
+FLOOR_PCT = -100.0  # the plot's lowest reduction (an amplified tremor below it is written, not drawn to scale)
 # the controller under test: the shipped active configuration, or a variant of its [controller]
 VARIANTS: dict[str, dict[str, Any]] = {
     "shipped": {},
@@ -58,6 +63,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # regressors near each frequency adapt faster together (Γ⁻¹ = 1 on this band saturated the
     # torque at 2 N·m in 20 s checks)
     "wide_band": {"bmflc_band_hz": [3.0, 12.0], "bmflc_step_hz": 0.5, "gamma_inv_bmflc": 0.8},
+    # the tremor-band-shaped feedback of examples/shaped_fixed.toml (its keys, read from there)
+    "shaped": {
+        k: v for k, v in load_example("shaped_fixed.toml")["controller"].items() if k.startswith("fb_") or k == "gamma_inv_bmflc"
+    },
 }
 
 
@@ -218,13 +227,20 @@ def _plot(out_dir: Path, rows: list[dict[str, Any]], T: float, variant: str = "s
         xs = np.array([x_of[r["name"].rsplit("/", 2)[0] + "/" + r["name"].rsplit("/", 1)[1]] for r in sel], dtype=float)
         off = {"fixed": -0.2, "sweep": 0.0, "high": 0.2}[tremor]
         for marker, d in (("o", "wfe"), ("s", "rud")):
-            ax[0].plot(xs + off, [100 * r["tremor_power_reduction"][d] for r in sel], marker, color=col, ls="none",
+            red = np.array([100 * r["tremor_power_reduction"][d] for r in sel])
+            ax[0].plot(xs + off, np.maximum(red, FLOOR_PCT), marker, color=col, ls="none",
                        label=f"{tremor} {d.upper()}", mfc=col if d == "wfe" else "none")  # fmt: skip
+            for xv, v in zip(xs + off, red):  # an amplified tremor: drawn at the floor, its value written
+                if v < FLOOR_PCT:
+                    ax[0].annotate(f"{v:.0f}", (xv, FLOOR_PCT), xytext=(0, -9 if d == "wfe" else -17),
+                                   textcoords="offset points", ha="center", fontsize=5, color=col)  # fmt: skip
             ax[1].plot(xs + off, [r["voluntary_tracking_rms_deg"][d] for r in sel], marker, color=col, ls="none",
                        mfc=col if d == "wfe" else "none")  # fmt: skip
         ax[2].plot(xs + off, [r["max_abs_u_exo_nm"] for r in sel], "^", color=col, ls="none", label=tremor)
     ax[0].axhline(100 * GOALS["reduction_min"], color="k", ls="--", lw=0.8)
-    ax[0].set_ylabel("tremor power reduction (%)")
+    lowest = min(100 * min(r["tremor_power_reduction"].values()) for r in rows)
+    ax[0].set_ylim(max(lowest, FLOOR_PCT) - (20 if lowest < FLOOR_PCT else 5), 102)
+    ax[0].set_ylabel("tremor power reduction (%)" + (f"\n(below {FLOOR_PCT:g}: drawn at it)" if lowest < FLOOR_PCT else ""))
     ax[0].legend(fontsize=7, ncol=3)
     ax[1].axhline(GOALS["tracking_max_deg"], color="k", ls="--", lw=0.8)
     ax[1].set_ylabel("tracking RMS (deg)")
@@ -233,7 +249,11 @@ def _plot(out_dir: Path, rows: list[dict[str, Any]], T: float, variant: str = "s
     ax[2].legend(fontsize=7)
     ax[2].set_xticks(range(len(labels)))
     ax[2].set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
-    what = "" if variant == "shipped" else f", controller variant {variant} {VARIANTS[variant]}"
-    fig.suptitle(f"Robustness to the subject's model (engine: published device, nominal hand, frtw{what}), {T:g} s per case")
+    what = (
+        ""
+        if variant == "shipped"
+        else f"\ncontroller variant {variant}: " + ", ".join(f"{k} = {v}" for k, v in VARIANTS[variant].items())
+    )
+    fig.suptitle(f"Robustness to the subject's model (engine: published device, nominal hand, frtw), {T:g} s per case{what}")
     fig.tight_layout()
     return save(fig, out_dir / "robustness.png")

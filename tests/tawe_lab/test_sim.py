@@ -67,3 +67,25 @@ def test_subject_overrides_change_the_plant_only(wrist: str) -> None:
     data["estimation"] = {}
     data["controller"]["wrist_model"] = "fwtr"
     assert pipeline_config(parse_scenario(data)).wrist_model == "fwtr"
+
+
+@pytest.mark.slow
+def test_the_shaped_feedback_is_quiet_and_keeps_the_suppression() -> None:
+    """docs/control.md "Shaping the feedback": the same subject and tremor as active_fixed.toml,
+    20 s; the shaped loop passes under a third of the text's servo torque above 15 Hz and
+    removes at least as much of the tremor band's power (measured: 0.041 against 0.152 N·m,
+    94.3 / 92.3 % against 90.8 / 90.5 %)."""
+    from tawe_lab.sim import run_simulation
+
+    out = {}
+    for name in ("active_fixed.toml", "shaped_fixed.toml"):
+        data = tomllib.loads((EXAMPLES / name).read_text(encoding="utf-8"))
+        data["run"]["duration_s"] = 20.0
+        out[name] = run_simulation(parse_scenario(data)).summary
+    text, shaped = out["active_fixed.toml"], out["shaped_fixed.toml"]
+    assert shaped["u_exo_hf_rms_nm"] <= 0.05 < text["u_exo_hf_rms_nm"] / 3
+    for dof in ("wfe", "rud"):
+        assert shaped["tremor_power_reduction"][dof] >= 0.9
+        assert shaped["tremor_power_reduction"][dof] >= text["tremor_power_reduction"][dof] - 0.005
+    assert shaped["max_abs_u_exo_nm"] < text["max_abs_u_exo_nm"]
+    assert not shaped["trips"]

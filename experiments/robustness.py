@@ -19,8 +19,10 @@ second fifth's). Goals (issue #23): reduction ≥ 85 % on both DOFs, tracking �
 no divergence over 300 s.
 
 ``--variant``: the controller under test is the shipped active configuration (``shipped``), the
-BMFLC over 3-12 Hz (``wide_band``) or the tremor-band-shaped feedback of examples/shaped_*.toml
-(``shaped``; docs/control.md "Shaping the feedback").
+BMFLC over 3-12 Hz (``wide_band``), the tremor-band-shaped feedback of examples/shaped_*.toml
+(``shaped``; docs/control.md "Shaping the feedback"), or one of the last two per subject
+(``auto``), chosen from a 20 s exo-off recording of that subject before the run, as a clinician
+would from the session's exo-off recording (:func:`choose_variant`).
 
 300 s per case (20 s with ``--quick``, on a subset: nominal and all-at-once, fixed and high).
 Cases run as tasks on Dask (tawe_lab.study: a LocalCluster of one worker per core, or
@@ -40,8 +42,9 @@ from experiments.plotting import plt, save
 from tawe_engine.errors import SimulationError
 from tawe_engine.params import TaweParams
 from tawe_lab.example_scenarios import load_example
+from tawe_lab.feedback_choice import MAX_HIGH_FRACTION, SPLIT_HZ, advise, controller_keys
 from tawe_lab.scenario import parse_scenario
-from tawe_lab.sim import run_simulation
+from tawe_lab.sim import run_scenario, run_simulation
 from tawe_lab.study import run_tasks
 
 __all__ = ["GOALS", "case_scenario", "cases", "run", "run_case"]
@@ -59,15 +62,17 @@ FLOOR_PCT = -100.0  # the plot's lowest reduction (an amplified tremor below it 
 VARIANTS: dict[str, dict[str, Any]] = {
     "shipped": {},
     # the BMFLC over the whole 3-12 Hz tremor band (essential tremor reaches 12 Hz), on a 0.5 Hz
-    # grid (19 frequencies per DOF, the shipped band has 15) and a lower adaptation gain: more
-    # regressors near each frequency adapt faster together (Γ⁻¹ = 1 on this band saturated the
-    # torque at 2 N·m in 20 s checks)
-    "wide_band": {"bmflc_band_hz": [3.0, 12.0], "bmflc_step_hz": 0.5, "gamma_inv_bmflc": 0.8},
+    # grid (19 frequencies per DOF, the shipped band has 15) and a lower adaptation gain
+    # (tawe_lab.feedback_choice)
+    "wide_band": controller_keys("wide_band"),
     # the tremor-band-shaped feedback of examples/shaped_fixed.toml (its keys, read from there)
-    "shaped": {
-        k: v for k, v in load_example("shaped_fixed.toml")["controller"].items() if k.startswith("fb_") or k == "gamma_inv_bmflc"
-    },
+    "shaped": controller_keys("shaped"),
+    # one of the two per subject, chosen from a 20 s exo-off recording before the run by
+    # tawe_lab.feedback_choice's rule (choose_variant)
+    "auto": {},
 }
+AUTO_RECORDING_S = 20.0
+AUTO_SKIP_S = 2.0
 
 
 def _strap_draws(n: int, seed: int = 23) -> list[tuple[list[float], list[float]]]:
@@ -105,6 +110,20 @@ def cases(quick: bool) -> list[dict[str, Any]]:
     return out
 
 
+def choose_variant(case: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """The ``auto`` rule (tawe_lab.feedback_choice.advise) on the case's subject: a 20 s exo-off
+    recording (its own seed + 1000, not the run's), its measured y after the first 2 s. Returns
+    (variant, what it measured)."""
+    sc = case_scenario(case, AUTO_RECORDING_S, "shipped")
+    sc["controller"].update(kind="off", active=False)
+    sc["run"]["seed"] = case["seed"] + 1000
+    scenario = parse_scenario(sc)
+    ch = run_scenario(scenario).channels()
+    a = advise(ch["rho_rad"][ch["t_s"] >= AUTO_SKIP_S], scenario.run.control_rate_hz)
+    chosen = str(a["recommended"])
+    return chosen, {"chosen_variant": chosen, "exo_off_high_fraction": a["high_fraction"], "exo_off_peak_hz": a["peak_hz"]}
+
+
 def case_scenario(case: dict[str, Any], duration_s: float, variant: str = "shipped") -> dict[str, Any]:
     """The scenario of one case: the shipped active example of its tremor profile with the
     subject's overrides (and the variant's [controller] keys)."""
@@ -121,7 +140,11 @@ def case_scenario(case: dict[str, Any], duration_s: float, variant: str = "shipp
 
 
 def run_case(case: dict[str, Any], duration_s: float, variant: str = "shipped") -> dict[str, Any]:
-    """Worker: one case with its exo-off baseline; the ``tawe sim`` summary and the divergence check."""
+    """Worker: one case with its exo-off baseline; the ``tawe sim`` summary and the divergence check
+    (``auto``: the variant chosen for the subject first, :func:`choose_variant`)."""
+    choice: dict[str, Any] = {}
+    if variant == "auto":
+        variant, choice = choose_variant(case)
     res = run_simulation(parse_scenario(case_scenario(case, duration_s, variant)))
     s = res.summary
     ch = res.run.channels()
@@ -139,6 +162,7 @@ def run_case(case: dict[str, Any], duration_s: float, variant: str = "shipped") 
         "tracking_rms_per_window_rad": win,
         "drift_ratio": drift,
         "diverged": bool(trips) or not finite or not drift <= DRIFT_LIMIT,
+        **choice,
     }
 
 
@@ -177,7 +201,7 @@ def run(
         prog(float(len(results)), float(len(todo)))
     order = {c["name"]: k for k, c in enumerate(todo)}
     results.sort(key=lambda r: order[r["name"]])
-    rows = []
+    rows: list[dict[str, Any]] = []
     for r in results:
         s = r["summary"]
         v = _verdict(r)
@@ -192,6 +216,7 @@ def run(
             "diverged": r["diverged"],
             "trips": s["trips"],
             "meets_goals": v,
+            **{k: r[k] for k in ("chosen_variant", "exo_off_high_fraction", "exo_off_peak_hz") if k in r},
         })  # fmt: skip
     plot = _plot(out_dir, rows, T, variant)
     worst = {d: min(r["tremor_power_reduction"][d] for r in rows) for d in DOFS}
@@ -249,11 +274,15 @@ def _plot(out_dir: Path, rows: list[dict[str, Any]], T: float, variant: str = "s
     ax[2].legend(fontsize=7)
     ax[2].set_xticks(range(len(labels)))
     ax[2].set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
-    what = (
-        ""
-        if variant == "shipped"
-        else f"\ncontroller variant {variant}: " + ", ".join(f"{k} = {v}" for k, v in VARIANTS[variant].items())
-    )
+    if variant == "auto":
+        what = (
+            f"\ncontroller per subject: shaped when under {MAX_HIGH_FRACTION:.0%} of its exo-off 3-12 Hz power lies"
+            f" above {SPLIT_HZ:g} Hz, else wide_band"
+        )
+    elif variant == "shipped":
+        what = ""
+    else:
+        what = f"\ncontroller variant {variant}: " + ", ".join(f"{k} = {v}" for k, v in VARIANTS[variant].items())
     fig.suptitle(f"Robustness to the subject's model (engine: published device, nominal hand, frtw), {T:g} s per case{what}")
     fig.tight_layout()
     return save(fig, out_dir / "robustness.png")

@@ -22,6 +22,7 @@ from db.samples import iter_chunks
 from tawe_engine.signals import welch_psd
 from tawe_engine.states import EngineState
 from tawe_engine.telemetry import TELEMETRY
+from tawe_lab.feedback_choice import advise
 from tawe_lab.protocols import analysed_rows, block_metrics, reduction
 
 __all__ = [
@@ -128,6 +129,15 @@ def run_metrics_against_off(db: Engine, s: Session, run: Run, off: Run | None = 
         "off_metrics": m_off,
         "reduction_vs_off": None if m_off is None else reduction_vs(m, m_off),
     }
+
+
+def feedback_advice(series: RunSeries) -> dict[str, Any] | None:
+    """tawe_lab.feedback_choice.advise on an exo-off recording's measured wrist angles over its
+    analysed rows (what the device sees; None when fewer than 64 finite rows)."""
+    y = series.measured[series.analysed]
+    if y.shape[0] < 64 or not np.all(np.isfinite(y)):
+        return None
+    return advise(y, series.rate_hz)
 
 
 def run_spectrum(series: RunSeries, f_max_hz: float = 20.0) -> tuple[np.ndarray, np.ndarray] | None:

@@ -51,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--quick", action="store_true", help="reduced version (same JSON keys), well under a minute")
     e.add_argument("--json", metavar="OUT")
     e.add_argument("--out-dir", metavar="DIR", help="where PNGs go (default results/NAME)")
-    e.add_argument("--variant", metavar="NAME", help="robustness: the controller under test (shipped, wide_band, shaped)")
+    e.add_argument("--variant", metavar="NAME", help="robustness: the controller under test (shipped, wide_band, shaped, auto)")
     e.add_argument(
         "--scheduler",
         metavar="ADDRESS",

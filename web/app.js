@@ -732,6 +732,16 @@ const views = {
         const el = h("div", { testid: "spectrum-chart", class: "chart" }, h("div", { class: "chart-title" },
           `Spectrum of the wrist angles over the analysed rows (deg²/Hz, log scale)${sp.off_run_id ? `, dashed: the exo-off recording (run ${sp.off_run_id})` : ""}; the tremor band is 3-12 Hz`));
         spectrumBox.replaceChildren(el);
+        const adv = sp.feedback_advice;
+        if (adv) {
+          const pct = d => `${Math.round(100 * adv.high_fraction[d])} %`;
+          const why = adv.recommended === "shaped"
+            ? "the quiet tremor-band-shaped feedback suits (examples/shaped_*.toml)"
+            : "the shaped feedback would amplify it; the BMFLC over 3-12 Hz (wide_band) suits";
+          spectrumBox.append(h("p", { testid: "feedback-advice", class: "muted" },
+            `Exo-off recording (run ${adv.off_run_id}): ${pct("wfe")} WFE / ${pct("rud")} RUD of the 3-12 Hz power above 6.5 Hz`
+            + ` (peaks ${adv.peak_hz.wfe.toFixed(1)} / ${adv.peak_hz.rud.toFixed(1)} Hz): ${why}. Keys: ${JSON.stringify(adv.controller)}`));
+        }
         const f0 = sp.f_hz.map((f, i) => i).filter(i => sp.f_hz[i] > 0);
         const pick = a => f0.map(i => Math.max(a[i], 1e-12));
         const series = [{}, { label: "WFE", stroke: "#1f77b4" }, { label: "RUD", stroke: "#d62728" }];

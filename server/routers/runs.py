@@ -30,7 +30,14 @@ from server.replays import ReplayError, new_replay_row, start_replay_process
 from server.rom import ROM_CONTROLLERS, RomError, propose_rom
 from server.routers.protocols import blinded_for, redact_run
 from server.run_factory import code_version, new_run
-from server.run_metrics import controller_kind, newest_off_run, run_metrics_against_off, run_series, run_spectrum
+from server.run_metrics import (
+    controller_kind,
+    feedback_advice,
+    newest_off_run,
+    run_metrics_against_off,
+    run_series,
+    run_spectrum,
+)
 from server.streaming import file_blocks, streamed_chunks, write_parquet
 from server.supervisor import RunSupervisor, SupervisorError
 from tawe_engine.signals import TREMOR_BAND_HZ, windowed_band_power
@@ -412,6 +419,12 @@ class Spectrum(BaseModel):
     off_psd_deg2_hz: list[list[float]] | None = Field(
         description="the same of that recording, interpolated at this run's frequencies"
     )
+    feedback_advice: dict[str, Any] | None = Field(
+        description="which feedback suits the subject, from the exo-off recording (this run when it is one, else"
+        ' off_run_id): {"off_run_id", "recommended" ("shaped" | "wide_band"), "controller" (its [controller] keys),'
+        ' "high_fraction" {wfe, rud} (the 3-12 Hz power\'s share above 6.5 Hz), "peak_hz" {wfe, rud}, "rule"};'
+        ' null without one (docs/control.md "Shaping the feedback")'
+    )
 
 
 @router.get("/{run_id}/spectrum", response_model=Spectrum, responses=errors(404, 409))
@@ -424,19 +437,25 @@ def spectrum(run_id: PathId, request: Request, db: DbSession, who: Viewer) -> di
     if (proto := _blinding(db, run, who)) is not None:
         raise HTTPException(409, f"run {run_id} is a block of blinded protocol {proto.id}: its spectrum waits for the end")
     engine = request.app.state.db
-    sp = run_spectrum(run_series(engine, run_id))
+    series = run_series(engine, run_id)
+    sp = run_spectrum(series)
     if sp is None:
         raise HTTPException(409, f"run {run_id} has fewer than 64 analysed rows: no spectrum")
     off = newest_off_run(db, run)
-    off_sp = None if off is None or off.id is None else run_spectrum(run_series(engine, off.id))
+    off_series = None if off is None or off.id is None else run_series(engine, off.id)
+    off_sp = None if off_series is None else run_spectrum(off_series)
     # the off recording's PSD at this run's frequencies (a shorter recording has coarser bins)
     off_psd = None if off_sp is None else [np.interp(sp[0], off_sp[0], off_sp[1][j]).tolist() for j in range(2)]
+    # the advice reads the exo-off recording: this run when it is one, else the one compared against
+    advice_run, advice_series = (run_id, series) if controller_kind(run) == "off" else (off.id if off else None, off_series)
+    advice = None if advice_series is None else feedback_advice(advice_series)
     return {
         "run_id": run_id,
         "f_hz": sp[0].tolist(),
         "psd_deg2_hz": sp[1].tolist(),
         "off_run_id": None if off_psd is None or off is None else off.id,
         "off_psd_deg2_hz": off_psd,
+        "feedback_advice": None if advice is None else {"off_run_id": advice_run, **advice},
     }
 
 

@@ -43,7 +43,9 @@ from tawe_engine.errors import ConfigError
 from tawe_engine.linalg import solve_square
 from tawe_engine.schema import check_fields, param
 
-__all__ = ["BMFLCTremorRegressor", "ControlModel", "ControllerConfig", "ModelTerms", "TrackingController", "f_smc"]
+__all__ = [
+    "BMFLCTremorRegressor", "ControlModel", "ControllerConfig", "ModelTerms", "TrackingController", "f_smc", "shaping_config",
+]  # fmt: skip
 
 Array = NDArray[np.float64]
 
@@ -190,6 +192,12 @@ class ControllerConfig:
 
 # what a live gain change may not touch: p̂'s meaning (kind, DOFs, the BMFLC's band and phase)
 STRUCTURE = ("kind", "n_q", "bmflc_freqs_hz", "bmflc_phase_inertia")
+SHAPING = ("fb_gain", "fb_peak_hz", "fb_peak_q", "fb_peak_gain_db")  # FeedbackShapingConfig's, in its order
+
+
+def shaping_config(config: ControllerConfig) -> FeedbackShapingConfig:
+    """The feedback shaping a controller configuration asks for (feedback_shaping.py)."""
+    return FeedbackShapingConfig(1.0 / config.dt, *(getattr(config, k) for k in SHAPING))
 
 
 class TrackingController:
@@ -231,9 +239,7 @@ class TrackingController:
     @staticmethod
     def _make_shaping(config: ControllerConfig) -> FeedbackShaping | None:
         """The feedback shaping's filter (None when unshaped); a new one starts at rest on the next χ."""
-        shaping = FeedbackShapingConfig(
-            1.0 / config.dt, config.fb_gain, config.fb_peak_hz, config.fb_peak_q, config.fb_peak_gain_db
-        )
+        shaping = shaping_config(config)
         return None if shaping.identity else FeedbackShaping(shaping, config.n_q)
 
     def _set_bounds(self, config: ControllerConfig) -> None:
@@ -281,7 +287,7 @@ class TrackingController:
         self.gamma_inv[self.n_p_model :] = config.gamma_inv_bmflc
         self._phase = self._update_phase(config)
         self._set_bounds(config)
-        if any(getattr(config, k) != getattr(old, k) for k in ("fb_gain", "fb_peak_hz", "fb_peak_q", "fb_peak_gain_db")):
+        if any(getattr(config, k) != getattr(old, k) for k in SHAPING):
             self.shaping = self._make_shaping(config)
 
     def step(self, t: float, y: Array, y_dot: Array, r: Array, r_dot: Array, r_ddot: Array, model: ControlModel) -> Array:

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tawe_engine.control.controllers import ControllerConfig
+from tawe_engine.control.controllers import ControllerConfig, shaping_config
 from tawe_engine.control.feedback_shaping import FeedbackShapingConfig, peaking_biquad
 from tawe_engine.dynamics.reduced import ControlTargetingModel
 from tawe_engine.errors import ConfigError
@@ -57,7 +57,6 @@ __all__ = [
     "check_shaped_feedback",
     "closed_loop",
     "dof_loops",
-    "shaping_of",
 ]
 
 Array = NDArray[np.float64]
@@ -254,17 +253,11 @@ def dof_loops(params: Any, wrist: Any, control: ControllerConfig, user: Any = NO
     return out
 
 
-def shaping_of(control: ControllerConfig) -> FeedbackShapingConfig:
-    return FeedbackShapingConfig(
-        1.0 / control.dt, control.fb_gain, control.fb_peak_hz, control.fb_peak_q, control.fb_peak_gain_db
-    )
-
-
 def check_shaped_feedback(params: Any, wrist: Any, control: ControllerConfig, estimator: str, hz: float) -> None:
     """Refuse a shaped feedback whose nominal loop (the engine's model, the nominal user) is
     unstable or keeps less than 3 dB of gain margin on either DOF (ConfigError on
     controller.fb_peak_gain_db). The text's unshaped loop keeps 3.4 dB there."""
-    shaping = shaping_of(control)
+    shaping = shaping_config(control)
     if shaping.identity or control.kind == "transparent":
         return
     for name, loop in zip(("wfe", "rud"), dof_loops(params, wrist, control)):

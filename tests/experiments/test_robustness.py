@@ -71,3 +71,20 @@ def test_the_wide_band_variant_changes_only_the_bmflc_and_suppresses_high_tremor
     assert min(s["tremor_power_reduction"].values()) > 0.9 and s["max_abs_u_exo_nm"] < 1.5 and s["trips"] == []
     with pytest.raises(ValueError, match="unknown variant"):
         run(Path("unused"), quick=True, variant="narrow")
+
+
+def test_auto_chooses_the_shaped_loop_for_low_tremor_and_the_wide_band_for_high() -> None:
+    """`--variant auto`: the subject's own 20 s exo-off recording decides (docs/control.md
+    "Shaping the feedback"): under 10 % of its 3-12 Hz power above 6.5 Hz → shaped."""
+    from experiments.robustness import VARIANTS, choose_variant
+
+    by_name = {c["name"]: c for c in cases(quick=False)}
+    low, info_low = choose_variant(by_name["all_at_once/sweep/seed12"])
+    high, info_high = choose_variant(by_name["hand_x1.4/high/seed11"])
+    assert (low, high) == ("shaped", "wide_band")
+    assert max(info_low["exo_off_high_fraction"].values()) < 0.01  # measured: 0.003-0.004
+    assert min(info_high["exo_off_high_fraction"].values()) > 0.9  # measured: 0.98
+    assert all(7.0 <= f <= 12.0 for f in info_high["exo_off_peak_hz"].values())
+    # the run uses the chosen variant's keys
+    sc = parse_scenario(case_scenario(by_name["all_at_once/sweep/seed12"], 20.0, low))
+    assert sc.controller.fb_gain == VARIANTS["shaped"]["fb_gain"]  # type: ignore[attr-defined]

@@ -142,6 +142,13 @@ def test_a_runs_spectrum_is_the_one_its_metrics_judge(client: TestClient) -> Non
     assert sp["off_run_id"] == x["off"] and np.asarray(sp["off_psd_deg2_hz"]).shape == psd.shape
     off = np.asarray(sp["off_psd_deg2_hz"])
     assert off[0][np.argmax(psd[0])] > 10 * psd[0].max()  # (2 / 0.5)² = 16 × the power at the peak
+    # the feedback advice reads the exo-off recording: WFE at 5.5 Hz, RUD at 6.5 Hz, so more than a
+    # tenth of the RUD power lies above 6.5 Hz and the shaped loop would amplify it
+    adv = sp["feedback_advice"]
+    assert adv["off_run_id"] == x["off"] and adv["recommended"] == "wide_band"
+    assert adv["high_fraction"]["wfe"] < 0.01 < 0.3 < adv["high_fraction"]["rud"]
+    assert adv["peak_hz"]["wfe"] == pytest.approx(5.5, abs=0.1) and adv["controller"]["bmflc_band_hz"] == [3.0, 12.0]
+    assert c.get(f"/runs/{x['off']}/spectrum", headers=h()).json()["feedback_advice"] == adv  # the off run's own
     op = issue_token(c.app.state.db, "olga", "operator")  # type: ignore[attr-defined]
     r = c.get(f"/runs/{x['blinded']}/spectrum", headers=h(op))
     assert r.status_code == 409 and "blinded protocol" in r.json()["detail"]

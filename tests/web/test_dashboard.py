@@ -686,6 +686,7 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
     expect(page.get_by_test_id("tremor-now")).to_contain_text("power against the exo-off recording (run ")
     expect(page.get_by_test_id("spectrum-chart")).to_contain_text(f"dashed: the exo-off recording (run {off_rest})")
     expect(page.get_by_test_id("spectrum-chart").locator("canvas")).to_have_count(1)
+    expect(page.get_by_test_id("feedback-advice")).to_contain_text(f"Exo-off recording (run {off_rest}): ")  # docs/control.md
     page.goto(f"{base_url}/ui/#/session/{sid}")
     page.get_by_test_id("ac-run").select_option(str(on))
     page.get_by_test_id("ac-check").click()

@@ -18,6 +18,7 @@ from tawe_engine.errors import ConfigError
 from tawe_engine.telemetry import TELEMETRY
 from tawe_lab.machine import software_version
 from tawe_lab.scenario import ScenarioError, parse_scenario
+from tawe_lab.sim import check_feedback_shaping
 
 __all__ = ["code_version", "new_run"]
 
@@ -49,6 +50,10 @@ def new_run(
         sc = parse_scenario(body.scenario, "scenario")
     except ScenarioError as err:
         raise invalid_many([(("body", "scenario", *loc), msg) for loc, msg in err.problems]) from None
+    try:  # the engine's checks that need more than the scenario's schema, before a worker starts
+        check_feedback_shaping(sc, simulated=mode != "hardware")
+    except ConfigError as err:
+        raise invalid(f"scenario.{err.field}" if err.field else "scenario", str(err)) from None
     params: dict[str, Any] = {}
     ps = None
     if body.parameter_set_id is not None:

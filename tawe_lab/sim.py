@@ -169,6 +169,17 @@ def servo_mode(sc: Scenario) -> str:
     return "position" if sc.controller.kind == "servo_position" else "current"
 
 
+def check_feedback_shaping(sc: Scenario, *, simulated: bool = True) -> None:
+    """The engine's check of a shaped feedback (tawe_engine.control.loop_model: the nominal loop
+    must keep 3 dB of gain margin) before any worker starts: a ConfigError on
+    controller.fb_peak_gain_db. Nothing to do for an unshaped feedback (the default) or no feedback."""
+    c = sc.controller
+    keys = engine_values(c, ControllerConfig)
+    if c.kind not in ("pd", "smc", "iorac") or (keys.get("fb_gain", 1.0) == 1.0 and keys.get("fb_peak_gain_db", 0.0) == 0.0):
+        return
+    pipeline_config(build_simulation(sc) if simulated else sc)  # PipelineConfig runs the check
+
+
 def pipeline_config(sim: Simulation | Scenario) -> PipelineConfig:
     """The engine configuration a scenario asks for.
 

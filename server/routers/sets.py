@@ -77,10 +77,11 @@ def create_parameter_set(body: ParameterSetCreate, db: DbSession, _: Operator) -
         raise invalid_many(
             [(("body", "values", k), f"{k!r} is not section.field with a section in {', '.join(SECTIONS)}") for k in bad]
         )
-    # the engine's own validation, on its default configuration (a run applies the set to its
-    # scenario's configuration, validated again then)
+    # the engine's own validation, on its default configuration with the IO-RAC feedback on (so a
+    # feedback shaping is checked too; a run applies the set to its scenario's configuration,
+    # validated again then)
     try:
-        config_with_changes(PipelineConfig(), dict(body.values), armed=False)
+        config_with_changes(PipelineConfig(controller_kind="iorac"), dict(body.values), armed=False)
     except ConfigError as err:
         key = (err.field or "").split("[", 1)[0]
         if key not in body.values:  # a rule between fields: name the first field it names

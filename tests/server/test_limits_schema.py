@@ -173,3 +173,27 @@ def test_a_stored_version_that_no_longer_validates_is_never_run(client: TestClie
         "no longer passes validation" in r.json()["detail"][0]["msg"] and "record a new version" in r.json()["detail"][0]["msg"]
     )
     assert c.get("/runs", headers=H).json() == []
+
+
+SHAPED = {"controller.fb_gain": 0.421, "controller.fb_peak_q": 1.36, "controller.fb_peak_gain_db": 17.28}
+
+
+def test_a_feedback_shaping_without_margin_is_refused_before_any_engine_starts(client: TestClient) -> None:
+    """docs/control.md "Shaping the feedback": the engine refuses a shaping whose nominal loop keeps
+    under 3 dB of gain margin. A parameter set is checked when it is created, and a scenario when its
+    run is created (a 422 naming the field, not a worker's traceback)."""
+    c = client
+    ok = c.post("/parameter-sets", json={"name": "quiet", "values": {**SHAPED, "controller.fb_peak_hz": 4.79}}, headers=H)
+    assert ok.status_code == 201, ok.text
+    r = c.post("/parameter-sets", json={"name": "loud", "values": {**SHAPED, "controller.fb_peak_hz": 8.0}}, headers=H)
+    assert r.status_code == 422
+    d = r.json()["detail"][0]
+    assert d["loc"] == ["body", "values", "controller.fb_peak_gain_db"] and "leaves the wfe loop unstable" in d["msg"]
+    ses = c.post("/sessions", json={"subject_id": subject(c, "SH-1")}, headers=H).json()
+    sc = {"run": {"duration_s": 10.0}, "controller": {"kind": "iorac", **{k.split(".")[1]: v for k, v in SHAPED.items()}}}
+    sc["controller"]["fb_peak_hz"] = 7.0
+    r = c.post("/runs", json={"session_id": ses["id"], "scenario": sc}, headers=H)
+    assert r.status_code == 422
+    d = r.json()["detail"][0]
+    assert d["loc"] == ["body", "scenario", "controller", "fb_peak_gain_db"] and "a gain margin of 2.1 dB" in d["msg"]
+    assert not [run for run in c.get("/runs", headers=H).json() if run["session_id"] == ses["id"]]  # nothing stored

@@ -738,9 +738,19 @@ const views = {
           const why = adv.recommended === "shaped"
             ? "the quiet tremor-band-shaped feedback suits (examples/shaped_*.toml)"
             : "the shaped feedback would amplify it; the BMFLC over 3-12 Hz (wide_band) suits";
+          const saved = h("span", { testid: "advice-saved" });
+          const save = h("button", { testid: "advice-save", disabled: !canWrite(), onclick: async () => {
+            // the advice's [controller] keys as a parameter set, to choose when creating the next run
+            const values = Object.fromEntries(Object.entries(adv.controller).map(([k, v]) => [`controller.${k}`, v]));
+            try {
+              const ps = await api("POST", "/parameter-sets", { name: `feedback-${adv.recommended}`, values });
+              saved.textContent = ` saved as parameter set ${ps.name} v${ps.version}`;
+            } catch (e) { saved.textContent = ` not saved: ${e.message}`; }
+          } }, "Save as a parameter set");
           spectrumBox.append(h("p", { testid: "feedback-advice", class: "muted" },
             `Exo-off recording (run ${adv.off_run_id}): ${pct("wfe")} WFE / ${pct("rud")} RUD of the 3-12 Hz power above 6.5 Hz`
-            + ` (peaks ${adv.peak_hz.wfe.toFixed(1)} / ${adv.peak_hz.rud.toFixed(1)} Hz): ${why}. Keys: ${JSON.stringify(adv.controller)}`));
+            + ` (peaks ${adv.peak_hz.wfe.toFixed(1)} / ${adv.peak_hz.rud.toFixed(1)} Hz): ${why}. Keys: ${JSON.stringify(adv.controller)} `,
+            save, saved));
         }
         const f0 = sp.f_hz.map((f, i) => i).filter(i => sp.f_hz[i] > 0);
         const pick = a => f0.map(i => Math.max(a[i], 1e-12));

@@ -687,6 +687,10 @@ def test_a_clinician_walks_a_whole_session(base_url: str, browser: object, tmp_p
     expect(page.get_by_test_id("spectrum-chart")).to_contain_text(f"dashed: the exo-off recording (run {off_rest})")
     expect(page.get_by_test_id("spectrum-chart").locator("canvas")).to_have_count(1)
     expect(page.get_by_test_id("feedback-advice")).to_contain_text(f"Exo-off recording (run {off_rest}): ")  # docs/control.md
+    advice = page.get_by_test_id("feedback-advice").inner_text()
+    chosen = "shaped" if "the quiet tremor-band-shaped feedback suits" in advice else "wide_band"
+    page.get_by_test_id("advice-save").click()  # its keys as a parameter set
+    expect(page.get_by_test_id("advice-saved")).to_contain_text(f"saved as parameter set feedback-{chosen} v1")
     page.goto(f"{base_url}/ui/#/session/{sid}")
     page.get_by_test_id("ac-run").select_option(str(on))
     page.get_by_test_id("ac-check").click()

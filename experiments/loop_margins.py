@@ -27,7 +27,7 @@ import numpy as np
 
 from experiments.plotting import plt, save
 from experiments.robustness import VARIANTS
-from tawe_engine.control.controllers import TrackingController
+from tawe_engine.control.controllers import TrackingController, shaping_config
 from tawe_engine.control.feedback_shaping import FeedbackShapingConfig
 from tawe_engine.control.loop_model import BmflcTerm, DofLoop, analyse, dof_loops
 from tawe_engine.dynamics.reduced import ControlTargetingModel, neutral_inertia
@@ -62,8 +62,7 @@ def shaping(name: str) -> FeedbackShapingConfig | None:
     """The feedback shaping of a design: the shaped examples' (robustness's ``shaped`` variant)."""
     if not name.startswith("shaped"):
         return None
-    v = VARIANTS["shaped"]
-    return FeedbackShapingConfig(FS, v["fb_gain"], v["fb_peak_hz"], v["fb_peak_q"], v["fb_peak_gain_db"])
+    return shaping_config(replace(DEFAULT_IORAC, dt=1.0 / FS, **VARIANTS["shaped"]))
 
 
 def sigma_y() -> tuple[float, float]:

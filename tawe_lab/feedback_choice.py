@@ -14,16 +14,17 @@ fs its rate (Hz). It returns {"recommended", "controller" (the [controller] keys
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 
 from tawe_engine.signals import TREMOR_BAND_HZ, band_power, peak_frequency
 from tawe_lab.example_scenarios import load_example
+from tawe_lab.sim import DOFS
 
 __all__ = ["MAX_HIGH_FRACTION", "SPLIT_HZ", "advise", "controller_keys"]
 
-DOFS = ("wfe", "rud")
 SPLIT_HZ = 6.5
 MAX_HIGH_FRACTION = 0.1
 # the BMFLC over the whole 3-12 Hz band on a 0.5 Hz grid with a lower adaptation gain (Γ⁻¹ = 1 on
@@ -36,9 +37,15 @@ def controller_keys(name: str) -> dict[str, Any]:
     if name == "wide_band":
         return dict(WIDE_BAND)
     if name == "shaped":
-        ctl = load_example("shaped_fixed.toml")["controller"]
-        return {k: v for k, v in ctl.items() if k.startswith("fb_") or k == "gamma_inv_bmflc"}
+        return dict(_shaped_keys())
     raise ValueError(f"unknown feedback choice {name!r}: shaped or wide_band")
+
+
+@functools.cache
+def _shaped_keys() -> dict[str, Any]:
+    """Read once: the example is package data, and every spectrum's advice names these keys."""
+    ctl = load_example("shaped_fixed.toml")["controller"]
+    return {k: v for k, v in ctl.items() if k.startswith("fb_") or k == "gamma_inv_bmflc"}
 
 
 def advise(y: np.ndarray, fs: float) -> dict[str, Any]:

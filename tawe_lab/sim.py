@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from devices.sim_plant import SimulatedTawe
-from tawe_engine.control.controllers import ControllerConfig
+from tawe_engine.control.controllers import ControllerConfig, shaping_config
 from tawe_engine.control.reference import ReferenceConfig, TrajectoryConfig
 from tawe_engine.dynamics.plant import Excitation, PlantConfig, TawePlant, TremorComponent, UserPIDGains
 from tawe_engine.dynamics.reduced import neutral_inertia
@@ -174,8 +174,10 @@ def check_feedback_shaping(sc: Scenario, *, simulated: bool = True) -> None:
     must keep 3 dB of gain margin) before any worker starts: a ConfigError on
     controller.fb_peak_gain_db. Nothing to do for an unshaped feedback (the default) or no feedback."""
     c = sc.controller
-    keys = engine_values(c, ControllerConfig)
-    if c.kind not in ("pd", "smc", "iorac") or (keys.get("fb_gain", 1.0) == 1.0 and keys.get("fb_peak_gain_db", 0.0) == 0.0):
+    if (
+        c.kind not in ("pd", "smc", "iorac")
+        or shaping_config(replace(DEFAULT_IORAC, **engine_values(c, ControllerConfig))).identity
+    ):
         return
     pipeline_config(build_simulation(sc) if simulated else sc)  # PipelineConfig runs the check
 

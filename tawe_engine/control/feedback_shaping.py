@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tawe_engine.errors import ConfigError
-from tawe_engine.estimation.lowpass import _lfilter_step
+from tawe_engine.estimation.lowpass import _lfilter_step, steady_state
 
 __all__ = ["FeedbackShaping", "FeedbackShapingConfig", "peaking_biquad", "shaping_response"]
 
@@ -98,6 +98,7 @@ class FeedbackShaping:
         self.config = config
         self.b, self.a = _coefficients(config)
         self.dc_gain = float(np.sum(self.b) / np.sum(self.a))  # = g
+        self._zi_unit = steady_state(self.b, self.a)  # the TDF-II state at rest on a unit input
         self.n = n
         self.z = np.zeros((n, 2))  # transposed direct form II state
         self.out = np.zeros(n)
@@ -108,13 +109,10 @@ class FeedbackShaping:
         self._started = False
 
     def _start(self, x: Array) -> None:
-        b, a = self.b, self.a
-        g = self.dc_gain
-        for i in range(self.n):  # the state that outputs g·x for the constant input x
-            y = g * x[i]
-            self.z[i, 1] = b[2] * x[i] - a[2] * y
-            self.z[i, 0] = b[1] * x[i] - a[1] * y + self.z[i, 1]
-            self._hist[i] = (x[i], x[i], y, y)
+        """Both forms' state for the constant input x (the output g·x), as CausalLowPass starts."""
+        self.z[:] = x[:, None] * self._zi_unit[None, :]
+        y = self.dc_gain * x
+        self._hist[:] = np.column_stack([x, x, y, y])
         self._started = True
 
     def step(self, x: Array) -> Array:
